@@ -1,0 +1,271 @@
+"""The in-process engine: every agent of the team in one array program (SPEC §3).
+
+At every step k, in this order:
+
+1. trigger - each agent evaluates its condition on ``δ_i = ^i x̂_last - ^i x̂(k)``
+   and, if it fires, broadcasts ``^i x̂(k)`` stamped k;
+2. delivery - a broadcast stamped s on link j -> i with delay d becomes i's
+   held value of j at step s + d (d = 0: this same step);
+3. compute - observer derivative (2.57) and inputs (2.43) from ``^i x̂(k)``,
+   ``x_i(k)`` and the held values;
+4. integrate - forward Euler of estimates and positions.
+
+At k = K only 1 and 2 run. Metrics of step k are recorded after 1 and before 4.
+The observer, controller and trigger are the same functions an agent process
+calls with a batch of one (:mod:`etswarm.observer`, :mod:`etswarm.controller`,
+:mod:`etswarm.trigger`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from etswarm import graph as graphs
+from etswarm import trigger as triggers
+from etswarm.analysis import Design, design
+from etswarm.controller import estimated_inputs
+from etswarm.observer import observer_rate
+
+logger = logging.getLogger(__name__)
+
+#: Target wall time of one chunk of steps between progress updates [s].
+CHUNK_WALL_S = 0.2
+
+
+@njit(cache=True)
+def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
+                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, delay,
+                x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
+                uhat, rate, fired, dnorm, thr,
+                x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
+                rec_every, xhat_rec):
+    """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place."""
+    n_agents, n_robots, dims = xhat.shape
+    n_links = link_src.shape[0]
+    ring = pend_stamp.shape[1]
+    for k in range(k_begin, k_end):
+        t = k * dt
+        # 1. trigger
+        triggers.evaluate(kind, k, t, xhat, last, ids, x, n_robots, params, fired, dnorm, thr)
+        for i in range(n_agents):
+            if fired[i]:
+                counts[i] += 1
+                last_time[i] = t
+                for j in range(n_robots):
+                    for d in range(dims):
+                        last[i, j, d] = xhat[i, j, d]
+                for q in range(out_ptr[i], out_ptr[i + 1]):
+                    e = out_links[q]
+                    slot = (k + delay[e]) % ring
+                    pend_stamp[e, slot] = k
+                    for j in range(n_robots):
+                        for d in range(dims):
+                            pend_val[e, slot, j, d] = xhat[i, j, d]
+        # 2. delivery
+        for e in range(n_links):
+            slot = k % ring
+            s = pend_stamp[e, slot]
+            if s >= 0 and s + delay[e] == k:
+                if s > held_stamp[e]:
+                    held_stamp[e] = s
+                    for j in range(n_robots):
+                        for d in range(dims):
+                            held[e, j, d] = pend_val[e, slot, j, d]
+                pend_stamp[e, slot] = -1
+        # metrics of step k
+        for i in range(n_robots):
+            for d in range(dims):
+                x_hist[k, i, d] = x[i, d]
+            s_err = 0.0
+            for j in range(n_robots):
+                for d in range(dims):
+                    diff = x[j, d] - xhat[i, j, d]
+                    s_err += diff * diff
+            est_err[k, i] = math.sqrt(s_err)
+            fired_hist[k, i] = fired[i]
+            last_hist[k, i] = last_time[i]
+            dn_hist[k, i] = dnorm[i]
+            thr_hist[k, i] = thr[i]
+        c2 = 0.0
+        for d in range(dims):
+            cx = 0.0
+            for i in range(n_robots):
+                cx += x[i, d]
+            diff = s1d[k, d] - cx / n_robots
+            c2 += diff * diff
+        cen_err[k] = math.sqrt(c2)
+        f2 = 0.0
+        for i in range(n_robots - 1):
+            for d in range(dims):
+                diff = (offsets[i + 1, d] - offsets[i, d]) - (x[i + 1, d] - x[i, d])
+                f2 += diff * diff
+        form_err[k] = math.sqrt(f2)
+        if rec_every > 0 and k % rec_every == 0:
+            r = k // rec_every
+            for i in range(n_agents):
+                for j in range(n_robots):
+                    for d in range(dims):
+                        xhat_rec[r, i, j, d] = xhat[i, j, d]
+        if k == n_steps:
+            break
+        # 3. compute
+        estimated_inputs(xhat, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, uhat)
+        observer_rate(xhat, ids, x, held, in_ptr, uhat, ko, rate)
+        # 4. integrate
+        for i in range(n_agents):
+            for j in range(n_robots):
+                for d in range(dims):
+                    xhat[i, j, d] += dt * rate[i, j, d]
+            for d in range(dims):
+                x[i, d] += dt * uhat[i, i, d]
+
+
+@dataclass
+class RunResult:
+    """Everything a run records; arrays are 0-based over robots and steps 0..K."""
+
+    scenario: object
+    design: Design
+    t: np.ndarray  # (K+1,) [s]
+    x: np.ndarray  # (K+1, N, n) [m]
+    estimation_error: np.ndarray  # (K+1, N) [m]
+    centroid_error: np.ndarray  # (K+1,) [m]
+    formation_error: np.ndarray  # (K+1,) [m]
+    fired: np.ndarray  # (K+1, N) bool
+    last_update: np.ndarray  # (K+1, N) [s]
+    delta_norm: np.ndarray  # (K+1, N) [m]
+    threshold: np.ndarray  # (K+1, N) [m]
+    xhat_rec: np.ndarray  # (R, N, N, n) estimates every rec_every steps [m]
+    rec_every: int
+    steps_done: int  # samples recorded: K+1 when complete
+    wall_time_s: float
+    complete: bool = True
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def broadcasts(self) -> np.ndarray:
+        return self.fired[: self.steps_done].sum(axis=0)
+
+
+class BatchEngine:
+    """The state of one batch run, stepped in chunks (so a run can report progress and be interrupted)."""
+
+    def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None):
+        self.scn = scn
+        self.design = dsg if dsg is not None else design(scn)
+        n_robots, dims, n_steps = scn.n_robots, scn.dims, scn.steps
+        self.n_steps = n_steps
+        t = scn.times()
+        self.t = t
+        self.s1d, self.s1d_dot = (np.ascontiguousarray(a) for a in scn.desired_centroid(t))
+        lk = graphs.links(scn.adjacency)
+        self.links = lk
+        n_links = len(lk)
+        self.link_src = np.ascontiguousarray(lk[:, 0])
+        self.in_ptr = np.searchsorted(lk[:, 1], np.arange(n_robots + 1)).astype(np.int64)
+        order = np.argsort(lk[:, 0], kind="stable")
+        self.out_links = order.astype(np.int64)
+        self.out_ptr = np.searchsorted(lk[order, 0], np.arange(n_robots + 1)).astype(np.int64)
+        self.delay = np.zeros(n_links, dtype=np.int64)
+        ring = int(self.delay.max()) + 1 if n_links else 1
+        self.kind = triggers.KIND_CODES[scn.trigger.kind]
+        self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
+        self.ids = np.arange(n_robots, dtype=np.int64)
+        # state
+        self.x = scn.x0.copy()
+        self.xhat = scn.xhat0.copy()
+        self.last = scn.xhat0.copy()
+        self.held = np.ascontiguousarray(scn.xhat0[self.link_src])
+        self.held_stamp = np.full(n_links, -1, dtype=np.int64)
+        self.pend_val = np.zeros((n_links, ring, n_robots, dims))
+        self.pend_stamp = np.full((n_links, ring), -1, dtype=np.int64)
+        self.counts = np.zeros(n_robots, dtype=np.int64)
+        self.last_time = np.zeros(n_robots)
+        self.uhat = np.zeros((n_robots, n_robots, dims))
+        self.rate = np.zeros((n_robots, n_robots, dims))
+        self.fired = np.zeros(n_robots, dtype=np.bool_)
+        self.dnorm = np.zeros(n_robots)
+        self.thr = np.zeros(n_robots)
+        # records
+        shape_k = n_steps + 1
+        self.x_hist = np.zeros((shape_k, n_robots, dims))
+        self.est_err = np.zeros((shape_k, n_robots))
+        self.cen_err = np.zeros(shape_k)
+        self.form_err = np.zeros(shape_k)
+        self.fired_hist = np.zeros((shape_k, n_robots), dtype=np.bool_)
+        self.last_hist = np.zeros((shape_k, n_robots))
+        self.dn_hist = np.zeros((shape_k, n_robots))
+        self.thr_hist = np.zeros((shape_k, n_robots))
+        if record_every is None:
+            record_every = max(1, int(round(0.01 / scn.dt)))  # about 100 Hz of simulated time
+        self.rec_every = record_every
+        self.xhat_rec = np.zeros((n_steps // record_every + 1, n_robots, n_robots, dims))
+        self.k = 0
+        self.wall_time_s = 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.k > self.n_steps
+
+    def advance(self, n: int) -> int:
+        """Run up to n more steps; returns the number run."""
+        k_end = min(self.k + n, self.n_steps + 1)
+        t0 = time.perf_counter()
+        scn = self.scn
+        _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
+                    float(scn.s1), float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
+                    self.link_src, self.out_ptr, self.out_links, self.delay,
+                    self.x, self.xhat, self.last, self.held, self.held_stamp, self.pend_val, self.pend_stamp,
+                    self.counts, self.last_time, self.uhat, self.rate, self.fired, self.dnorm, self.thr,
+                    self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist, self.last_hist,
+                    self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec)
+        self.wall_time_s += time.perf_counter() - t0
+        ran = k_end - self.k
+        self.k = k_end
+        return ran
+
+    def run(self, progress=None) -> RunResult:
+        """Run to the end. ``progress(k_done, n_total)`` is called between chunks.
+
+        A ``KeyboardInterrupt`` between chunks ends the run early; the result
+        is then marked incomplete and holds the steps done so far.
+        """
+        chunk = 256
+        complete = True
+        try:
+            while not self.done:
+                t0 = time.perf_counter()
+                self.advance(chunk)
+                spent = time.perf_counter() - t0
+                if spent < CHUNK_WALL_S / 2:
+                    chunk = min(chunk * 2, 1 << 20)
+                elif spent > CHUNK_WALL_S * 2 and chunk > 16:
+                    chunk //= 2
+                if progress is not None:
+                    progress(self.k, self.n_steps + 1)
+        except KeyboardInterrupt:
+            complete = False
+            logger.warning("interrupted at step %d of %d", self.k, self.n_steps)
+        return self.result(complete=complete)
+
+    def result(self, *, complete: bool = True) -> RunResult:
+        n = self.k
+        n_rec = (n - 1) // self.rec_every + 1 if n else 0
+        return RunResult(
+            scenario=self.scn, design=self.design, t=self.t[:n], x=self.x_hist[:n],
+            estimation_error=self.est_err[:n], centroid_error=self.cen_err[:n], formation_error=self.form_err[:n],
+            fired=self.fired_hist[:n], last_update=self.last_hist[:n], delta_norm=self.dn_hist[:n],
+            threshold=self.thr_hist[:n], xhat_rec=self.xhat_rec[:n_rec], rec_every=self.rec_every,
+            steps_done=n, wall_time_s=self.wall_time_s, complete=complete and n == self.n_steps + 1,
+        )
+
+
+def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
+    """Run a scenario in the batch engine (SPEC §3) and return its records."""
+    return BatchEngine(scn, dsg=dsg).run(progress=progress)

@@ -1,0 +1,148 @@
+"""``etswarm simulate | analyze | report | launch | ...`` — the command line.
+
+Every user error prints one line, ``etswarm: error: ...``, and exits with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from etswarm.errors import EtswarmError
+
+logger = logging.getLogger(__name__)
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        self.exit(EXIT_USAGE, f"etswarm: error: {message} (see etswarm {self.prog.split()[-1]} --help)\n")
+
+
+def _scenario_args(p: argparse.ArgumentParser, *, trigger: bool = True) -> None:
+    p.add_argument("config", help="scenario TOML file")
+    if trigger:
+        p.add_argument("--trigger", choices=["always", "periodic", "estimation_error", "lyapunov"],
+                       help="override trigger.kind")
+    p.add_argument("--tasks", choices=["both", "centroid", "formation"], help="which tasks are active")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key; VALUE is read as TOML (a bare word is a string); repeatable")
+
+
+def _load(args, **kw):
+    from etswarm import scenario
+
+    return scenario.load(args.config, overrides=args.overrides, trigger=getattr(args, "trigger", None),
+                         tasks=args.tasks, **kw)
+
+
+def headline(run_dir, summary: dict) -> str:
+    """The last line of a run: where its folder is and its headline figures."""
+    f = summary["final"]
+    est = max(f["estimation_error"]) if f["estimation_error"] else float("nan")
+    state = "" if summary.get("complete", True) else " [INCOMPLETE]"
+    return (f"run folder: {run_dir}{state} | broadcasts {summary['broadcasts_total']} "
+            f"({100 * summary['broadcast_ratio']:.1f} % of robot-steps) | final errors [m]: "
+            f"estimation {est:.3g}, centroid {f['centroid_error']:.3g}, formation {f['formation_error']:.3g}")
+
+
+def cmd_simulate(args) -> int:
+    from etswarm import batch, runfolder
+    from etswarm.progress import Progress
+
+    scn = _load(args)
+    out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}")
+    engine = batch.BatchEngine(scn)
+    bar = Progress(dt=scn.dt, enabled=not args.quiet)
+    res = engine.run(progress=bar)
+    bar.close()
+    summary = runfolder.write(res, out, plots=not args.no_plots)
+    print(headline(out, summary))
+    return 0 if res.complete else EXIT_INTERRUPTED
+
+
+def format_analysis(rep: dict) -> str:
+    def num(v):
+        return f"{v:.6g}" if isinstance(v, float) else f"{v[0]:.6g}{v[1]:+.6g}j"
+
+    lines = [
+        f"scenario {rep['name']}: N = {rep['n_robots']} robots, n = {rep['dims']}, tasks {rep['tasks']}",
+        "strongly connected: " + ("yes" if rep["strongly_connected"] else
+                                  f"NO (no path from robot {rep['unreachable'][0]} to robot {rep['unreachable'][1]})"),
+        "spectrum of -Kc* (value x multiplicity): " + ", ".join(
+            f"{num(g['value'])} x{g['multiplicity']}" for g in rep["spectrum_minus_Kc"]),
+        f"L~c Hurwitz: {'yes' if rep['hurwitz'] else 'NO'}",
+        f"lambda_M = max Re eig(L~c) = {rep['lambda_M']:.6g}",
+    ]
+    if rep.get("lambda_PM") is not None:
+        lines.append(f"Lyapunov trigger (Q_c = I): lambda_PM = {rep['lambda_PM']:.6g}, d = {rep['d']:.6g}, "
+                     f"mu (theory, 2.85) = {rep['mu_theory']:.6g}, mu used = {rep['mu']:.6g}")
+    if "epsilon_ok" in rep:
+        lines.append("estimation-error trigger: lambda_M + epsilon < 0: " + ("yes" if rep["epsilon_ok"] else "NO"))
+    lines.append(f"(built dense {rep['dense_matrix_size']}x{rep['dense_matrix_size']} matrices, the spatial dimension "
+                 f"factored out: about {rep['dense_bytes'] / 2**20:.1f} MiB)")
+    return "\n".join(lines)
+
+
+def cmd_analyze(args) -> int:
+    from etswarm import analysis
+
+    scn = _load(args, check_graph=False)
+    rep = analysis.report(scn)
+    print(json.dumps(rep) if args.json else format_analysis(rep))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from etswarm import plots, runfolder
+
+    summary, ts = runfolder.load(args.run_dir)
+    written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots")
+    print(f"drew {len(written)} plots in {Path(args.run_dir) / 'plots'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="run a scenario in the batch engine and write a run folder")
+    _scenario_args(s)
+    s.add_argument("--out", help="run folder (default: a fresh one under runs/)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--no-plots", action="store_true", help="skip drawing plots (etswarm report draws them later)")
+    s.set_defaults(func=cmd_simulate)
+
+    a = sub.add_parser("analyze", help="design-time analysis: connectivity, spectra, lambda_M, mu")
+    _scenario_args(a)
+    a.add_argument("--json", action="store_true", help="print one JSON object")
+    a.set_defaults(func=cmd_analyze)
+
+    r = sub.add_parser("report", help="(re)draw the plots of a run folder")
+    r.add_argument("run_dir")
+    r.set_defaults(func=cmd_report)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except EtswarmError as exc:
+        print(f"etswarm: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("etswarm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

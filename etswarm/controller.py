@@ -1,0 +1,47 @@
+"""Decentralized controller (thesis §2.2.6, (2.40)-(2.43)), for a batch of agents.
+
+Agent m's estimate of every robot is ``xhat[m]`` (shape ``(N, n)``); the
+estimated input of robot j computed from it is (2.43)
+
+    u_j(t, ^m x̂) = s1 (σ1d' + k1 (σ1d - J1 ^m x̂)) + s2 J2,j† (σ2d' + k2 (σ2d - J2 ^m x̂)).
+
+The desired formation is constant, ``σ2d = J2 f`` with vertex offsets f, so
+``σ2d' = 0`` and, because ``J2† J2 = (I_N - 1 1^T / N) ⊗ I_n``,
+
+    J2,j† (σ2d - J2 ^m x̂) = (f_j - ^m x̂_j) - mean_l (f_l - ^m x̂_l),
+
+which is what is computed: O(Nn) per agent and no matrix is built (the test
+suite checks it against the explicit ``J2†`` of (2.20)-(2.22)).
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+
+@njit(cache=True)
+def estimated_inputs(xhat, s1d, s1d_dot, offsets, k1, k2, s1, s2, out):
+    """Estimated inputs of every robot, per agent (2.31), (2.43).
+
+    Parameters
+    ----------
+    xhat : (M, N, n) float64, agents' estimates [m].
+    s1d, s1d_dot : (n,) desired centroid [m] and its rate [m/s] at t_k.
+    offsets : (N, n) formation vertices relative to the centroid [m].
+    k1, k2 : centroid and formation gains [1/s]; s1, s2 : task switches (0/1) (2.36).
+    out : (M, N, n) float64, written: ``out[m, j] = u_j(t, ^m x̂)`` [m/s].
+    """
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
+        for d in range(dims):
+            mean_x = 0.0
+            mean_f = 0.0
+            for j in range(n_robots):
+                mean_x += xhat[m, j, d]
+                mean_f += offsets[j, d] - xhat[m, j, d]
+            mean_x /= n_robots
+            mean_f /= n_robots
+            u_centroid = s1d_dot[d] + k1 * (s1d[d] - mean_x)
+            for j in range(n_robots):
+                u_formation = k2 * ((offsets[j, d] - xhat[m, j, d]) - mean_f)
+                out[m, j, d] = s1 * u_centroid + s2 * u_formation

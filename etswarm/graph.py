@@ -1,0 +1,85 @@
+"""Communication graphs (thesis §2.2.1).
+
+Robots are numbered 1..N in config files and messages; every array here is
+0-based. ``A[i, j] = 1`` means robot j sends to robot i (2.11), so row i of
+``A`` lists i's in-neighbours ``N_i``.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import breadth_first_order
+
+logger = logging.getLogger(__name__)
+
+
+def ring(n_robots: int) -> np.ndarray:
+    """Directed ring: robot i receives from robot i-1, robot 1 from robot N.
+
+    Returns the ``(N, N)`` adjacency matrix (2.11), 0-based.
+    """
+    a = np.zeros((n_robots, n_robots))
+    for i in range(n_robots):
+        a[i, (i - 1) % n_robots] = 1.0
+    return a
+
+
+def from_edges(n_robots: int, edges) -> np.ndarray:
+    """Adjacency (2.11) from ``[sender, receiver]`` pairs numbered 1..N."""
+    a = np.zeros((n_robots, n_robots))
+    for sender, receiver in edges:
+        a[receiver - 1, sender - 1] = 1.0
+    return a
+
+
+def laplacian(adjacency: np.ndarray) -> np.ndarray:
+    """``L = D - A`` with ``D`` the in-degree matrix (2.12)-(2.13)."""
+    a = np.asarray(adjacency, dtype=float)
+    return np.diag(a.sum(axis=1)) - a
+
+
+def in_neighbours(adjacency: np.ndarray, i: int) -> np.ndarray:
+    """0-based in-neighbours ``N_i = {j : a_ij = 1}`` of 0-based robot i, ascending."""
+    return np.flatnonzero(np.asarray(adjacency)[i] != 0)
+
+
+def out_neighbours(adjacency: np.ndarray, j: int) -> np.ndarray:
+    """0-based robots that receive from 0-based robot j, ascending."""
+    return np.flatnonzero(np.asarray(adjacency)[:, j] != 0)
+
+
+def links(adjacency: np.ndarray) -> np.ndarray:
+    """All links as an ``(E, 2)`` int array of 0-based ``(sender, receiver)``.
+
+    Ordered by receiver, then sender: the order in which the observer sums the
+    consensus term, so the batch engine and an agent process add the same
+    numbers in the same order.
+    """
+    a = np.asarray(adjacency)
+    out = [(j, i) for i in range(a.shape[0]) for j in in_neighbours(a, i)]
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+def unreachable_pair(adjacency: np.ndarray) -> tuple[int, int] | None:
+    """A 0-based pair ``(src, dst)`` such that no message path leads from src to dst.
+
+    ``None`` when the graph is strongly connected. Messages flow from j to i
+    where ``a_ij = 1``, so the flow graph is ``A.T``.
+    """
+    a = np.asarray(adjacency)
+    n = a.shape[0]
+    flow = csr_matrix((a.T != 0).astype(np.int8))
+    for src in range(n):
+        reached = breadth_first_order(flow, src, directed=True, return_predecessors=False)
+        if reached.size < n:
+            missing = sorted(set(range(n)) - set(reached.tolist()))
+            return src, missing[0]
+    return None
+
+
+def is_strongly_connected(adjacency: np.ndarray) -> bool:
+    """Whether every robot's information reaches every other robot."""
+    return unreachable_pair(adjacency) is None

@@ -1,0 +1,158 @@
+"""The thesis's figures 3.3-3.6 for one run, plus cumulative broadcasts (I/O only).
+
+Every function takes the arrays of ``timeseries.npz`` (a dict) and writes PNGs.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+logger = logging.getLogger(__name__)
+
+DPI = 110
+
+
+def _colours(n):
+    cmap = plt.get_cmap("tab10" if n <= 10 else "viridis")
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _title(summary, what):
+    return f"{what} — {summary.get('name', '')}: trigger {summary.get('trigger')}, tasks {summary.get('tasks')}"
+
+
+def _legend(ax, n):
+    if n <= 12:
+        ax.legend(loc="upper right", fontsize=8, ncol=2 if n > 6 else 1)
+
+
+def _save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def estimation_errors(ts, summary, path):
+    """Thesis fig. 3.3: ``||x - ^i x̂||`` per robot, linear and log scale."""
+    t, e = ts["t"], ts["estimation_error"]
+    n = e.shape[1]
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for i, c in enumerate(_colours(n)):
+        axes[0].plot(t, e[:, i], color=c, lw=1, label=f"robot {i + 1}")
+        axes[1].semilogy(t, np.maximum(e[:, i], 1e-16), color=c, lw=1, label=f"robot {i + 1}")
+    axes[0].set_ylabel("estimation error ‖x − ⁱx̂‖ [m]")
+    axes[1].set_ylabel("estimation error [m] (log)")
+    axes[1].set_xlabel("time [s]")
+    axes[0].set_title(_title(summary, "Estimation errors"))
+    _legend(axes[0], n)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def tracking_errors(ts, summary, path):
+    """Thesis fig. 3.4: centroid and formation tracking errors."""
+    t = ts["t"]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(t, ts["centroid_error"], lw=1.2, label="centroid ‖σ1d − J1 x‖")
+    ax.plot(t, ts["formation_error"], lw=1.2, label="formation ‖σ2d − J2 x‖")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("tracking error [m]")
+    ax.set_title(_title(summary, "Tracking errors"))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right")
+    return _save(fig, path)
+
+
+def time_update(ts, summary, path, detail_s=(1.0, 1.05)):
+    """Thesis figs. 3.5/3.15: time of each robot's latest broadcast against time, whole run and a detail."""
+    t, lu = ts["t"], ts["last_update"]
+    n = lu.shape[1]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    lo, hi = detail_s
+    if t.size and t[-1] < hi:
+        lo, hi = 0.0, min(float(t[-1]), 0.05)
+    sel = (t >= lo) & (t <= hi)
+    for i, c in enumerate(_colours(n)):
+        axes[0].step(t, lu[:, i], where="post", color=c, lw=1, label=f"robot {i + 1}")
+        axes[1].step(t[sel], lu[sel, i], where="post", color=c, lw=1, marker=".", ms=3, label=f"robot {i + 1}")
+    for ax in axes:
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("time of latest broadcast [s]")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(_title(summary, "Time update"), fontsize=9)
+    axes[1].set_title(f"detail {lo:g}–{hi:g} s", fontsize=9)
+    _legend(axes[1], n)
+    return _save(fig, path)
+
+
+def paths(ts, summary, path, instants=4):
+    """Thesis fig. 3.6: paths travelled, the desired centroid path and the formation at a few instants."""
+    x = ts["x"]
+    n = x.shape[1]
+    cols = _colours(n)
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    for i, c in enumerate(cols):
+        ax.plot(x[:, i, 0], x[:, i, 1], color=c, lw=1, label=f"robot {i + 1}")
+        ax.plot(x[0, i, 0], x[0, i, 1], "o", color=c, ms=5)
+    if "desired_centroid" in ts:
+        dc = ts["desired_centroid"]
+        ax.plot(dc[:, 0], dc[:, 1], "k--", lw=1, label="desired centroid")
+    ax.plot(x[:, :, 0].mean(axis=1), x[:, :, 1].mean(axis=1), color="0.4", lw=0.8, label="centroid")
+    ks = np.linspace(0, x.shape[0] - 1, instants).astype(int) if x.shape[0] else []
+    for k in ks:
+        poly = np.vstack([x[k, :, :2], x[k, :1, :2]])
+        ax.plot(poly[:, 0], poly[:, 1], color="0.5", lw=0.8, alpha=0.8)
+        for i, c in enumerate(cols):
+            ax.plot(x[k, i, 0], x[k, i, 1], "s", color=c, ms=4)
+        if "t" in ts:
+            ax.annotate(f"t = {ts['t'][k]:.1f} s", x[k, :, :2].max(axis=0), fontsize=7, color="0.3")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(_title(summary, "Paths"), fontsize=9)
+    ax.grid(True, alpha=0.3)
+    if n <= 12:
+        ax.legend(loc="lower right", fontsize=8)
+    return _save(fig, path)
+
+
+def broadcasts(ts, summary, path):
+    """Cumulative broadcasts per robot against time."""
+    t, fired = ts["t"], ts["fired"]
+    n = fired.shape[1]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    cum = np.cumsum(fired, axis=0)
+    for i, c in enumerate(_colours(n)):
+        ax.plot(t, cum[:, i], color=c, lw=1, label=f"robot {i + 1}")
+    ax.plot(t, np.arange(1, t.size + 1), "k:", lw=1, label="every step")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("broadcasts so far [messages]")
+    ax.set_title(_title(summary, "Cumulative broadcasts"))
+    ax.grid(True, alpha=0.3)
+    _legend(ax, n + 1)
+    return _save(fig, path)
+
+
+FIGURES = {
+    "estimation_errors.png": estimation_errors,
+    "tracking_errors.png": tracking_errors,
+    "time_update.png": time_update,
+    "paths.png": paths,
+    "broadcasts.png": broadcasts,
+}
+
+
+def draw_all(ts: dict, summary: dict, out_dir: str | Path) -> list[Path]:
+    """Draw every figure of a run into ``out_dir``; returns the written paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return [fn(ts, summary, out / name) for name, fn in FIGURES.items()]

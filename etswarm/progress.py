@@ -1,0 +1,44 @@
+"""A small progress bar on stderr (steps, simulated time, time left)."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    """Call with ``(done, total)``; draws only after ``delay_s`` of wall time and at most 10 times a second."""
+
+    def __init__(self, *, dt: float | None = None, unit: str = "steps", enabled: bool = True,
+                 delay_s: float = 1.0, stream=None):
+        self.dt = dt
+        self.unit = unit
+        self.enabled = enabled
+        self.delay_s = delay_s
+        self.stream = stream or sys.stderr
+        self.t0 = time.monotonic()
+        self.last_draw = 0.0
+        self.drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        elapsed = now - self.t0
+        if elapsed < self.delay_s or (now - self.last_draw < 0.1 and done < total):
+            return
+        self.last_draw = now
+        frac = done / total if total else 1.0
+        width = 28
+        bar = "#" * int(frac * width) + "." * (width - int(frac * width))
+        left = elapsed * (1 - frac) / frac if frac > 0 else float("inf")
+        sim = f"  t = {done * self.dt:.2f} s" if self.dt else ""
+        self.stream.write(f"\r[{bar}] {done}/{total} {self.unit}{sim}  {elapsed:.1f} s, {left:.1f} s left ")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.drawn = False

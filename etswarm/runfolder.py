@@ -1,0 +1,228 @@
+"""Run folders: what every run leaves on disk (SPEC §8).
+
+::
+
+    RUN/config.toml      the resolved scenario
+    RUN/summary.json     headline figures
+    RUN/timeseries.npz   per-step records
+    RUN/events.csv       one row per broadcast
+    RUN/plots/*.png      the thesis's figures for this run
+
+Only I/O lives here; the figures come from :func:`summarize` on plain arrays.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from etswarm.errors import RunFolderError
+
+logger = logging.getLogger(__name__)
+
+TIMESERIES_KEYS = ("t", "x", "estimation_error", "centroid_error", "formation_error", "fired", "last_update")
+
+
+def new_run_dir(base: str | Path, name: str) -> Path:
+    """A fresh folder ``base/<name>-<YYYYmmdd-HHMMSS>[-n]`` (created)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(base)
+    for n in range(1000):
+        path = base / (f"{name}-{stamp}" + (f"-{n}" if n else ""))
+        try:
+            path.mkdir(parents=True, exist_ok=False)
+            return path
+        except FileExistsError:
+            continue
+    raise RunFolderError(f"cannot create a run folder under {base}")
+
+
+def inter_event_times(fired: np.ndarray, dt: float) -> np.ndarray:
+    """All intervals between consecutive broadcasts of the same robot [s]."""
+    out = [np.diff(np.flatnonzero(fired[:, i])) * dt for i in range(fired.shape[1])]
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def time_to_converge(err: np.ndarray, t: np.ndarray, tol: float) -> float | None:
+    """First time after which ``err`` stays below ``tol`` [s]; None if it never does."""
+    above = np.flatnonzero(err >= tol)
+    if above.size == 0:
+        return float(t[0]) if t.size else None
+    if above[-1] + 1 >= t.size:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def summarize(res, *, extra: dict | None = None) -> dict:
+    """The ``summary.json`` of a :class:`etswarm.batch.RunResult`."""
+    scn = res.scenario
+    n = res.steps_done
+    n_robots = scn.n_robots
+    broadcasts = res.fired[:n].sum(axis=0).astype(int)
+    gaps = inter_event_times(res.fired[:n], scn.dt)
+    est = res.estimation_error[:n]
+    final_idx = n - 1
+    worst_est = est.max(axis=1) if n else np.zeros(0)
+    summary = {
+        "name": scn.name,
+        "engine": "batch",
+        "mode": "batch",
+        "complete": bool(res.complete),
+        "steps": int(scn.steps),
+        "steps_done": int(n),
+        "dt": scn.dt,
+        "duration_s": scn.duration,
+        "n_robots": n_robots,
+        "dims": scn.dims,
+        "seed": scn.seed,
+        "trigger": scn.trigger.kind,
+        "tasks": scn.tasks_name,
+        "lambda_M": res.design.lambda_M,
+        "mu": res.design.mu if scn.trigger.kind == "lyapunov" else None,
+        "mu_theory": res.design.mu_theory,
+        "broadcasts": broadcasts.tolist(),
+        "broadcasts_total": int(broadcasts.sum()),
+        "broadcast_ratio": float(broadcasts.sum() / (n_robots * (scn.steps + 1))),
+        "final": {
+            "t": float(res.t[final_idx]) if n else None,
+            "estimation_error": est[final_idx].tolist() if n else None,
+            "centroid_error": float(res.centroid_error[final_idx]) if n else None,
+            "formation_error": float(res.formation_error[final_idx]) if n else None,
+        },
+        "max_estimation_error": est.max(axis=0).tolist() if n else None,
+        "max_centroid_error": float(res.centroid_error[:n].max()) if n else None,
+        "max_formation_error": float(res.formation_error[:n].max()) if n else None,
+        "integral_estimation_error": float(worst_est.sum() * scn.dt) if n else None,
+        "tolerance": scn.tolerance,
+        "time_to_converge_s": {
+            "estimation_error": time_to_converge(worst_est, res.t[:n], scn.tolerance),
+            "centroid_error": time_to_converge(res.centroid_error[:n], res.t[:n], scn.tolerance),
+            "formation_error": time_to_converge(res.formation_error[:n], res.t[:n], scn.tolerance),
+        },
+        "inter_event_s": {
+            "min": float(gaps.min()) if gaps.size else None,
+            "median": float(np.median(gaps)) if gaps.size else None,
+            "max": float(gaps.max()) if gaps.size else None,
+        },
+        "wall_time_s": res.wall_time_s,
+    }
+    finals = [float(worst_est[-1])] if n else []
+    if n and scn.s1:
+        finals.append(float(res.centroid_error[n - 1]))
+    if n and scn.s2:
+        finals.append(float(res.formation_error[n - 1]))
+    summary["converged"] = bool(finals) and res.complete and max(finals) < scn.tolerance
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+def timeseries(res) -> dict:
+    """The arrays of ``timeseries.npz``."""
+    n = res.steps_done
+    s1d, _ = res.scenario.desired_centroid(res.t[:n])
+    return {
+        "t": res.t[:n],
+        "x": res.x[:n],
+        "estimation_error": res.estimation_error[:n],
+        "centroid_error": res.centroid_error[:n],
+        "formation_error": res.formation_error[:n],
+        "fired": res.fired[:n],
+        "last_update": res.last_update[:n],
+        "delta_norm": res.delta_norm[:n],
+        "threshold": res.threshold[:n],
+        "desired_centroid": s1d,
+        "offsets": res.scenario.offsets,
+        "xhat_every": np.array(res.rec_every),
+        "xhat": res.xhat_rec,
+    }
+
+
+def write_events(path: Path, res) -> None:
+    """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N."""
+    n = res.steps_done
+    steps, robots = np.nonzero(res.fired[:n])
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["step", "t", "robot", "delta_norm", "threshold"])
+        for k, i in zip(steps.tolist(), robots.tolist()):
+            w.writerow([k, repr(float(res.t[k])), i + 1, repr(float(res.delta_norm[k, i])), repr(float(res.threshold[k, i]))])
+
+
+def _atomic_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=_json_default) + "\n")
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True) -> dict:
+    """Write a complete run folder for ``res``; returns the summary.
+
+    Data first (config, time series, events, summary), plots last, so a run
+    interrupted while drawing still leaves a readable folder.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.toml").write_text(
+        f"# resolved scenario (from {res.scenario.source})\n" + tomli_w.dumps(res.scenario.to_dict())
+    )
+    ts = timeseries(res)
+    np.savez_compressed(out / "timeseries.npz", **ts)
+    write_events(out / "events.csv", res)
+    summary = summarize(res, extra=extra_summary)
+    _atomic_json(out / "summary.json", summary)
+    if plots:
+        from etswarm import plots as plotting
+
+        plotting.draw_all(ts, summary, out / "plots")
+    return summary
+
+
+def update_summary(out_dir: str | Path, **fields) -> dict:
+    """Add fields to an existing ``summary.json``."""
+    path = Path(out_dir) / "summary.json"
+    summary = json.loads(path.read_text())
+    summary.update(fields)
+    _atomic_json(path, summary)
+    return summary
+
+
+def load(run_dir: str | Path) -> tuple[dict, dict]:
+    """``(summary, timeseries)`` of a run folder; :class:`RunFolderError` if it is not one."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise RunFolderError(f"not a run folder: {run} does not exist")
+    try:
+        summary = json.loads((run / "summary.json").read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"not a run folder: {run} has no summary.json") from None
+    except (json.JSONDecodeError, OSError) as exc:
+        raise RunFolderError(f"{run}/summary.json is unreadable: {exc}") from None
+    try:
+        with np.load(run / "timeseries.npz") as z:
+            ts = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise RunFolderError(f"not a run folder: {run} has no timeseries.npz") from None
+    except (OSError, ValueError) as exc:
+        raise RunFolderError(f"{run}/timeseries.npz is unreadable: {exc}") from None
+    missing = [k for k in TIMESERIES_KEYS if k not in ts]
+    if missing:
+        raise RunFolderError(f"{run}/timeseries.npz lacks {', '.join(missing)}")
+    return summary, ts

@@ -1,0 +1,365 @@
+"""Scenario files: TOML -> validated, frozen :class:`Scenario` (SPEC §5, §9).
+
+One loader, one place for defaults. Robots are numbered 1..N in files; the
+arrays of a :class:`Scenario` are 0-based.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from etswarm import graph as graphs
+from etswarm.errors import ScenarioError
+from etswarm.trajectory import PATHS
+
+logger = logging.getLogger(__name__)
+
+TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
+TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False, frozen=True)
+
+
+class RobotsModel(_Strict):
+    initial_positions: list[list[float]] = Field(min_length=2)
+    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] = "zeros"
+
+
+class GraphModel(_Strict):
+    kind: Literal["ring", "adjacency", "edges", "complete"] = "ring"
+    adjacency: list[list[int]] | None = None
+    edges: list[list[int]] | None = None
+
+
+class PathModel(_Strict):
+    kind: Literal["cubic"] = "cubic"
+    start: list[float]
+    goal: list[float]
+    duration: float = Field(gt=0)
+
+
+class FormationModel(_Strict):
+    offsets: list[list[float]]
+
+
+class TasksModel(_Strict):
+    centroid: bool = True
+    formation: bool = True
+    centroid_path: PathModel
+    formation_shape: FormationModel
+
+
+class GainsModel(_Strict):
+    observer: float = Field(gt=0)
+    centroid: float = Field(default=1.0, gt=0)
+    formation: float = Field(default=1.0, gt=0)
+
+
+class TriggerModel(_Strict):
+    kind: Literal["always", "periodic", "estimation_error", "lyapunov"] = "estimation_error"
+    sigma: float = 0.5
+    delta_bar: float = Field(default=1.0, gt=0)
+    epsilon: float = Field(default=0.3, gt=0)
+    period: int = Field(default=10, ge=1)
+    mu: Literal["theory"] | float = "theory"
+    d: float | None = Field(default=None, gt=0)
+    omega0: float = Field(default=1e-4, gt=0)
+    omega_rate: float = Field(default=0.5, gt=0)
+
+    @field_validator("sigma")
+    @classmethod
+    def _sigma_open_unit(cls, v: float) -> float:
+        if not 0.0 < v < 1.0:
+            raise ValueError(f"sigma must be in (0, 1), got {v}")
+        return v
+
+    @field_validator("mu")
+    @classmethod
+    def _mu_nonnegative(cls, v):
+        if v != "theory" and not (v >= 0 and math.isfinite(v)):
+            raise ValueError(f"mu must be 'theory' or a number >= 0, got {v}")
+        return v
+
+
+class ScenarioModel(_Strict):
+    name: str = "scenario"
+    dims: int = Field(default=2, ge=1, le=3)
+    dt: float
+    duration: float
+    seed: int = 0
+    tolerance: float = Field(default=1e-2, gt=0)
+    robots: RobotsModel
+    graph: GraphModel = GraphModel()
+    tasks: TasksModel
+    gains: GainsModel
+    trigger: TriggerModel = TriggerModel()
+
+    @field_validator("dt")
+    @classmethod
+    def _dt_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"dt must be > 0 s, got {v}")
+        return v
+
+    @field_validator("duration")
+    @classmethod
+    def _duration_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"duration must be > 0 s, got {v}")
+        return v
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario: plain numbers and 0-based arrays.
+
+    Attributes carry units: positions [m], times [s].
+    """
+
+    model: ScenarioModel
+    name: str
+    dims: int
+    dt: float
+    duration: float
+    steps: int  # K; samples are k = 0..K
+    seed: int
+    tolerance: float
+    x0: np.ndarray  # (N, n) [m]
+    xhat0: np.ndarray  # (N, N, n) [m], agent i's initial estimate of every robot
+    adjacency: np.ndarray  # (N, N), a_ij = 1: j sends to i
+    s1: int
+    s2: int
+    offsets: np.ndarray  # (N, n) [m], formation vertices relative to the centroid
+    path_kind: str
+    path_start: np.ndarray
+    path_goal: np.ndarray
+    path_duration: float
+    ko: float
+    k1: float
+    k2: float
+    trigger: TriggerModel
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_robots(self) -> int:
+        return self.x0.shape[0]
+
+    @property
+    def tasks_name(self) -> str:
+        return {(1, 1): "both", (1, 0): "centroid", (0, 1): "formation", (0, 0): "none"}[(self.s1, self.s2)]
+
+    def times(self) -> np.ndarray:
+        """Sample times ``t_k = k dt``, k = 0..K [s]."""
+        return np.arange(self.steps + 1) * self.dt
+
+    def desired_centroid(self, t_s: np.ndarray):
+        """``(σ1d, σ1d')`` at times ``t_s``: arrays ``(len(t), n)``."""
+        return PATHS[self.path_kind](t_s, self.path_start, self.path_goal, self.path_duration)
+
+    def to_dict(self) -> dict:
+        """The resolved config as plain TOML-able data."""
+        return self.model.model_dump(mode="json", exclude_none=True)
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value read as TOML (``0.2``, ``true``, ``[[1, 2]]``); else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(data: dict, assignment: str) -> None:
+    """Apply one ``KEY=VALUE`` (dotted key) to the raw config dict in place."""
+    if "=" not in assignment:
+        raise ScenarioError(f"--set expects KEY=VALUE, got {assignment!r}")
+    key, value = assignment.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ScenarioError(f"--set: bad key {key!r}")
+    node = data
+    for p in parts[:-1]:
+        child = node.get(p)
+        if child is None:
+            child = node[p] = {}
+        elif not isinstance(child, dict):
+            raise ScenarioError(f"--set {key}: {p!r} is not a table")
+        node = child
+    node[parts[-1]] = parse_value(value.strip())
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
+    """Read a scenario TOML, resolving ``include = "other.toml"`` (relative to the file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"config file not found: {path}")
+    if path.resolve() in _seen:
+        raise ScenarioError(f"{path}: include cycle")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    inc = data.pop("include", None)
+    if inc is not None:
+        if not isinstance(inc, str):
+            raise ScenarioError(f"{path}: include must be a file name")
+        base = read_toml(path.parent / inc, _seen + (path.resolve(),))
+        data = _merge(base, data)
+    return data
+
+
+def _format_validation(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p.startswith(("literal[", "function-"))))
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        return f"unknown key {loc!r}"
+    if err["type"] == "missing":
+        return f"missing key {loc!r}"
+    got = err.get("input")
+    if err["type"] not in ("value_error",) and not isinstance(got, dict | list):
+        msg = f"{msg} (got {got!r})"
+    return f"{loc}: {msg}"
+
+
+def load(path: str | Path | None = None, *, data: dict | None = None, overrides=(), trigger: str | None = None,
+         tasks: str | None = None, check_graph: bool = True) -> Scenario:
+    """Load and validate a scenario.
+
+    Parameters
+    ----------
+    path : scenario TOML file (or ``data``, an already-read dict).
+    overrides : ``KEY=VALUE`` strings, applied in order after the file.
+    trigger : shortcut for ``trigger.kind``.
+    tasks : ``both | centroid | formation``, shortcut for ``tasks.centroid/formation``.
+    check_graph : reject graphs that are not strongly connected (``analyze`` reports instead).
+
+    Raises
+    ------
+    ScenarioError with a one-line message naming the offending key.
+    """
+    source = str(path) if path is not None else "<data>"
+    raw = read_toml(path) if path is not None else copy.deepcopy(data or {})
+    for o in overrides:
+        apply_override(raw, o)
+    if trigger is not None:
+        if trigger not in TRIGGER_KINDS:
+            raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)}, got {trigger!r}")
+        raw.setdefault("trigger", {})["kind"] = trigger
+    if tasks is not None:
+        if tasks not in TASK_CHOICES:
+            raise ScenarioError(f"--tasks must be one of {', '.join(TASK_CHOICES)}, got {tasks!r}")
+        c, f = TASK_CHOICES[tasks]
+        t = raw.setdefault("tasks", {})
+        if not isinstance(t, dict):
+            raise ScenarioError("tasks must be a table")
+        t["centroid"], t["formation"] = bool(c), bool(f)
+    try:
+        model = ScenarioModel.model_validate(raw)
+    except ValidationError as exc:
+        raise ScenarioError(f"{source}: {_format_validation(exc)}") from None
+    return _resolve(model, source, check_graph)
+
+
+def _array(value, shape, what) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ScenarioError(f"{what}: expected shape {list(shape)}, got {list(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"{what}: values must be finite")
+    return arr
+
+
+def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenario:
+    def fail(msg):
+        raise ScenarioError(f"{source}: {msg}")
+
+    try:
+        pos = m.robots.initial_positions
+        n_robots, n = len(pos), m.dims
+        x0 = _array(pos, (n_robots, n), f"robots.initial_positions (N = {n_robots} robots, dims = {n})")
+        est = m.robots.initial_estimates
+        if est == "zeros":
+            xhat0 = np.zeros((n_robots, n_robots, n))
+        elif est == "true":
+            xhat0 = np.broadcast_to(x0, (n_robots, n_robots, n)).copy()
+        else:
+            arr = np.asarray(est, dtype=float)
+            if arr.ndim == 2:
+                arr = np.broadcast_to(_array(arr, (n_robots, n), "robots.initial_estimates"), (n_robots, n_robots, n))
+            xhat0 = _array(arr, (n_robots, n_robots, n), "robots.initial_estimates").copy()
+        offsets = _array(m.tasks.formation_shape.offsets, (n_robots, n),
+                         f"tasks.formation_shape.offsets (N = {n_robots} robots, dims = {n})")
+        p = m.tasks.centroid_path
+        start = _array(p.start, (n,), "tasks.centroid_path.start")
+        goal = _array(p.goal, (n,), "tasks.centroid_path.goal")
+    except ScenarioError as exc:
+        fail(str(exc))
+
+    g = m.graph
+    if g.kind == "ring":
+        a = graphs.ring(n_robots)
+    elif g.kind == "complete":
+        a = np.ones((n_robots, n_robots)) - np.eye(n_robots)
+    elif g.kind == "adjacency":
+        if g.adjacency is None:
+            fail("graph.kind = 'adjacency' needs graph.adjacency")
+        a = np.asarray(g.adjacency, dtype=float)
+        if a.shape != (n_robots, n_robots):
+            fail(f"graph.adjacency: expected shape {[n_robots, n_robots]}, got {list(a.shape)}")
+        if not np.all((a == 0) | (a == 1)):
+            fail("graph.adjacency: entries must be 0 or 1")
+        if np.any(np.diag(a) != 0):
+            fail("graph.adjacency: the diagonal must be 0 (a_ii = 0)")
+    else:
+        if g.edges is None:
+            fail("graph.kind = 'edges' needs graph.edges")
+        for e in g.edges:
+            if len(e) != 2 or not all(1 <= v <= n_robots for v in e):
+                fail(f"graph.edges: {e} is not [sender, receiver] with robots 1..{n_robots}")
+            if e[0] == e[1]:
+                fail(f"graph.edges: self-loop {e}")
+        a = graphs.from_edges(n_robots, g.edges)
+    bad = graphs.unreachable_pair(a)
+    if check_graph and bad is not None:
+        fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}")
+
+    steps = int(round(m.duration / m.dt))
+    if steps < 1:
+        fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
+
+    return Scenario(
+        model=m, name=m.name, dims=n, dt=m.dt, duration=m.duration, steps=steps, seed=m.seed,
+        tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
+        s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
+        path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
+        trigger=m.trigger, source=source,
+    )

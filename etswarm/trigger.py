@@ -1,0 +1,85 @@
+"""Event-triggering conditions (thesis §2.2.8-§2.2.9, SPEC §4), for a batch of agents.
+
+| kind               | agent i broadcasts at t_k when                                  |
+|--------------------|-----------------------------------------------------------------|
+| always             | every step                                                      |
+| periodic           | k = 0, period, 2 period, ...                                    |
+| estimation_error   | ||δ_i|| >= σ δ̄ / N² e^{(λ_M + ε) t_k}                  (2.69)   |
+| lyapunov           | ||δ_i||² >= max(μ ||x_i - ^i x̂_i||², ω0 e^{-λ_ω t_k})  (2.86)   |
+
+with ``δ_i = ^i x̂_last_broadcast - ^i x̂(t_k)``. The two event conditions
+never fire with ``δ_i = 0``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ALWAYS, PERIODIC, ESTIMATION_ERROR, LYAPUNOV = 0, 1, 2, 3
+KIND_CODES = {"always": ALWAYS, "periodic": PERIODIC, "estimation_error": ESTIMATION_ERROR, "lyapunov": LYAPUNOV}
+
+# Layout of the parameter vector handed to :func:`evaluate`.
+P_SIGMA, P_DELTA_BAR, P_EPSILON, P_LAMBDA_M, P_PERIOD, P_MU, P_OMEGA0, P_OMEGA_RATE = range(8)
+N_PARAMS = 8
+
+
+def parameters(trigger, *, lambda_m: float, mu: float | None) -> np.ndarray:
+    """Pack a validated trigger table plus design quantities into the kernel's vector."""
+    p = np.zeros(N_PARAMS)
+    p[P_SIGMA] = trigger.sigma
+    p[P_DELTA_BAR] = trigger.delta_bar
+    p[P_EPSILON] = trigger.epsilon
+    p[P_LAMBDA_M] = lambda_m
+    p[P_PERIOD] = trigger.period
+    p[P_MU] = 0.0 if mu is None else mu
+    p[P_OMEGA0] = trigger.omega0
+    p[P_OMEGA_RATE] = trigger.omega_rate
+    return p
+
+
+@njit(cache=True)
+def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_norm, threshold):
+    """Evaluate each agent's condition at step k, time t [s].
+
+    Parameters
+    ----------
+    kind : trigger code (``KIND_CODES``).
+    xhat, last : (M, N, n) current estimates and last broadcasts [m].
+    ids : (M,) 0-based robots; x_own : (M, n) measured own positions [m].
+    n_robots : N. params : packed vector (:func:`parameters`).
+    fired : (M,) bool, written. delta_norm : (M,) ``||δ_i||`` [m], written.
+    threshold : (M,) written, in the units of ``||δ_i||`` [m] (for the Lyapunov
+        condition the square root of its right-hand side); 0 for always/periodic.
+    """
+    n_agents, nr, dims = xhat.shape
+    for m in range(n_agents):
+        s = 0.0
+        for j in range(nr):
+            for d in range(dims):
+                diff = last[m, j, d] - xhat[m, j, d]
+                s += diff * diff
+        dn = math.sqrt(s)
+        delta_norm[m] = dn
+        if kind == ALWAYS:
+            threshold[m] = 0.0
+            fired[m] = True
+        elif kind == PERIODIC:
+            threshold[m] = 0.0
+            fired[m] = k % int(params[P_PERIOD]) == 0
+        elif kind == ESTIMATION_ERROR:
+            thr = (params[P_SIGMA] * params[P_DELTA_BAR] / (n_robots * n_robots)
+                   * math.exp((params[P_LAMBDA_M] + params[P_EPSILON]) * t))
+            threshold[m] = thr
+            fired[m] = dn > 0.0 and dn >= thr
+        else:
+            i = ids[m]
+            e2 = 0.0
+            for d in range(dims):
+                e = x_own[m, d] - xhat[m, i, d]
+                e2 += e * e
+            rhs = max(params[P_MU] * e2, params[P_OMEGA0] * math.exp(-params[P_OMEGA_RATE] * t))
+            threshold[m] = math.sqrt(rhs)
+            fired[m] = s > 0.0 and s >= rhs
