@@ -1,0 +1,138 @@
+"""The command line, as a user runs it: real subprocesses of the installed `etswarm` script."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import THESIS
+
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+
+
+def run(*args, timeout=120):
+    cmd = ETSWARM.split() + [str(a) for a in args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def _assert_one_line_error(proc, *needles):
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("sets,needles", [
+    (["foo=1"], ["unknown key", "foo"]),
+    (["trigger.sgima=0.3"], ["unknown key", "trigger.sgima"]),
+    (["robots.initial_positions=[[0, 0], [1, 1], [2, 0]]"], ["tasks.formation_shape.offsets", "[3, 2]"]),
+    (["robots.initial_positions=[[0, 0, 1], [1, 1, 1], [2, 0, 1], [1, 1, 1]]"], ["robots.initial_positions", "[4, 2]"]),
+    (["graph.kind=edges", "graph.edges=[[1, 2], [2, 3], [3, 4]]"], ["not strongly connected", "robot 2 to robot 1"]),
+    (["graph.kind=adjacency", "graph.adjacency=[[0, 1], [1, 0]]"], ["graph.adjacency", "[4, 4]"]),
+    (["trigger.sigma=1.5"], ["trigger.sigma", "(0, 1)"]),
+    (["trigger.sigma=0"], ["trigger.sigma", "(0, 1)"]),
+    (["trigger.epsilon=0.9"], ["lambda_M", "-0.817"]),
+    (["dt=0"], ["dt", "> 0"]),
+    (["dt=-0.001"], ["dt", "> 0"]),
+    (["gains.observer=-1"], ["gains.observer"]),
+    (["trigger.kind=bogus"], ["trigger.kind"]),
+    (["dims"], ["KEY=VALUE"]),
+])
+def test_config_errors_give_one_line_and_exit_2(tmp_path, sets, needles):
+    args = ["simulate", THESIS, "--out", tmp_path / "run", "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    proc = run(*args)
+    _assert_one_line_error(proc, *needles)
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_missing_and_malformed_files(tmp_path):
+    _assert_one_line_error(run("simulate", tmp_path / "nope.toml"), "not found")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("dt = [\n")
+    _assert_one_line_error(run("simulate", bad), "not valid TOML")
+    _assert_one_line_error(run("report", tmp_path), "not a run folder")
+    _assert_one_line_error(run("simulate", THESIS, "--trigger", "sometimes"), "--trigger")
+
+
+def test_include_adds_to_a_base_scenario(tmp_path):
+    exp = tmp_path / "exp.toml"
+    exp.write_text(f'include = "{THESIS}"\nduration = 0.5\n[trigger]\nkind = "always"\n')
+    proc = run("simulate", exp, "--out", tmp_path / "r", "--quiet", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["steps"] == 500 and summary["trigger"] == "always" and summary["n_robots"] == 4
+
+
+def test_simulate_writes_a_run_folder_and_report_redraws(tmp_path):
+    out = tmp_path / "run"
+    proc = run("simulate", THESIS, "--set", "duration=2.0", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    last = proc.stdout.strip().splitlines()[-1]
+    assert str(out) in last and "broadcasts" in last and "final errors" in last
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("steps", "dt", "n_robots", "trigger", "tasks", "lambda_M", "mu", "broadcasts", "broadcast_ratio",
+                "final", "max_estimation_error", "inter_event_s", "wall_time_s"):
+        assert key in summary
+    assert summary["steps"] == 2000 and summary["n_robots"] == 4 and summary["mu"] is None
+    assert summary["broadcast_ratio"] == pytest.approx(sum(summary["broadcasts"]) / (4 * 2001))
+    assert set(summary["final"]) >= {"estimation_error", "centroid_error", "formation_error"}
+    ts = np.load(out / "timeseries.npz")
+    assert ts["t"].shape == (2001,) and ts["x"].shape == (2001, 4, 2)
+    assert ts["estimation_error"].shape == (2001, 4) and ts["fired"].dtype == bool
+    assert ts["last_update"].shape == (2001, 4) and ts["centroid_error"].shape == (2001,)
+    assert ts["fired"].sum(axis=0).tolist() == summary["broadcasts"]
+    events = (out / "events.csv").read_text().splitlines()
+    assert events[0] == "step,t,robot,delta_norm,threshold"
+    assert len(events) - 1 == sum(summary["broadcasts"])
+    rows = [ln.split(",") for ln in events[1:]]
+    assert {int(r[2]) for r in rows} == {1, 2, 3, 4}
+    k, robot = int(rows[-1][0]), int(rows[-1][2])
+    assert ts["fired"][k, robot - 1]
+    assert float(rows[-1][3]) >= float(rows[-1][4])  # fired: ||δ|| reached the threshold
+    assert "[trigger]" in (out / "config.toml").read_text()
+    _check_plots(out / "plots")
+    for png in (out / "plots").glob("*.png"):
+        png.unlink()
+    proc = run("report", out)
+    assert proc.returncode == 0, proc.stderr
+    _check_plots(out / "plots")
+
+
+def _check_plots(folder):
+    import matplotlib.image as mpimg
+
+    names = {p.name for p in folder.glob("*.png")}
+    assert names >= {"estimation_errors.png", "tracking_errors.png", "time_update.png", "paths.png", "broadcasts.png"}
+    for p in folder.glob("*.png"):
+        img = mpimg.imread(p)
+        assert img.shape[0] > 200 and img.shape[1] > 200
+        assert img[..., :3].std() > 0.02, f"{p.name} looks blank"
+
+
+def test_analyze_text_and_json():
+    proc = run("analyze", THESIS)
+    assert proc.returncode == 0, proc.stderr
+    assert "strongly connected: yes" in proc.stdout and "Hurwitz: yes" in proc.stdout
+    assert "-0.817635" in proc.stdout
+    proc = run("analyze", THESIS, "--json", "--tasks", "centroid", "--trigger", "lyapunov")
+    rep = json.loads(proc.stdout)
+    assert rep["strongly_connected"] is True and rep["hurwitz"] is True
+    assert rep["lambda_M"] == pytest.approx(-0.542, abs=5e-4)
+    assert rep["mu"] > 0 and rep["lambda_PM"] > 0
+    # centroid only: -Kc* has eigenvalue 0 with multiplicity N²n - (N-1)n and -k1 with (N-1)n
+    spec = {g["value"]: g["multiplicity"] for g in rep["spectrum_minus_Kc"]}
+    assert spec == {-1.0: 6, 0.0: 26}
+
+
+def test_analyze_reports_a_graph_that_is_not_strongly_connected():
+    proc = run("analyze", THESIS, "--json", "--set", "graph.kind=edges", "--set", "graph.edges=[[1, 2], [2, 3], [3, 4]]")
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
+    assert rep["strongly_connected"] is False and rep["unreachable"] == [2, 1]
