@@ -1,0 +1,243 @@
+"""One robot: observer, controller and trigger from :mod:`etswarm.local`, talking over Zenoh.
+
+It subscribes to its own state key, to the estimate keys of its in-neighbours
+only, and to the run's control key; it publishes its estimate when its trigger
+fires and its input to the plant every tick. It never receives another
+robot's true position.
+
+The tick runs in whichever Zenoh callback completes what SPEC §3 needs at that
+step (the plant's state, plus every in-neighbour broadcast the tick's counts
+announce), under one lock, so no thread hand-off sits in the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections import Counter, deque
+
+import numpy as np
+
+from etswarm import keys, procargs, scenario, wire
+from etswarm.analysis import Design, design
+from etswarm.errors import EtswarmError
+from etswarm.local import LocalAgent
+
+logger = logging.getLogger("agent")
+
+HELLO_EVERY_S = 0.02
+EXIT_PLANT_GONE = 3
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m agent", description="One robot of an etswarm run as a Zenoh process.")
+    procargs.add_scenario(p)
+    p.add_argument("--id", type=int, required=True, help="robot number, 1..N")
+    procargs.add_transport(p)
+    p.add_argument("--lambda-m", type=float, default=None, help="design-time lambda_M (computed if absent)")
+    p.add_argument("--mu", type=float, default=None, help="design-time mu of the Lyapunov trigger (computed if absent)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds without a message from the plant before exiting")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p.parse_args(argv)
+
+
+class Robot:
+    def __init__(self, args, scn, dsg: Design):
+        self.args = args
+        self.scn = scn
+        self.rid = args.id  # 1-based on the wire
+        self.local = LocalAgent(scn, self.rid - 1, dsg)
+        self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
+        self.run = keys.check_run_id(args.run)
+        self.inbox = wire.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims))
+        self.pending = {j: deque() for j in self.in_nb}  # received, not yet usable: (stamp, value)
+        self.received = {j: 0 for j in self.in_nb}
+        self.heard = set()
+        self.rejected = Counter()
+        self.lock = threading.Lock()
+        self.state = None  # the plant message waiting to be processed
+        self.started = threading.Event()
+        self.finished = threading.Event()
+        self.exit_reason = None
+        self.exit_code = 0
+        self.last_activity = time.monotonic()
+        self.seq_input = 0
+        self.t_start = time.monotonic()
+        self.startup_s = None
+        self.x_shape = {"x": (scn.dims,)}
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_state(self, sample):
+        payload = sample.payload.to_bytes()
+        with self.lock:
+            self.last_activity = time.monotonic()
+            try:
+                msg = wire.decode(payload, kinds=("init", "state", "stop"), shapes=self.x_shape)
+            except wire.WireError as exc:
+                self._reject(exc, "the plant")
+                return
+            self.state = msg
+            self._advance()
+
+    def _on_estimate(self, sample):
+        sender = keys.robot_of(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        with self.lock:
+            try:
+                msg = self.inbox.accept(sender, payload)
+            except wire.WireError as exc:
+                self._reject(exc, f"robot {sender}'s key")
+                return
+            if msg.kind == "hello":
+                self.heard.add(msg.sender)
+                return
+            self.received[msg.sender] += 1
+            self.pending[msg.sender].append((msg.step, msg.arrays["xhat"]))
+            if self.state is not None:
+                self._advance()
+
+    def _on_control(self, sample):
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), kinds=("stop",))
+        except wire.WireError as exc:
+            with self.lock:
+                self._reject(exc, "the control key")
+            return
+        self._end(EXIT_PLANT_GONE, f"the plant stopped the run: {msg.meta.get('reason', '')}")
+
+    def _on_alive(self, sample):
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._end(EXIT_PLANT_GONE, "the plant vanished (liveliness token gone)")
+
+    def _reject(self, exc, where):
+        self.rejected[exc.reason] += 1
+        if self.rejected[exc.reason] <= 5:
+            logger.warning("robot %d rejected a message on %s: %s", self.rid, where, exc)
+
+    def _end(self, code, reason):
+        if not self.finished.is_set():
+            self.exit_code, self.exit_reason = code, reason
+            self.finished.set()
+
+    # ------------------------------------------------------------------ the tick
+    def _ready(self, counts) -> bool:
+        return all(self.received[j] >= c for j, c in zip(self.in_nb, counts))
+
+    def _advance(self):
+        """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held)."""
+        msg = self.state
+        counts = msg.meta.get("counts", ())
+        if msg.kind != "init" and not self._ready(counts):
+            return
+        self.state = None
+        k = msg.step
+        for j, q in self.pending.items():
+            while q and q[0][0] <= k:
+                self.local.hold(j - 1, q.popleft()[1])
+        if msg.kind == "init":
+            self.started.set()
+            self._report("init", 0, np.zeros(self.scn.dims), msg.arrays["x"], 0)
+        elif msg.kind == "state":
+            x_own = msg.arrays["x"]
+            u = self.local.step(k, x_own)
+            self._report("input", k, u, LocalAgent.integrate(x_own, u, self.scn.dt), k + 1)
+        else:  # stop: every broadcast up to the last step is in; report and leave
+            self._bye(k)
+            self._end(0, None)
+
+    def _report(self, kind, step, u, x_next, k_next):
+        """Trigger at step k_next, broadcast if it fires, then report to the plant."""
+        lo = self.local
+        fired = lo.trigger(k_next, x_next)
+        if fired:
+            self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
+        self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
+                                    count=lo.broadcasts, fired=fired,
+                                    delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))
+        self.seq_input += 1
+
+    def _bye(self, step):
+        delivered = {f"{j}->{self.rid}": int(self.received[j]) for j in self.in_nb}
+        self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
+                                    rejected=dict(self.rejected), startup_s=self.startup_s,
+                                    estimate_published=self.local.broadcasts))
+
+    # ------------------------------------------------------------------ set-up and supervision
+    def open(self, session):
+        run, rid = self.run, self.rid
+        self.session = session
+        self.pub_est = wire.reliable_publisher(session, keys.estimate(run, rid))
+        self.pub_in = wire.reliable_publisher(session, keys.input_(run, rid))
+        self.subs = [session.declare_subscriber(keys.estimate(run, j), self._on_estimate) for j in self.in_nb]
+        self.subs += [session.declare_subscriber(keys.state(run, rid), self._on_state),
+                      session.declare_subscriber(keys.control(run), self._on_control),
+                      session.liveliness().declare_subscriber(keys.alive(run, "plant"), self._on_alive, history=True)]
+
+    def startup(self):
+        """Hello on the estimate key until every in-neighbour's hello arrived and the plant's subscriber
+        matches; then declare the liveliness token and keep saying hello until the plant's init."""
+        deadline = time.monotonic() + 3 * self.args.timeout
+        self.token = None
+        while not self.started.is_set() and not self.finished.is_set():
+            if time.monotonic() > deadline:
+                self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
+                break
+            self.pub_est.put(wire.encode("hello", self.rid, 0, 0))
+            with self.lock:
+                heard_all = self.heard >= set(self.in_nb)
+            if self.token is None and heard_all and wire.has_subscriber(self.pub_in):
+                self.token = self.session.liveliness().declare_token(keys.alive(self.run, self.rid))
+                self.startup_s = time.monotonic() - self.t_start
+                logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
+            self.started.wait(HELLO_EVERY_S)
+        self.last_activity = time.monotonic()
+
+    def supervise(self) -> int:
+        while not self.finished.wait(0.25):
+            if time.monotonic() - self.last_activity > self.args.timeout:
+                self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.args.timeout} s")
+        if self.exit_reason:
+            logger.warning("robot %d exiting: %s", self.rid, self.exit_reason)
+        return self.exit_code
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format=f"agent {args.id}: %(levelname)s %(message)s")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        if args.run is None:
+            raise EtswarmError("--run is required for an agent (the plant prints its run id)")
+        scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
+        if not 1 <= args.id <= scn.n_robots:
+            raise EtswarmError(f"--id {args.id}: robots are numbered 1..{scn.n_robots}")
+        dsg = design(scn)
+        if args.lambda_m is not None:
+            dsg = Design(lambda_M=args.lambda_m, mu=args.mu if args.mu is not None else dsg.mu,
+                         mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
+        robot = Robot(args, scn, dsg)
+        robot.local.warm_up()
+        listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
+        connect = args.connect or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
+    except (EtswarmError, ValueError) as exc:
+        print(f"agent: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        session = wire.open_session(args.zenoh_config, listen=listen, connect=connect)
+    except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
+        print(f"agent {args.id}: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
+        return 2
+    try:
+        robot.open(session)
+        robot.startup()
+        return robot.supervise()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        session.close()

@@ -1,0 +1,122 @@
+"""A bare Zenoh lockstep loop: plant -> N agents -> plant, the runtime's message sizes, no computation.
+
+    python bench/bare_lockstep.py --n 4 --ticks 3000 [--port 7700] [--mode callback|queue]
+
+Starts the agent processes itself; prints ticks/s. Used by bench/lockstep.py
+as the transport's own figure.
+"""
+
+import argparse
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from etswarm import procargs, wire  # noqa: E402
+
+STATE_BYTES = 120  # about the size of a state message (position + counts) with msgpack framing
+INPUT_BYTES = 260  # about the size of an input report (u, xhat of 4 robots, meta)
+
+
+def agent(args):
+    s = wire.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port + args.id}"],
+                          connect=[f"tcp/127.0.0.1:{args.port}"])
+    pub = wire.reliable_publisher(s, f"bare/{args.run}/agent/{args.id}/input")
+    payload = b"x" * INPUT_BYTES
+    q = queue.SimpleQueue()
+    stop = threading.Event()
+
+    def on_state(sample):
+        data = sample.payload.to_bytes()
+        if data == b"stop":
+            stop.set()
+        elif args.mode == "callback":
+            pub.put(payload)
+        else:
+            q.put(data)
+
+    sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
+    while not wire.has_subscriber(pub):
+        time.sleep(0.01)
+    tok = s.liveliness().declare_token(f"bare/{args.run}/alive/{args.id}")  # noqa: F841
+    while not stop.is_set():
+        if args.mode == "queue":
+            try:
+                q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            pub.put(payload)
+        else:
+            stop.wait(0.2)
+    s.close()
+
+
+def plant(args):
+    s = wire.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port}"])
+    pubs = [wire.reliable_publisher(s, f"bare/{args.run}/plant/{i}/state") for i in range(1, args.n + 1)]
+    lock = threading.Lock()
+    got = [0]
+    done = threading.Event()
+    alive = set()
+
+    def on_input(sample):
+        with lock:
+            got[0] += 1
+            if got[0] == args.n:
+                done.set()
+
+    def on_alive(sample):
+        alive.add(str(sample.key_expr))
+
+    sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
+    lsub = s.liveliness().declare_subscriber(f"bare/{args.run}/alive/*", on_alive, history=True)  # noqa: F841
+    env = dict(os.environ)
+    procs = [subprocess.Popen([sys.executable, __file__, "--role", "agent", "--id", str(i), "--port", str(args.port),
+                               "--run", args.run, "--mode", args.mode], env=env) for i in range(1, args.n + 1)]
+    try:
+        while len(alive) < args.n or not all(wire.has_subscriber(p) for p in pubs):
+            time.sleep(0.01)
+        payload = b"s" * STATE_BYTES
+        t0 = time.perf_counter()
+        for _ in range(args.ticks):
+            done.clear()
+            with lock:
+                got[0] = 0
+            for p in pubs:
+                p.put(payload)
+            if not done.wait(10):
+                raise SystemExit("bare loop stalled")
+        el = time.perf_counter() - t0
+        print(f"bare lockstep N={args.n} mode={args.mode}: {args.ticks / el:.0f} ticks/s")
+        for p in pubs:
+            p.put(b"stop")
+    finally:
+        for p in procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.send_signal(signal.SIGKILL)
+        s.close()
+    return args.ticks / el
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--role", default="plant")
+    ap.add_argument("--n", type=int, default=4)
+    ap.add_argument("--id", type=int, default=0)
+    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--port", type=int, default=7700)
+    ap.add_argument("--run", default=f"b{os.getpid()}")
+    ap.add_argument("--mode", default="callback", choices=["callback", "queue"])
+    args = ap.parse_args(argv)
+    return agent(args) if args.role == "agent" else plant(args)
+
+
+if __name__ == "__main__":
+    main()

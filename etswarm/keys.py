@@ -1,0 +1,67 @@
+"""Zenoh key expressions of one run (SPEC §6). Robots are numbered 1..N on the wire.
+
+``<run>`` namespaces every key, so two runs on one machine never see each
+other's messages.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+
+PREFIX = "etswarm"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def new_run_id() -> str:
+    return "run-" + secrets.token_hex(4)
+
+
+def check_run_id(run: str) -> str:
+    if not _RUN_ID.match(run):
+        raise ValueError(f"run id {run!r}: use 1-64 letters, digits, '-' or '_'")
+    return run
+
+
+def state(run: str, robot: int) -> str:
+    """Plant -> agent ``robot`` only: its own position and the tick."""
+    return f"{PREFIX}/{run}/plant/{robot}/state"
+
+
+def estimate(run: str, robot: int) -> str:
+    """Agent ``robot`` -> its out-neighbours: its broadcast estimate."""
+    return f"{PREFIX}/{run}/agent/{robot}/estimate"
+
+
+def input_(run: str, robot: int) -> str:
+    """Agent ``robot`` -> plant: its input and trigger report."""
+    return f"{PREFIX}/{run}/agent/{robot}/input"
+
+
+def all_inputs(run: str) -> str:
+    return f"{PREFIX}/{run}/agent/*/input"
+
+
+def control(run: str) -> str:
+    """Plant -> everyone: stop/abort."""
+    return f"{PREFIX}/{run}/control"
+
+
+def alive(run: str, who: str | int) -> str:
+    """Liveliness token of the plant (``"plant"``) or of agent ``who``."""
+    return f"{PREFIX}/{run}/alive/{who}"
+
+
+def all_alive(run: str) -> str:
+    return f"{PREFIX}/{run}/alive/*"
+
+
+def robot_of(key: str) -> int | None:
+    """The robot number in ``.../agent/<i>/...``, ``.../plant/<i>/...`` or ``.../alive/<i>``; None otherwise."""
+    parts = str(key).split("/")
+    for tag in ("agent", "plant", "alive"):
+        if tag in parts:
+            idx = parts.index(tag) + 1
+            if idx < len(parts) and parts[idx].isdigit():
+                return int(parts[idx])
+    return None

@@ -1,0 +1,83 @@
+"""One agent's share of SPEC §3, for the agent process: pure computation, no I/O.
+
+The same :mod:`etswarm.observer`, :mod:`etswarm.controller` and
+:mod:`etswarm.trigger` functions the batch engine runs, called with a batch of
+one agent (M = 1). Robot numbers here are 0-based.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from etswarm import graph as graphs
+from etswarm import trigger as triggers
+from etswarm.analysis import Design
+from etswarm.controller import estimated_inputs
+from etswarm.observer import observer_rate
+
+
+class LocalAgent:
+    """Agent ``robot`` (0-based): its estimate of the team, its held neighbour values and its trigger.
+
+    The agent knows only its in-neighbours (ascending, the order in which the
+    consensus sum is taken) and the design quantities it was handed.
+    """
+
+    def __init__(self, scn, robot: int, dsg: Design):
+        self.scn = scn
+        self.robot = robot
+        n_robots, dims = scn.n_robots, scn.dims
+        self.in_neighbours = graphs.in_neighbours(scn.adjacency, robot)  # 0-based, ascending
+        deg = len(self.in_neighbours)
+        self.slot = {int(j): s for s, j in enumerate(self.in_neighbours)}
+        self.s1d, self.s1d_dot = (np.ascontiguousarray(a) for a in scn.desired_centroid(scn.times()))
+        self.kind = triggers.KIND_CODES[scn.trigger.kind]
+        self.params = triggers.parameters(scn.trigger, lambda_m=dsg.lambda_M, mu=dsg.mu)
+        self.ids = np.array([robot], dtype=np.int64)
+        self.in_ptr = np.array([0, deg], dtype=np.int64)
+        self.xhat = np.ascontiguousarray(scn.xhat0[robot:robot + 1]).copy()  # (1, N, n)
+        self.last = self.xhat.copy()
+        self.held = np.ascontiguousarray(scn.xhat0[self.in_neighbours]).copy()  # (deg, N, n)
+        self.x_own = np.zeros((1, dims))
+        self.uhat = np.zeros((1, n_robots, dims))
+        self.rate = np.zeros((1, n_robots, dims))
+        self.fired = np.zeros(1, dtype=np.bool_)
+        self.dnorm = np.zeros(1)
+        self.thr = np.zeros(1)
+        self.broadcasts = 0
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels now (numba loads each from its cache on first call, which takes a while)."""
+        probe = LocalAgent.__new__(LocalAgent)
+        probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        probe.trigger(0, self.scn.x0[self.robot])
+        probe.step(0, self.scn.x0[self.robot])
+
+    def trigger(self, k: int, x_own) -> bool:
+        """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
+        self.x_own[0] = x_own
+        triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self.x_own,
+                          self.scn.n_robots, self.params, self.fired, self.dnorm, self.thr)
+        if self.fired[0]:
+            self.last[:] = self.xhat
+            self.broadcasts += 1
+        return bool(self.fired[0])
+
+    def hold(self, sender: int, value) -> None:
+        """Sub-step 2: ``value`` (N, n) from 0-based in-neighbour ``sender`` becomes usable."""
+        self.held[self.slot[sender]] = value
+
+    def step(self, k: int, x_own) -> np.ndarray:
+        """Sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the estimate."""
+        scn = self.scn
+        self.x_own[0] = x_own
+        estimated_inputs(self.xhat, self.s1d[k], self.s1d_dot[k], scn.offsets, scn.k1, scn.k2,
+                         float(scn.s1), float(scn.s2), self.uhat)
+        observer_rate(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.uhat, scn.ko, self.rate)
+        self.xhat += scn.dt * self.rate
+        return self.uhat[0, self.robot].copy()
+
+    @staticmethod
+    def integrate(x_own, u, dt):
+        """Forward Euler of the robot's own position, as the plant does it (so both get the same bits)."""
+        return x_own + dt * u

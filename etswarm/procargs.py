@@ -1,0 +1,30 @@
+"""Command-line arguments shared by the plant and agent processes (no I/O)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_PORT = 7447
+DEFAULT_SESSION = Path(__file__).resolve().parents[1] / "config" / "zenoh-session.json5"
+
+
+def add_scenario(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("--trigger", choices=["always", "periodic", "estimation_error", "lyapunov"])
+    p.add_argument("--tasks", choices=["both", "centroid", "formation"])
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+
+def add_transport(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
+    p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+
+
+def endpoint_port(endpoint: str) -> int | None:
+    try:
+        return int(endpoint.rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return None

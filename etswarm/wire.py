@@ -1,0 +1,188 @@
+"""Wire format of the distributed runtime (SPEC §6, §9): msgpack maps.
+
+Every message is a map with ``v`` (schema version), ``kind``, ``from``
+(sender robot 1..N, 0 for the plant), ``step`` (stamp), ``seq`` (sender's
+sequence number for that kind) and named float64 arrays, each as
+``{"shape": [...], "data": raw little-endian float64 bytes}``.
+
+:func:`decode` validates everything; a bad message raises :class:`WireError`
+whose ``reason`` is one of :data:`REASONS`, which receivers count and log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye")
+REASONS = ("malformed", "version", "kind", "shape", "nonfinite", "foreign_sender", "sender_mismatch",
+           "stale", "duplicate")
+_F64 = np.dtype("<f8")
+
+
+class WireError(ValueError):
+    """A rejected message; ``reason`` names why (one of :data:`REASONS`)."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass
+class Message:
+    kind: str
+    sender: int  # 1..N, 0 = plant
+    step: int
+    seq: int
+    arrays: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+
+def encode(kind: str, sender: int, step: int, seq: int, arrays: dict | None = None, **meta) -> bytes:
+    """Pack one message. ``arrays`` maps names to float64 arrays; ``meta`` holds plain msgpack values."""
+    body = {"v": SCHEMA_VERSION, "kind": kind, "from": int(sender), "step": int(step), "seq": int(seq)}
+    if arrays:
+        body["arrays"] = {k: {"shape": list(a.shape), "data": np.ascontiguousarray(a, dtype=_F64).tobytes()}
+                          for k, a in arrays.items()}
+    if meta:
+        body["meta"] = meta
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _int(body, key):
+    v = body.get(key)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise WireError("malformed", f"{key!r} must be an integer")
+    return v
+
+
+def decode(payload: bytes, *, kinds: tuple | None = None, shapes: dict | None = None) -> Message:
+    """Unpack and validate one message.
+
+    Parameters
+    ----------
+    kinds : accepted kinds (others: ``kind``).
+    shapes : required array shapes by name (missing or different: ``shape``).
+    """
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise WireError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise WireError("malformed", "not a map")
+    if body.get("v") != SCHEMA_VERSION:
+        raise WireError("version", f"schema {body.get('v')!r}, expected {SCHEMA_VERSION}")
+    kind = body.get("kind")
+    if kind not in KINDS or (kinds is not None and kind not in kinds):
+        raise WireError("kind", f"unexpected kind {kind!r}")
+    sender, step, seq = _int(body, "from"), _int(body, "step"), _int(body, "seq")
+    raw_arrays = body.get("arrays", {})
+    if not isinstance(raw_arrays, dict):
+        raise WireError("malformed", "arrays must be a map")
+    arrays = {}
+    for name, spec in raw_arrays.items():
+        try:
+            data, shape = spec["data"], tuple(spec["shape"])
+            size = 1
+            for s in shape:
+                if s.__class__ is not int or s < 0:
+                    raise TypeError
+                size *= s
+            if data.__class__ is not bytes:
+                raise TypeError
+        except (TypeError, KeyError):
+            raise WireError("malformed", f"array {name!r}") from None
+        if len(data) != 8 * size:
+            raise WireError("shape", f"array {name!r}: {len(data)} bytes for shape {list(shape)}")
+        a = np.frombuffer(data, dtype=_F64).reshape(shape)
+        finite = all(map(math.isfinite, a.ravel().tolist())) if size <= 256 else bool(np.isfinite(a).all())
+        if not finite:
+            raise WireError("nonfinite", f"array {name!r} has NaN or Inf")
+        arrays[name] = a
+    for name, shape in (shapes or {}).items():
+        if name not in arrays or arrays[name].shape != tuple(shape):
+            got = list(arrays[name].shape) if name in arrays else None
+            raise WireError("shape", f"array {name!r}: expected {list(shape)}, got {got}")
+    meta = body.get("meta", {})
+    if not isinstance(meta, dict):
+        raise WireError("malformed", "meta must be a map")
+    return Message(kind=kind, sender=sender, step=step, seq=seq, arrays=arrays, meta=meta)
+
+
+class EstimateInbox:
+    """Validates estimates arriving at one agent: sender checks plus stale/duplicate sequence numbers.
+
+    ``accept(key_sender, payload)`` returns the :class:`Message` or raises
+    :class:`WireError`; ``key_sender`` is the robot named by the key the
+    message arrived on.
+    """
+
+    def __init__(self, in_neighbours, shape):
+        self.allowed = set(int(j) for j in in_neighbours)  # 1-based
+        self.shape = tuple(shape)
+        self.last_seq = {j: -1 for j in self.allowed}
+
+    def accept(self, key_sender: int, payload: bytes) -> Message:
+        msg = decode(payload, kinds=("estimate", "hello"))
+        if msg.sender != key_sender:
+            raise WireError("sender_mismatch", f"robot {msg.sender} on robot {key_sender}'s key")
+        if msg.sender not in self.allowed:
+            raise WireError("foreign_sender", f"robot {msg.sender} is not an in-neighbour")
+        if msg.kind == "hello":
+            return msg
+        if "xhat" not in msg.arrays or msg.arrays["xhat"].shape != self.shape:
+            got = list(msg.arrays["xhat"].shape) if "xhat" in msg.arrays else None
+            raise WireError("shape", f"estimate of robot {msg.sender}: expected {list(self.shape)}, got {got}")
+        last = self.last_seq[msg.sender]
+        if msg.seq == last:
+            raise WireError("duplicate", f"robot {msg.sender} seq {msg.seq}")
+        if msg.seq < last:
+            raise WireError("stale", f"robot {msg.sender} seq {msg.seq} after {last}")
+        self.last_seq[msg.sender] = msg.seq
+        return msg
+
+
+# ----------------------------------------------------------------------------- Zenoh sessions
+
+
+def session_config(config_path: str | None, *, listen=(), connect=()):
+    """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(config_path)) if config_path else zenoh.Config()
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def open_session(config_path: str | None, *, listen=(), connect=()):
+    """Open a Zenoh session (peer, loopback, multicast scouting off by the session file)."""
+    import zenoh
+
+    return zenoh.open(session_config(config_path, listen=listen, connect=connect))
+
+
+def reliable_publisher(session, key: str):
+    """A publisher that never drops under load (congestion control BLOCK, reliable).
+
+    Loss is the network model's job, never the transport's.
+    """
+    import zenoh
+
+    import os
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE, express=os.environ.get("EXPRESS") == "1")
+
+
+def has_subscriber(publisher) -> bool:
+    """Whether a publisher currently reaches at least one subscriber."""
+    return bool(publisher.matching_status.matching)

@@ -1,0 +1,319 @@
+"""The plant server: true positions, the lockstep clock and the recorder of a distributed run.
+
+It publishes agent i's own position on ``etswarm/<run>/plant/<i>/state``
+(to agent i only), collects inputs from ``etswarm/<run>/agent/<i>/input``,
+integrates, records the same run folder as ``etswarm simulate`` and ends the
+run. An agent that dies (its liveliness token vanishes) or stops answering
+ends the run cleanly: the plant writes what it has, marked incomplete and
+naming the agent, and tells every other process to stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from etswarm import batch, graph as graphs, keys, procargs, runfolder, scenario, wire
+from etswarm.analysis import design
+from etswarm.errors import EtswarmError
+from etswarm.progress import Progress
+
+logger = logging.getLogger("sim_server")
+
+EXIT_FAILED = 1
+
+
+class RunAborted(Exception):
+    def __init__(self, reason, missing=None):
+        super().__init__(reason)
+        self.missing = missing or []
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m sim_server", description=__doc__)
+    procargs.add_scenario(p)
+    procargs.add_transport(p)
+    p.add_argument("--out", help="run folder (default: a fresh one under runs/)")
+    p.add_argument("--agent-timeout", type=float, default=10.0,
+                   help="seconds to wait for an agent's input before ending the run")
+    p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent to join")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p.parse_args(argv)
+
+
+class Plant:
+    """The lockstep clock. Each tick runs in the input callback that completes it (one lock, no hand-off)."""
+
+    def __init__(self, args, scn, eng: batch.BatchEngine, bar=None):
+        self.args = args
+        self.scn = scn
+        self.eng = eng  # its record arrays hold the run
+        self.bar = bar
+        self.run = keys.check_run_id(args.run)
+        self.n = scn.n_robots
+        self.alive = set()
+        self.rejected = Counter()
+        self.in_nb = [graphs.in_neighbours(scn.adjacency, i) for i in range(self.n)]  # 0-based
+        self.counts = np.zeros(self.n, dtype=np.int64)
+        self.msg = Counter()
+        self.byes = {}
+        self.t0 = time.monotonic()
+        self.lock = threading.Lock()
+        self.phase = "startup"  # startup -> init -> input -> bye -> done
+        self.step = 0
+        self.got = {}
+        self.x = scn.x0.copy()
+        self.done = threading.Event()
+        self.error = None
+        self.missing = []
+        self.last_progress = time.monotonic()
+        self.shapes = {"u": (scn.dims,), "xhat": (self.n, scn.dims)}
+        self.startup_s = None
+        self.loop_s = None
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_alive(self, sample):
+        import zenoh
+
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if not who.isdigit():
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(int(who))
+            elif int(who) in self.alive:
+                self.alive.discard(int(who))
+                if self.phase in ("init", "input"):
+                    self._fail(f"agent {who} died (its liveliness token vanished)", [int(who)])
+
+    def _on_input(self, sample):
+        who = keys.robot_of(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        with self.lock:
+            try:
+                msg = wire.decode(payload, kinds=("init", "input", "bye"))
+                if msg.sender != who or not 1 <= msg.sender <= self.n:
+                    raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
+            except wire.WireError as exc:
+                self.rejected[exc.reason] += 1
+                logger.warning("rejected an input message: %s", exc)
+                return
+            if msg.kind == "bye":
+                self.byes[msg.sender] = msg.meta
+                if self.phase == "bye" and len(self.byes) == self.n:
+                    self.phase = "done"
+                    self.done.set()
+                return
+            if msg.kind != self.phase or msg.step != self.step:
+                self.rejected["stale"] += 1
+                return
+            if any(msg.arrays.get(k, np.zeros(0)).shape != shp for k, shp in self.shapes.items()):
+                self.rejected["shape"] += 1
+                return
+            self.got[msg.sender] = msg
+            self.msg["input_published"] += 1
+            if len(self.got) == self.n:
+                self._tick()
+
+    # ------------------------------------------------------------------ the clock (lock held)
+    def _send(self, kind, step, x):
+        for i in range(self.n):
+            self.pubs[i].put(wire.encode(kind, 0, step, step, {"x": x[i]},
+                                         counts=[int(self.counts[j]) for j in self.in_nb[i]]))
+        self.msg["state_published"] += self.n
+
+    def _tick(self):
+        """All inputs of ``self.step`` are in: integrate, record, send the next tick."""
+        got, self.got = self.got, {}
+        self.last_progress = time.monotonic()
+        k = self.step
+        if self.phase == "init":
+            self._record(0, got)
+            self.phase = "input"
+            self.t_loop = time.monotonic()
+        else:
+            u = np.stack([got[i + 1].arrays["u"] for i in range(self.n)])
+            self.x = self.x + self.scn.dt * u
+            self._record(k + 1, got)
+            if self.bar is not None and k % 256 == 0:
+                self.bar(k + 1, self.scn.steps + 1)
+            self.step = k = k + 1
+        if k < self.scn.steps:
+            self._send("state", k, self.x)
+        else:
+            self.loop_s = time.monotonic() - self.t_loop
+            self.phase = "bye"
+            self._send("stop", k, np.zeros((self.n, self.scn.dims)))
+            self.bye_deadline = time.monotonic() + 5.0
+
+    def _record(self, k, got):
+        """Metrics of step k (SPEC §3), from the plant's x and the agents' reports."""
+        eng, x, dt = self.eng, self.x, self.scn.dt
+        xh = np.stack([got[i + 1].arrays["xhat"] for i in range(self.n)])
+        eng.x_hist[k] = x
+        eng.est_err[k] = np.sqrt(((x[None] - xh) ** 2).sum(axis=(1, 2)))
+        for i in range(self.n):
+            meta = got[i + 1].meta
+            fired = bool(meta.get("fired"))
+            eng.fired_hist[k, i] = fired
+            eng.dn_hist[k, i] = meta.get("delta_norm", 0.0)
+            eng.thr_hist[k, i] = meta.get("threshold", 0.0)
+            if fired:
+                eng.last_time[i] = k * dt
+            self.counts[i] = meta.get("count", 0)
+        eng.last_hist[k] = eng.last_time
+        if k % eng.rec_every == 0:
+            eng.xhat_rec[k // eng.rec_every] = xh
+        eng.cen_err[k] = np.linalg.norm(eng.s1d[k] - x.mean(axis=0))
+        eng.form_err[k] = np.linalg.norm(np.diff(self.scn.offsets, axis=0) - np.diff(x, axis=0))
+        eng.k = k + 1
+
+    def _fail(self, reason, missing):
+        if self.error is None:
+            self.error, self.missing = reason, missing
+            self.phase = "failed"
+            self.done.set()
+
+    # ------------------------------------------------------------------ set-up and supervision
+    def open(self, session):
+        run = self.run
+        self.session = session
+        self.pubs = [wire.reliable_publisher(session, keys.state(run, i + 1)) for i in range(self.n)]
+        self.pub_ctl = wire.reliable_publisher(session, keys.control(run))
+        self.sub_in = session.declare_subscriber(keys.all_inputs(run), self._on_input)
+        self.sub_alive = session.liveliness().declare_subscriber(keys.all_alive(run), self._on_alive, history=True)
+        self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
+
+    def start(self):
+        """Wait for every agent's token and for each state publisher to reach its agent, then send init."""
+        deadline = time.monotonic() + self.args.startup_timeout
+        while True:
+            with self.lock:
+                ready = len(self.alive) == self.n
+            if ready and all(wire.has_subscriber(p) for p in self.pubs):
+                break
+            if time.monotonic() > deadline:
+                with self.lock:
+                    missing = sorted(set(range(1, self.n + 1)) - self.alive)
+                raise RunAborted(f"start-up timed out: agents {missing} never joined", missing)
+            time.sleep(0.01)
+        self.startup_s = time.monotonic() - self.t0
+        with self.lock:
+            self.phase = "init"
+            self.last_progress = time.monotonic()
+            self._send("init", 0, self.x)
+
+    def supervise(self):
+        """Wait for the run to end; an agent silent for ``--agent-timeout`` ends it."""
+        while not self.done.wait(0.2):
+            with self.lock:
+                if self.phase in ("init", "input") and time.monotonic() - self.last_progress > self.args.agent_timeout:
+                    missing = sorted(set(range(1, self.n + 1)) - set(self.got))
+                    self._fail(f"agents {missing} stopped answering at step {self.step} "
+                               f"(no input for {self.args.agent_timeout} s)", missing)
+                elif self.phase == "bye" and time.monotonic() > self.bye_deadline:
+                    logger.warning("agents %s sent no final report", sorted(set(range(1, self.n + 1)) - set(self.byes)))
+                    self.phase = "done"
+                    self.done.set()
+        if self.error:
+            raise RunAborted(self.error, self.missing)
+
+    def abort(self, reason):
+        try:
+            self.pub_ctl.put(wire.encode("stop", 0, 0, 0, reason=reason))
+        except Exception:  # the session may already be closing
+            pass
+
+    def messages(self):
+        delivered, rejected, est_pub = {}, Counter(self.rejected), 0
+        for meta in self.byes.values():
+            delivered.update(meta.get("delivered", {}))
+            rejected.update(meta.get("rejected", {}))
+            est_pub += int(meta.get("estimate_published", 0))
+        return {
+            "estimate_published": int(self.counts.sum()),
+            "estimate_published_reported": est_pub,
+            "estimate_delivered": dict(sorted(delivered.items())),
+            "state_published": self.msg["state_published"],
+            "input_published": self.msg["input_published"],
+        }, dict(rejected)
+
+
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="plant: %(levelname)s %(message)s")
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
+        dsg = design(scn)
+        if args.run is None:
+            args.run = keys.new_run_id()
+        keys.check_run_id(args.run)
+        listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
+        out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-lockstep")
+    except (EtswarmError, ValueError) as exc:
+        print(f"sim_server: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        session = wire.open_session(args.zenoh_config, listen=listen, connect=args.connect)
+    except Exception as exc:
+        print(f"sim_server: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
+        return 2
+    eng = batch.BatchEngine(scn, dsg=dsg)
+    bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
+    plant = Plant(args, scn, eng, bar)
+    status, error, missing = 0, None, []
+    t_start = time.monotonic()
+    try:
+        plant.open(session)
+        logger.info("run %s waiting for %d agents on %s", args.run, scn.n_robots, listen)
+        plant.start()
+        plant.supervise()
+    except RunAborted as exc:
+        status, error, missing = EXIT_FAILED, str(exc), exc.missing
+        plant.abort(error)
+    except KeyboardInterrupt:
+        status, error = 130, "interrupted"
+        plant.abort(error)
+    finally:
+        bar.close()
+        wall = time.monotonic() - t_start
+        eng.wall_time_s = wall
+        with plant.lock:
+            plant.phase = "closed"  # late callbacks change nothing from here on
+            res = eng.result(complete=status == 0)
+            messages, rejected = plant.messages()
+        loop_s = plant.loop_s
+        startup = {"plant": plant.startup_s}
+        startup.update({str(i): m.get("startup_s") for i, m in sorted(plant.byes.items())})
+        extra = {
+            "engine": "lockstep", "mode": "lockstep", "run_id": args.run, "messages": messages, "rejected": rejected,
+            "ticks_per_s": (scn.steps / loop_s) if loop_s else None, "startup_s": startup,
+        }
+        if error:
+            extra["error"] = error
+            extra["missing_agents"] = missing
+        try:
+            summary = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1)
+            from etswarm.cli import headline
+
+            print(headline(out, summary))
+        finally:
+            session.close()
+    if error:
+        print(f"sim_server: run ended early: {error}", file=sys.stderr)
+    return status

@@ -1,0 +1,34 @@
+"""N LocalAgents stepped in-process with SPEC §3 delivery equal the batch engine bit for bit."""
+
+import numpy as np
+import pytest
+
+from etswarm import batch
+from etswarm.analysis import design
+from etswarm.local import LocalAgent
+
+from conftest import short_thesis
+
+
+@pytest.mark.parametrize("kind", ["always", "estimation_error", "lyapunov", "periodic"])
+def test_local_agents_equal_the_batch_engine(kind):
+    scn = short_thesis(duration=0.5, trigger=kind)
+    dsg = design(scn)
+    res = batch.simulate(scn, dsg=dsg)
+    agents = [LocalAgent(scn, i, dsg) for i in range(scn.n_robots)]
+    x = scn.x0.copy()
+    xs, fired = [], []
+    for k in range(scn.steps + 1):
+        f = [a.trigger(k, x[i]) for i, a in enumerate(agents)]
+        for i, a in enumerate(agents):
+            for j in a.in_neighbours:
+                if f[j]:
+                    a.hold(int(j), agents[j].last[0])
+        xs.append(x.copy())
+        fired.append(f)
+        if k == scn.steps:
+            break
+        u = np.array([a.step(k, x[i]) for i, a in enumerate(agents)])
+        x = x + scn.dt * u
+    np.testing.assert_array_equal(np.array(fired), res.fired)
+    np.testing.assert_array_equal(np.array(xs), res.x)
