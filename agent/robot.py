@@ -69,6 +69,10 @@ class Robot:
         self.t_start = time.monotonic()
         self.startup_s = None
         self.x_shape = {"x": (scn.dims,)}
+        self.zero_u = np.zeros(scn.dims)
+        self.waiting = False
+        self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
+        self.wait_s = 0.0
 
     # ------------------------------------------------------------------ callbacks
     def _on_state(self, sample):
@@ -83,8 +87,7 @@ class Robot:
             self.state = msg
             self._advance()
 
-    def _on_estimate(self, sample):
-        sender = keys.robot_of(sample.key_expr)
+    def _on_estimate(self, sender, sample):
         payload = sample.payload.to_bytes()
         with self.lock:
             try:
@@ -134,7 +137,14 @@ class Robot:
         msg = self.state
         counts = msg.meta.get("counts", ())
         if msg.kind != "init" and not self._ready(counts):
+            if not self.waiting:
+                self.waiting = True
+                self.waited_ticks += 1
+                self.wait_t0 = time.perf_counter()
             return
+        if self.waiting:
+            self.waiting = False
+            self.wait_s += time.perf_counter() - self.wait_t0
         self.state = None
         k = msg.step
         for j, q in self.pending.items():
@@ -142,20 +152,19 @@ class Robot:
                 self.local.hold(j - 1, q.popleft()[1])
         if msg.kind == "init":
             self.started.set()
-            self._report("init", 0, np.zeros(self.scn.dims), msg.arrays["x"], 0)
+            self._report("init", 0, self.zero_u, self.local.trigger(0, msg.arrays["x"]))
         elif msg.kind == "state":
-            x_own = msg.arrays["x"]
-            u = self.local.step(k, x_own)
-            self._report("input", k, u, LocalAgent.integrate(x_own, u, self.scn.dt), k + 1)
+            u, fired = self.local.tick(k, msg.arrays["x"])
+            self._report("input", k, u, fired)
         else:  # stop: every broadcast up to the last step is in; report and leave
             self._bye(k)
             self._end(0, None)
 
-    def _report(self, kind, step, u, x_next, k_next):
-        """Trigger at step k_next, broadcast if it fires, then report to the plant."""
+    def _report(self, kind, step, u, fired):
+        """Broadcast if the trigger of the next step fired, then report to the plant."""
         lo = self.local
-        fired = lo.trigger(k_next, x_next)
         if fired:
+            k_next = step + 1 if kind == "input" else 0
             self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
         self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
                                     count=lo.broadcasts, fired=fired,
@@ -166,7 +175,8 @@ class Robot:
         delivered = {f"{j}->{self.rid}": int(self.received[j]) for j in self.in_nb}
         self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
                                     rejected=dict(self.rejected), startup_s=self.startup_s,
-                                    estimate_published=self.local.broadcasts))
+                                    estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
+                                    wait_s=self.wait_s))
 
     # ------------------------------------------------------------------ set-up and supervision
     def open(self, session):
@@ -174,7 +184,8 @@ class Robot:
         self.session = session
         self.pub_est = wire.reliable_publisher(session, keys.estimate(run, rid))
         self.pub_in = wire.reliable_publisher(session, keys.input_(run, rid))
-        self.subs = [session.declare_subscriber(keys.estimate(run, j), self._on_estimate) for j in self.in_nb]
+        self.subs = [session.declare_subscriber(keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
+                     for j in self.in_nb]
         self.subs += [session.declare_subscriber(keys.state(run, rid), self._on_state),
                       session.declare_subscriber(keys.control(run), self._on_control),
                       session.liveliness().declare_subscriber(keys.alive(run, "plant"), self._on_alive, history=True)]

@@ -40,11 +40,21 @@ def agent(args):
         else:
             q.put(data)
 
-    sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
+    if args.mode == "channel":
+        import zenoh
+
+        sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", zenoh.handlers.FifoChannel(256))
+    else:
+        sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
     while not wire.has_subscriber(pub):
         time.sleep(0.01)
     tok = s.liveliness().declare_token(f"bare/{args.run}/alive/{args.id}")  # noqa: F841
-    while not stop.is_set():
+    while args.mode == "channel":
+        data = sub.recv().payload.to_bytes()
+        if data == b"stop":
+            break
+        pub.put(payload)
+    while not stop.is_set() and args.mode != "channel":
         if args.mode == "queue":
             try:
                 q.get(timeout=0.2)
@@ -73,7 +83,12 @@ def plant(args):
     def on_alive(sample):
         alive.add(str(sample.key_expr))
 
-    sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
+    if args.mode == "channel":
+        import zenoh
+
+        sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", zenoh.handlers.FifoChannel(256))
+    else:
+        sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
     lsub = s.liveliness().declare_subscriber(f"bare/{args.run}/alive/*", on_alive, history=True)  # noqa: F841
     env = dict(os.environ)
     procs = [subprocess.Popen([sys.executable, __file__, "--role", "agent", "--id", str(i), "--port", str(args.port),
@@ -89,7 +104,10 @@ def plant(args):
                 got[0] = 0
             for p in pubs:
                 p.put(payload)
-            if not done.wait(10):
+            if args.mode == "channel":
+                for _ in range(args.n):
+                    sub.recv()
+            elif not done.wait(10):
                 raise SystemExit("bare loop stalled")
         el = time.perf_counter() - t0
         print(f"bare lockstep N={args.n} mode={args.mode}: {args.ticks / el:.0f} ticks/s")
@@ -113,7 +131,7 @@ def main(argv=None):
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--port", type=int, default=7700)
     ap.add_argument("--run", default=f"b{os.getpid()}")
-    ap.add_argument("--mode", default="callback", choices=["callback", "queue"])
+    ap.add_argument("--mode", default="callback", choices=["callback", "queue", "channel"])
     args = ap.parse_args(argv)
     return agent(args) if args.role == "agent" else plant(args)
 

@@ -19,7 +19,6 @@ calls with a batch of one (:mod:`etswarm.observer`, :mod:`etswarm.controller`,
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -30,6 +29,7 @@ from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
 from etswarm.controller import estimated_inputs
+from etswarm.metrics import record_step
 from etswarm.observer import observer_rate
 
 logger = logging.getLogger(__name__)
@@ -56,7 +56,6 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
         for i in range(n_agents):
             if fired[i]:
                 counts[i] += 1
-                last_time[i] = t
                 for j in range(n_robots):
                     for d in range(dims):
                         last[i, j, d] = xhat[i, j, d]
@@ -79,39 +78,8 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                             held[e, j, d] = pend_val[e, slot, j, d]
                 pend_stamp[e, slot] = -1
         # metrics of step k
-        for i in range(n_robots):
-            for d in range(dims):
-                x_hist[k, i, d] = x[i, d]
-            s_err = 0.0
-            for j in range(n_robots):
-                for d in range(dims):
-                    diff = x[j, d] - xhat[i, j, d]
-                    s_err += diff * diff
-            est_err[k, i] = math.sqrt(s_err)
-            fired_hist[k, i] = fired[i]
-            last_hist[k, i] = last_time[i]
-            dn_hist[k, i] = dnorm[i]
-            thr_hist[k, i] = thr[i]
-        c2 = 0.0
-        for d in range(dims):
-            cx = 0.0
-            for i in range(n_robots):
-                cx += x[i, d]
-            diff = s1d[k, d] - cx / n_robots
-            c2 += diff * diff
-        cen_err[k] = math.sqrt(c2)
-        f2 = 0.0
-        for i in range(n_robots - 1):
-            for d in range(dims):
-                diff = (offsets[i + 1, d] - offsets[i, d]) - (x[i + 1, d] - x[i, d])
-                f2 += diff * diff
-        form_err[k] = math.sqrt(f2)
-        if rec_every > 0 and k % rec_every == 0:
-            r = k // rec_every
-            for i in range(n_agents):
-                for j in range(n_robots):
-                    for d in range(dims):
-                        xhat_rec[r, i, j, d] = xhat[i, j, d]
+        record_step(k, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err, form_err,
+                    fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec)
         if k == n_steps:
             break
         # 3. compute

@@ -107,6 +107,31 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_launch(args) -> int:
+    import signal
+
+    from etswarm import launch
+
+    plant_args = ["--agent-timeout", str(args.agent_timeout)]
+    if args.quiet:
+        plant_args.append("--quiet")
+    if args.no_plots:
+        plant_args.append("--no-plots")
+    plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
+                            out=args.out, run_id=args.run, port=args.port, plant_args=plant_args,
+                            connect=args.connect)
+    if args.print_plan:
+        print(launch.shell_plan(plan))
+        return 0
+    print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents", file=sys.stderr)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    return launch.run(plan)
+
+
+def _raise_interrupt(*_):
+    raise KeyboardInterrupt
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
@@ -123,6 +148,19 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(a)
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=cmd_analyze)
+
+    la = sub.add_parser("launch", help="run a scenario as real processes over Zenoh (plant + one agent per robot)")
+    _scenario_args(la)
+    la.add_argument("--out", help="run folder (default: a fresh one under runs/)")
+    la.add_argument("--run", help="run id (default: fresh); namespaces every Zenoh key")
+    la.add_argument("--port", type=int, help="plant port on 127.0.0.1 (default 7447, or the next free block)")
+    la.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                    help="an extra Zenoh endpoint the plant connects to (e.g. an observer)")
+    la.add_argument("--agent-timeout", type=float, default=10.0, help="seconds of silence before an agent is declared lost")
+    la.add_argument("--quiet", action="store_true", help="no progress bar")
+    la.add_argument("--no-plots", action="store_true")
+    la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
+    la.set_defaults(func=cmd_launch)
 
     r = sub.add_parser("report", help="(re)draw the plots of a run folder")
     r.add_argument("run_dir")

@@ -8,12 +8,38 @@ one agent (M = 1). Robot numbers here are 0-based.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
 from etswarm.controller import estimated_inputs
 from etswarm.observer import observer_rate
+
+
+@njit(cache=True)
+def _tick(k, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
+          xhat, last, held, x_own, uhat, rate, u, x_next, fired, dnorm, thr):
+    """Sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
+
+    ``x_next = x_own + dt u`` is the plant's own Euler step (the same bits), so
+    the trigger of k+1 sees the position the plant will send.
+    """
+    estimated_inputs(xhat, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, uhat)
+    observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, rate)
+    _, nr, dims = xhat.shape
+    for j in range(nr):
+        for d in range(dims):
+            xhat[0, j, d] += dt * rate[0, j, d]
+    i = ids[0]
+    for d in range(dims):
+        u[d] = uhat[0, i, d]
+        x_next[0, d] = x_own[0, d] + dt * u[d]
+    triggers.evaluate(kind, k + 1, (k + 1) * dt, xhat, last, ids, x_next, n_robots, params, fired, dnorm, thr)
+    if fired[0]:
+        for j in range(nr):
+            for d in range(dims):
+                last[0, j, d] = xhat[0, j, d]
 
 
 class LocalAgent:
@@ -44,6 +70,8 @@ class LocalAgent:
         self.fired = np.zeros(1, dtype=np.bool_)
         self.dnorm = np.zeros(1)
         self.thr = np.zeros(1)
+        self.u = np.zeros(dims)
+        self.x_next = np.zeros((1, dims))
         self.broadcasts = 0
 
     def warm_up(self) -> None:
@@ -51,7 +79,7 @@ class LocalAgent:
         probe = LocalAgent.__new__(LocalAgent)
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
         probe.trigger(0, self.scn.x0[self.robot])
-        probe.step(0, self.scn.x0[self.robot])
+        probe.tick(0, self.scn.x0[self.robot])
 
     def trigger(self, k: int, x_own) -> bool:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
@@ -77,7 +105,17 @@ class LocalAgent:
         self.xhat += scn.dt * self.rate
         return self.uhat[0, self.robot].copy()
 
-    @staticmethod
-    def integrate(x_own, u, dt):
-        """Forward Euler of the robot's own position, as the plant does it (so both get the same bits)."""
-        return x_own + dt * u
+    def tick(self, k: int, x_own) -> tuple[np.ndarray, bool]:
+        """Sub-steps 3-4 at step k, then the trigger of step k+1 at the position the plant will integrate.
+
+        Returns ``(u_i(k), fired at k+1)``; one compiled call per tick.
+        """
+        scn = self.scn
+        self.x_own[0] = x_own
+        _tick(k, scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2),
+              self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat, self.last, self.held,
+              self.x_own, self.uhat, self.rate, self.u, self.x_next, self.fired, self.dnorm, self.thr)
+        fired = bool(self.fired[0])
+        if fired:
+            self.broadcasts += 1
+        return self.u, fired

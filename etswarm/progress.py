@@ -19,11 +19,14 @@ class Progress:
         self.t0 = time.monotonic()
         self.last_draw = 0.0
         self.drawn = False
+        self.first = None  # (time, done) of the first update: the rate is measured from there
 
     def __call__(self, done: int, total: int) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
+        if self.first is None:
+            self.first = (now, done)
         elapsed = now - self.t0
         if elapsed < self.delay_s or (now - self.last_draw < 0.1 and done < total):
             return
@@ -31,9 +34,11 @@ class Progress:
         frac = done / total if total else 1.0
         width = 28
         bar = "#" * int(frac * width) + "." * (width - int(frac * width))
-        left = elapsed * (1 - frac) / frac if frac > 0 else float("inf")
+        t1, d1 = self.first
+        rate = (done - d1) / (now - t1) if done > d1 and now > t1 else 0.0
+        left = (total - done) / rate if rate > 0 else float("nan")
         sim = f"  t = {done * self.dt:.2f} s" if self.dt else ""
-        self.stream.write(f"\r[{bar}] {done}/{total} {self.unit}{sim}  {elapsed:.1f} s, {left:.1f} s left ")
+        self.stream.write(f"\r[{bar}] {done}/{total} {self.unit}{sim}  {elapsed:.1f} s, {left:.1f} s left  ")
         self.stream.flush()
         self.drawn = True
 

@@ -24,6 +24,7 @@ import numpy as np
 from etswarm import batch, graph as graphs, keys, procargs, runfolder, scenario, wire
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
+from etswarm.metrics import record_step
 from etswarm.progress import Progress
 
 logger = logging.getLogger("sim_server")
@@ -78,6 +79,12 @@ class Plant:
         self.missing = []
         self.last_progress = time.monotonic()
         self.shapes = {"u": (scn.dims,), "xhat": (self.n, scn.dims)}
+        # this tick's reports, row i-1 for robot i
+        self.buf_u = np.zeros((self.n, scn.dims))
+        self.buf_xhat = np.zeros((self.n, self.n, scn.dims))
+        self.buf_fired = np.zeros(self.n, dtype=np.bool_)
+        self.buf_dn = np.zeros(self.n)
+        self.buf_thr = np.zeros(self.n)
         self.startup_s = None
         self.loop_s = None
 
@@ -96,8 +103,7 @@ class Plant:
                 if self.phase in ("init", "input"):
                     self._fail(f"agent {who} died (its liveliness token vanished)", [int(who)])
 
-    def _on_input(self, sample):
-        who = keys.robot_of(sample.key_expr)
+    def _on_input(self, who, sample):
         payload = sample.payload.to_bytes()
         with self.lock:
             try:
@@ -120,7 +126,15 @@ class Plant:
             if any(msg.arrays.get(k, np.zeros(0)).shape != shp for k, shp in self.shapes.items()):
                 self.rejected["shape"] += 1
                 return
-            self.got[msg.sender] = msg
+            i = msg.sender - 1
+            self.got[msg.sender] = True
+            self.buf_u[i] = msg.arrays["u"]
+            self.buf_xhat[i] = msg.arrays["xhat"]
+            meta = msg.meta
+            self.buf_fired[i] = bool(meta.get("fired"))
+            self.buf_dn[i] = meta.get("delta_norm", 0.0)
+            self.buf_thr[i] = meta.get("threshold", 0.0)
+            self.counts[i] = meta.get("count", 0)
             self.msg["input_published"] += 1
             if len(self.got) == self.n:
                 self._tick()
@@ -134,17 +148,16 @@ class Plant:
 
     def _tick(self):
         """All inputs of ``self.step`` are in: integrate, record, send the next tick."""
-        got, self.got = self.got, {}
+        self.got = {}
         self.last_progress = time.monotonic()
         k = self.step
         if self.phase == "init":
-            self._record(0, got)
+            self._record(0)
             self.phase = "input"
             self.t_loop = time.monotonic()
         else:
-            u = np.stack([got[i + 1].arrays["u"] for i in range(self.n)])
-            self.x = self.x + self.scn.dt * u
-            self._record(k + 1, got)
+            self.x += self.scn.dt * self.buf_u
+            self._record(k + 1)
             if self.bar is not None and k % 256 == 0:
                 self.bar(k + 1, self.scn.steps + 1)
             self.step = k = k + 1
@@ -156,27 +169,13 @@ class Plant:
             self._send("stop", k, np.zeros((self.n, self.scn.dims)))
             self.bye_deadline = time.monotonic() + 5.0
 
-    def _record(self, k, got):
-        """Metrics of step k (SPEC §3), from the plant's x and the agents' reports."""
-        eng, x, dt = self.eng, self.x, self.scn.dt
-        xh = np.stack([got[i + 1].arrays["xhat"] for i in range(self.n)])
-        eng.x_hist[k] = x
-        eng.est_err[k] = np.sqrt(((x[None] - xh) ** 2).sum(axis=(1, 2)))
-        for i in range(self.n):
-            meta = got[i + 1].meta
-            fired = bool(meta.get("fired"))
-            eng.fired_hist[k, i] = fired
-            eng.dn_hist[k, i] = meta.get("delta_norm", 0.0)
-            eng.thr_hist[k, i] = meta.get("threshold", 0.0)
-            if fired:
-                eng.last_time[i] = k * dt
-            self.counts[i] = meta.get("count", 0)
-        eng.last_hist[k] = eng.last_time
-        if k % eng.rec_every == 0:
-            eng.xhat_rec[k // eng.rec_every] = xh
-        eng.cen_err[k] = np.linalg.norm(eng.s1d[k] - x.mean(axis=0))
-        eng.form_err[k] = np.linalg.norm(np.diff(self.scn.offsets, axis=0) - np.diff(x, axis=0))
-        eng.k = k + 1
+    def _record(self, k):
+        """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder."""
+        e = self.eng
+        record_step(k, k * self.scn.dt, self.x, self.buf_xhat, self.buf_fired, self.buf_dn, self.buf_thr, e.last_time,
+                    e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err, e.fired_hist, e.last_hist,
+                    e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec)
+        e.k = k + 1
 
     def _fail(self, reason, missing):
         if self.error is None:
@@ -190,7 +189,8 @@ class Plant:
         self.session = session
         self.pubs = [wire.reliable_publisher(session, keys.state(run, i + 1)) for i in range(self.n)]
         self.pub_ctl = wire.reliable_publisher(session, keys.control(run))
-        self.sub_in = session.declare_subscriber(keys.all_inputs(run), self._on_input)
+        self.subs_in = [session.declare_subscriber(keys.input_(run, i), lambda s, i=i: self._on_input(i, s))
+                        for i in range(1, self.n + 1)]
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_alive(run), self._on_alive, history=True)
         self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
 
@@ -300,9 +300,11 @@ def main(argv=None) -> int:
         loop_s = plant.loop_s
         startup = {"plant": plant.startup_s}
         startup.update({str(i): m.get("startup_s") for i, m in sorted(plant.byes.items())})
+        waits = {str(i): {"ticks": m.get("waited_ticks"), "wait_s": m.get("wait_s")} for i, m in sorted(plant.byes.items())}
         extra = {
             "engine": "lockstep", "mode": "lockstep", "run_id": args.run, "messages": messages, "rejected": rejected,
             "ticks_per_s": (scn.steps / loop_s) if loop_s else None, "startup_s": startup,
+            "waited_for_neighbours": waits,
         }
         if error:
             extra["error"] = error

@@ -12,6 +12,7 @@ from conftest import short_thesis
 
 @pytest.mark.parametrize("kind", ["always", "estimation_error", "lyapunov", "periodic"])
 def test_local_agents_equal_the_batch_engine(kind):
+    """Step-then-trigger, one sub-step at a time."""
     scn = short_thesis(duration=0.5, trigger=kind)
     dsg = design(scn)
     res = batch.simulate(scn, dsg=dsg)
@@ -30,5 +31,29 @@ def test_local_agents_equal_the_batch_engine(kind):
             break
         u = np.array([a.step(k, x[i]) for i, a in enumerate(agents)])
         x = x + scn.dt * u
+    np.testing.assert_array_equal(np.array(fired), res.fired)
+    np.testing.assert_array_equal(np.array(xs), res.x)
+
+
+@pytest.mark.parametrize("kind", ["always", "estimation_error", "lyapunov"])
+def test_the_fused_tick_equals_the_batch_engine(kind):
+    """LocalAgent.tick (compute k, integrate, trigger k+1 in one call), as the agent process runs it."""
+    scn = short_thesis(duration=0.5, trigger=kind)
+    dsg = design(scn)
+    res = batch.simulate(scn, dsg=dsg)
+    agents = [LocalAgent(scn, i, dsg) for i in range(scn.n_robots)]
+    x = scn.x0.copy()
+    f = [a.trigger(0, x[i]) for i, a in enumerate(agents)]
+    xs, fired = [x.copy()], [f]
+    for k in range(scn.steps):
+        for i, a in enumerate(agents):
+            for j in a.in_neighbours:
+                if f[j]:
+                    a.hold(int(j), agents[j].last[0])
+        out = [a.tick(k, x[i]) for i, a in enumerate(agents)]
+        x = x + scn.dt * np.array([u for u, _ in out])
+        f = [fi for _, fi in out]
+        xs.append(x.copy())
+        fired.append(f)
     np.testing.assert_array_equal(np.array(fired), res.fired)
     np.testing.assert_array_equal(np.array(xs), res.x)

@@ -1,0 +1,160 @@
+"""Start a distributed run: the plant server and one agent process per robot (SPEC §6).
+
+Process management only (no math, no transport): ``etswarm launch`` and
+``scripts/launch_swarm.sh`` both come here for the plan (run id, ports,
+design quantities), so the two start exactly the same processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from etswarm import keys, procargs, runfolder, scenario
+from etswarm.analysis import design
+from etswarm.errors import EtswarmError
+
+logger = logging.getLogger(__name__)
+
+PORT_LIMIT = 32768  # stay below the ephemeral range
+PORT_STEP = 100
+
+
+def port_free(port: int, host: str = "127.0.0.1") -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def pick_ports(base: int, count: int, *, explicit: bool = False) -> int:
+    """A base port such that ``base .. base+count-1`` are all free on loopback.
+
+    With ``explicit`` (the user gave the port) a taken port is an error;
+    otherwise the next free block is taken and the user is told.
+    """
+    if all(port_free(base + i) for i in range(count)):
+        return base
+    if explicit:
+        raise EtswarmError(f"port {base} (or one of the next {count - 1}, for the agents) is taken on 127.0.0.1")
+    for b in range(base + PORT_STEP, PORT_LIMIT - count, PORT_STEP):
+        if all(port_free(b + i) for i in range(count)):
+            print(f"etswarm: port {base} is taken (another run?); using ports {b}..{b + count - 1}", file=sys.stderr)
+            return b
+    raise EtswarmError(f"no free block of {count} loopback ports found above {base}")
+
+
+@dataclass
+class Plan:
+    """Everything needed to start the processes of one run."""
+
+    config: str
+    scenario_args: list  # --trigger/--tasks/--set, passed to every process
+    run_id: str
+    port: int
+    n_robots: int
+    out: str
+    lambda_m: float
+    mu: float | None
+    plant_args: list = field(default_factory=list)
+    agent_args: list = field(default_factory=list)
+    connect: list = field(default_factory=list)  # extra endpoints every process connects to
+
+    def plant_cmd(self) -> list[str]:
+        cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
+               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, *self.plant_args]
+        for c in self.connect:
+            cmd += ["--connect", c]
+        return cmd
+
+    def agent_cmd(self, robot: int) -> list[str]:
+        cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
+               "--run", self.run_id, "--listen", f"tcp/127.0.0.1:{self.port + robot}",
+               "--connect", f"tcp/127.0.0.1:{self.port}", "--lambda-m", repr(self.lambda_m), *self.agent_args]
+        if self.mu is not None:
+            cmd += ["--mu", repr(self.mu)]
+        return cmd
+
+
+def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None,
+              plant_args=(), agent_args=(), connect=()) -> Plan:
+    """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
+    scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
+    dsg = design(scn)
+    run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
+    base = pick_ports(port or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
+    if out is None:
+        out = str(runfolder.new_run_dir("runs", f"{scn.name}-lockstep"))
+    sargs = []
+    if trigger:
+        sargs += ["--trigger", trigger]
+    if tasks:
+        sargs += ["--tasks", tasks]
+    for o in overrides:
+        sargs += ["--set", o]
+    return Plan(config=str(config), scenario_args=sargs, run_id=run_id, port=base, n_robots=scn.n_robots,
+                out=str(out), lambda_m=dsg.lambda_M, mu=dsg.mu, plant_args=list(plant_args),
+                agent_args=list(agent_args), connect=list(connect))
+
+
+def shell_plan(plan: Plan) -> str:
+    """The plan as shell assignments, for ``scripts/launch_swarm.sh``."""
+    lines = [f"RUN={shlex.quote(plan.run_id)}", f"PORT={plan.port}", f"N={plan.n_robots}",
+             f"OUT={shlex.quote(plan.out)}", f"PLANT_CMD=({' '.join(shlex.quote(c) for c in plan.plant_cmd())})"]
+    for i in range(1, plan.n_robots + 1):
+        lines.append(f"AGENT_CMD_{i}=({' '.join(shlex.quote(c) for c in plan.agent_cmd(i))})")
+    return "\n".join(lines)
+
+
+def _stop(procs, sig, timeout):
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def run(plan: Plan, *, env=None) -> int:
+    """Start the plant and the agents, wait for the plant, leave no process behind. Returns the plant's status."""
+    env = dict(os.environ if env is None else env)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    plant = subprocess.Popen(plan.plant_cmd(), env=env, start_new_session=True)
+    agents = []
+    try:
+        for i in range(1, plan.n_robots + 1):
+            agents.append(subprocess.Popen(plan.agent_cmd(i), env=env, start_new_session=True))
+        status = plant.wait()
+        # the plant told the agents to stop; give them a moment, then make sure
+        deadline = time.monotonic() + 5.0
+        for a in agents:
+            try:
+                a.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        return status
+    except KeyboardInterrupt:
+        logger.warning("interrupted: stopping the run")
+        _stop([plant], signal.SIGTERM, 15.0)  # the plant writes what it has
+        return 130
+    finally:
+        _stop(agents, signal.SIGTERM, 3.0)
+        _stop([plant, *agents], signal.SIGKILL, 2.0)
