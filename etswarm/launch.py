@@ -142,7 +142,21 @@ def run(plan: Plan, *, env=None) -> int:
     try:
         for i in range(1, plan.n_robots + 1):
             agents.append(subprocess.Popen(plan.agent_cmd(i), env=env, start_new_session=True))
-        status = plant.wait()
+        status = None
+        while status is None:
+            try:
+                status = plant.wait(0.2)
+            except subprocess.TimeoutExpired:
+                pass
+            for i, a in enumerate(agents, start=1):
+                code = a.poll()
+                if status is None and code not in (None, 0, 3):
+                    # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now
+                    print(f"etswarm: agent {i} exited with status {code}; stopping the run", file=sys.stderr)
+                    _stop([plant], signal.SIGTERM, 15.0)
+                    status = plant.poll() if plant.poll() is not None else 1
+                    status = status or 1
+                    break
         # the plant told the agents to stop; give them a moment, then make sure
         deadline = time.monotonic() + 5.0
         for a in agents:

@@ -1,0 +1,121 @@
+"""Helpers for end-to-end tests: real processes, real Zenoh sessions on loopback."""
+
+import itertools
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+from etswarm import launch, wire
+
+ROOT = Path(__file__).resolve().parents[1]
+THESIS = ROOT / "config" / "thesis.toml"
+SESSION = ROOT / "config" / "zenoh-session.json5"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+
+_ports = itertools.count(random.Random(os.getpid()).randrange(0, 40) * 300 + 12000, 100)
+
+
+def free_port(count=20) -> int:
+    """A base of ``count`` free loopback ports for one run (fixed ports below 32768)."""
+    while True:
+        base = next(_ports)
+        if all(launch.port_free(base + i) for i in range(count)):
+            return base
+
+
+def project_processes(tag: str):
+    """Live processes whose command line mentions ``tag`` (a run id)."""
+    out = []
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        try:
+            if p.info["cmdline"] and any(tag in a for a in p.info["cmdline"]) and p.pid != os.getpid():
+                out.append(p)
+        except psutil.Error:
+            pass
+    return out
+
+
+def assert_no_process_left(tag: str, within=8.0):
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        left = [p for p in project_processes(tag) if p.status() != psutil.STATUS_ZOMBIE]
+        if not left:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"processes left behind: {[' '.join(p.cmdline()) for p in left]}")
+
+
+def kill_tagged(tag: str):
+    for p in project_processes(tag):
+        try:
+            p.kill()
+        except psutil.Error:
+            pass
+
+
+class Observer:
+    """An independent Zenoh peer that subscribes to ``etswarm/**`` and counts what it sees."""
+
+    def __init__(self, port):
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.session = wire.open_session(str(SESSION), listen=[self.endpoint])
+        self.counts = Counter()
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber("etswarm/**", self._on)
+
+    def _on(self, sample):
+        key = str(sample.key_expr)
+        try:
+            kind = wire.decode(sample.payload.to_bytes()).kind
+        except wire.WireError:
+            kind = "rejected"
+        parts = key.split("/")
+        with self.lock:
+            self.counts[(parts[2], parts[3] if len(parts) > 3 else "", parts[-1], kind)] += 1
+
+    def count(self, role=None, who=None, leaf=None, kind=None):
+        with self.lock:
+            return sum(v for (r, w, l, k), v in self.counts.items()
+                       if (role is None or r == role) and (who is None or w == str(who))
+                       and (leaf is None or l == leaf) and (kind is None or k == kind))
+
+    def close(self):
+        self.session.close()
+
+
+def launch_cmd(out, run_id, port, *extra):
+    return ETSWARM.split() + ["launch", str(THESIS), "--out", str(out), "--run", run_id, "--port", str(port),
+                              "--quiet", "--no-plots", *map(str, extra)]
+
+
+def run_launch(out, run_id, *extra, timeout=120):
+    port = free_port()
+    proc = subprocess.run(launch_cmd(out, run_id, port, *extra), capture_output=True, text=True, timeout=timeout,
+                          start_new_session=True)
+    return proc
+
+
+def load_run(out):
+    summary = json.loads((Path(out) / "summary.json").read_text())
+    with np.load(Path(out) / "timeseries.npz") as z:
+        ts = {k: z[k] for k in z.files}
+    return summary, ts
+
+
+def terminate(proc, sig=signal.SIGTERM):
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass

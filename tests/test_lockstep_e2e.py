@@ -1,0 +1,261 @@
+"""End to end: the plant and one agent per robot as real processes over real Zenoh (SPEC §6).
+
+Lockstep mode must equal the batch engine: same positions and errors to 1e-9,
+the same trigger decision at every step, and message counts that an
+independent Zenoh subscriber confirms.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from etswarm import batch, scenario
+
+import e2e
+
+
+@pytest.fixture
+def run_id(request):
+    rid = f"t{os.getpid()}-{abs(hash(request.node.name)) % 10**8}"
+    yield rid
+    e2e.kill_tagged(rid)
+
+
+def _batch(duration, *sets, trigger=None, tasks=None):
+    scn = scenario.load(e2e.THESIS, overrides=[f"duration={duration}", *sets], trigger=trigger, tasks=tasks)
+    return batch.simulate(scn)
+
+
+def _assert_equal_to_batch(ts, res):
+    np.testing.assert_array_equal(ts["fired"], res.fired)
+    np.testing.assert_allclose(ts["x"], res.x, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ts["estimation_error"], res.estimation_error, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ts["centroid_error"], res.centroid_error, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ts["formation_error"], res.formation_error, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ts["last_update"], res.last_update, atol=1e-12, rtol=0)
+
+
+def _check_counts(obs, summary, n_robots, steps):
+    msgs = summary["messages"]
+    assert msgs["estimate_published"] == sum(summary["broadcasts"])
+    for i in range(1, n_robots + 1):
+        assert obs.count("agent", i, "estimate", "estimate") == summary["broadcasts"][i - 1]
+    assert obs.count("agent", None, "estimate", "estimate") == msgs["estimate_published"]
+    assert obs.count("plant", None, "state") == msgs["state_published"]  # init, K ticks, stop
+    assert obs.count("plant", None, "state", "init") + obs.count("plant", None, "state", "state") == n_robots * (steps + 1)
+    assert obs.count("agent", None, "input", "init") + obs.count("agent", None, "input", "input") \
+        == msgs["input_published"] == n_robots * (steps + 1)
+
+
+@pytest.mark.parametrize("trigger,tasks", [("estimation_error", "both"), ("always", "both"), ("periodic", "both"),
+                                           ("lyapunov", "both"), ("estimation_error", "centroid"),
+                                           ("lyapunov", "formation")])
+def test_lockstep_equals_the_batch_engine(tmp_path, run_id, trigger, tasks):
+    duration = 1.0
+    obs = e2e.Observer(e2e.free_port(1))
+    try:
+        proc = e2e.run_launch(tmp_path / "run", run_id, "--trigger", trigger, "--tasks", tasks,
+                              "--set", f"duration={duration}", "--connect", obs.endpoint)
+        time.sleep(0.3)  # the last reports may still be in flight to the observer
+        assert proc.returncode == 0, proc.stderr
+        summary, ts = e2e.load_run(tmp_path / "run")
+        assert summary["mode"] == "lockstep" and summary["complete"] is True
+        res = _batch(duration, trigger=trigger, tasks=tasks)
+        _assert_equal_to_batch(ts, res)
+        assert summary["broadcasts"] == res.broadcasts.tolist()
+        _check_counts(obs, summary, 4, 1000)
+        # no loss in lockstep: every link delivered every broadcast of its sender (ring: j -> j+1)
+        for j in range(1, 5):
+            assert summary["messages"]["estimate_delivered"][f"{j}->{j % 4 + 1}"] == summary["broadcasts"][j - 1]
+        assert summary["ticks_per_s"] > 0 and set(summary["startup_s"]) == {"plant", "1", "2", "3", "4"}
+        assert summary["rejected"] == {}
+    finally:
+        obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_fan_out_graph_starts_exactly_and_equals_batch(tmp_path, run_id):
+    """Every agent sends to three others: start-up must confirm each receiver, not just one."""
+    sets = ["graph.kind=complete", "duration=0.8"]
+    obs = e2e.Observer(e2e.free_port(1))
+    try:
+        proc = e2e.run_launch(tmp_path / "run", run_id, *[a for s in sets for a in ("--set", s)],
+                              "--trigger", "always", "--connect", obs.endpoint)
+        time.sleep(0.3)
+        assert proc.returncode == 0, proc.stderr
+        summary, ts = e2e.load_run(tmp_path / "run")
+        res = _batch(0.8, "graph.kind=complete", trigger="always")
+        _assert_equal_to_batch(ts, res)
+        delivered = summary["messages"]["estimate_delivered"]
+        assert len(delivered) == 12 and all(v == 801 for v in delivered.values())
+        _check_counts(obs, summary, 4, 800)
+    finally:
+        obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_id):
+    """Garbage on a neighbour's key: dropped, counted in summary.json, and the run still equals batch."""
+    import msgpack
+
+    from etswarm import keys, wire
+
+    obs = e2e.Observer(e2e.free_port(1))
+    port = e2e.free_port()
+    proc = subprocess.Popen(e2e.launch_cmd(tmp_path / "run", run_id, port, "--set", "duration=3.0",
+                                           "--connect", obs.endpoint),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while obs.count("plant", None, "state", "state") < 400:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
+            time.sleep(0.05)
+        key = keys.estimate(run_id, 4)  # robot 1 listens to robot 4
+        pub = wire.reliable_publisher(obs.session, key)
+        bad_nan = np.zeros((4, 2))
+        bad_nan[0, 0] = np.nan
+        rogue = [b"not msgpack at all", msgpack.packb({"v": 7, "kind": "estimate", "from": 4, "step": 1, "seq": 10**6}),
+                 wire.encode("estimate", 4, 1, 10**6, {"xhat": bad_nan}),
+                 wire.encode("estimate", 4, 1, 10**6, {"xhat": np.zeros((3, 2))}),
+                 wire.encode("estimate", 3, 1, 10**6, {"xhat": np.zeros((4, 2))}),
+                 wire.encode("estimate", 4, 1, 0, {"xhat": np.zeros((4, 2))})]
+        for payload in rogue:
+            pub.put(payload)
+        out, err = proc.communicate(timeout=90)
+        assert proc.returncode == 0, err
+        summary, ts = e2e.load_run(tmp_path / "run")
+        rej = summary["rejected"]
+        assert rej.get("malformed") == 1 and rej.get("version") == 1 and rej.get("nonfinite") == 1
+        assert rej.get("shape") == 1 and rej.get("sender_mismatch") == 1
+        assert rej.get("stale", 0) + rej.get("duplicate", 0) == 1
+        _assert_equal_to_batch(ts, _batch(3.0))
+    finally:
+        e2e.terminate(proc, signal.SIGKILL)
+        obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_a_killed_agent_ends_the_run_with_a_readable_incomplete_folder(tmp_path, run_id):
+    obs = e2e.Observer(e2e.free_port(1))
+    port = e2e.free_port()
+    proc = subprocess.Popen(e2e.launch_cmd(tmp_path / "run", run_id, port, "--set", "duration=60.0",
+                                           "--connect", obs.endpoint),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while obs.count("plant", None, "state", "state") < 800:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
+            time.sleep(0.05)
+        victim = [p for p in e2e.project_processes(run_id) if "agent" in p.cmdline() and "2" in p.cmdline()[
+            p.cmdline().index("--id") + 1:p.cmdline().index("--id") + 2]]
+        assert len(victim) == 1
+        t_kill = time.monotonic()
+        victim[0].kill()
+        out, err = proc.communicate(timeout=60)
+        ended_after = time.monotonic() - t_kill
+        assert proc.returncode not in (0, None)
+        assert ended_after < 15, f"the run took {ended_after:.1f} s to notice"
+        summary, ts = e2e.load_run(tmp_path / "run")
+        assert summary["complete"] is False
+        assert summary["missing_agents"] == [2] and "agent 2" in summary["error"]
+        n = summary["steps_done"]
+        assert 200 < n < 60001 and ts["x"].shape == (n, 4, 2)
+        # what was recorded is still the batch engine's run
+        res = _batch(60.0)
+        np.testing.assert_allclose(ts["x"], res.x[:n], atol=1e-9, rtol=0)
+        np.testing.assert_array_equal(ts["fired"], res.fired[:n])
+    finally:
+        e2e.terminate(proc, signal.SIGKILL)
+        obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_agents_exit_when_the_plant_dies(tmp_path, run_id):
+    """Processes started by hand (no launcher to clean up): kill -9 the plant, the agents leave by themselves."""
+    port = e2e.free_port()
+    env = dict(os.environ)
+    common = [str(e2e.THESIS), "--run", run_id, "--set", "duration=60.0"]
+    plant = subprocess.Popen([sys.executable, "-m", "sim_server", *common, "--listen", f"tcp/127.0.0.1:{port}",
+                              "--out", str(tmp_path / "run"), "--quiet", "--no-plots"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
+    agents = [subprocess.Popen([sys.executable, "-m", "agent", *common, "--id", str(i), "--listen",
+                                f"tcp/127.0.0.1:{port + i}", "--connect", f"tcp/127.0.0.1:{port}"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
+              for i in range(1, 5)]
+    try:
+        time.sleep(6.0)  # imports, start-up, some ticks
+        assert plant.poll() is None and all(a.poll() is None for a in agents)
+        plant.kill()
+        t0 = time.monotonic()
+        for a in agents:
+            a.wait(timeout=15)
+        assert time.monotonic() - t0 < 12
+        assert all(a.returncode != 0 for a in agents)
+    finally:
+        for p in [plant, *agents]:
+            if p.poll() is None:
+                p.kill()
+            p.communicate()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_two_launches_at_once_on_the_default_port(tmp_path):
+    procs = []
+    rids = [f"twin{os.getpid()}a", f"twin{os.getpid()}b"]
+    try:
+        for k, rid in enumerate(rids):
+            cmd = e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--out", str(tmp_path / rid), "--run", rid,
+                                         "--quiet", "--no-plots", "--set", "duration=1.5"]
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                          start_new_session=True))
+            time.sleep(1.5)
+        outs = [p.communicate(timeout=120) for p in procs]
+        for p, (out, err) in zip(procs, outs):
+            assert p.returncode == 0, err
+        assert "is taken" in outs[1][1]
+        res = _batch(1.5)
+        for rid in rids:
+            summary, ts = e2e.load_run(tmp_path / rid)
+            assert summary["complete"] and summary["run_id"] == rid
+            _assert_equal_to_batch(ts, res)
+    finally:
+        for p in procs:
+            e2e.terminate(p, signal.SIGKILL)
+        for rid in rids:
+            e2e.kill_tagged(rid)
+
+
+def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
+    script = str(e2e.ROOT / "scripts" / "launch_swarm.sh")
+    port = e2e.free_port()
+    proc = subprocess.run([script, str(e2e.THESIS), "--set", "duration=1.0", "--out", str(tmp_path / "ok"),
+                           "--run", run_id, "--port", str(port), "--quiet", "--no-plots"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary, ts = e2e.load_run(tmp_path / "ok")
+    assert summary["complete"] and summary["steps_done"] == 1001
+    _assert_equal_to_batch(ts, _batch(1.0))
+    e2e.assert_no_process_left(run_id)
+
+    rid2 = run_id + "x"
+    proc = subprocess.Popen([script, str(e2e.THESIS), "--set", "duration=60.0", "--out", str(tmp_path / "stopped"),
+                             "--run", rid2, "--port", str(e2e.free_port()), "--quiet", "--no-plots"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(8.0)
+        assert proc.poll() is None
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.communicate(timeout=60)
+        assert proc.returncode == 130
+        summary, ts = e2e.load_run(tmp_path / "stopped")
+        assert summary["complete"] is False and summary["steps_done"] > 1
+        assert ts["x"].shape[0] == summary["steps_done"]
+    finally:
+        e2e.terminate(proc, signal.SIGKILL)
+        e2e.kill_tagged(rid2)
+    e2e.assert_no_process_left(rid2)

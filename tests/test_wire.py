@@ -1,0 +1,79 @@
+"""The wire decoder rejects every kind of bad message (SPEC §9) and names why."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from etswarm import wire
+from etswarm.wire import EstimateInbox, WireError
+
+
+def _estimate(sender=1, seq=0, xhat=None, **kw):
+    xhat = np.zeros((4, 2)) if xhat is None else xhat
+    return wire.encode("estimate", sender, 5, seq, {"xhat": xhat}, **kw)
+
+
+def test_round_trip_keeps_every_field_and_bit():
+    a = np.random.default_rng(0).normal(size=(4, 2))
+    msg = wire.decode(wire.encode("input", 3, 17, 9, {"xhat": a, "u": a[0]}, count=5, fired=True))
+    assert (msg.kind, msg.sender, msg.step, msg.seq) == ("input", 3, 17, 9)
+    assert msg.meta == {"count": 5, "fired": True}
+    np.testing.assert_array_equal(msg.arrays["xhat"], a)
+    assert msg.arrays["u"].shape == (2,)
+
+
+@pytest.mark.parametrize("payload,reason", [
+    (b"\xc1\xc1garbage", "malformed"),
+    (msgpack.packb([1, 2, 3]), "malformed"),
+    (msgpack.packb({"v": 99, "kind": "estimate", "from": 1, "step": 0, "seq": 0}), "version"),
+    (msgpack.packb({"v": 1, "kind": "nonsense", "from": 1, "step": 0, "seq": 0}), "kind"),
+    (msgpack.packb({"v": 1, "kind": "estimate", "from": "one", "step": 0, "seq": 0}), "malformed"),
+    (msgpack.packb({"v": 1, "kind": "estimate", "from": 1, "step": 0, "seq": 0,
+                    "arrays": {"xhat": {"shape": [4, 2], "data": b"\x00" * 24}}}), "shape"),
+    (msgpack.packb({"v": 1, "kind": "estimate", "from": 1, "step": 0, "seq": 0,
+                    "arrays": {"xhat": {"shape": [-1], "data": b""}}}), "malformed"),
+])
+def test_decode_rejects(payload, reason):
+    with pytest.raises(WireError) as exc:
+        wire.decode(payload)
+    assert exc.value.reason == reason
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_arrays_are_rejected(bad):
+    a = np.zeros((4, 2))
+    a[2, 1] = bad
+    with pytest.raises(WireError) as exc:
+        wire.decode(_estimate(xhat=a))
+    assert exc.value.reason == "nonfinite"
+
+
+def test_required_shapes():
+    with pytest.raises(WireError) as exc:
+        wire.decode(wire.encode("state", 0, 1, 1, {"x": np.zeros(3)}), shapes={"x": (2,)})
+    assert exc.value.reason == "shape"
+    with pytest.raises(WireError) as exc:
+        wire.decode(wire.encode("state", 0, 1, 1), shapes={"x": (2,)})
+    assert exc.value.reason == "shape"
+
+
+def test_inbox_checks_senders_shapes_and_sequence_numbers():
+    inbox = EstimateInbox([4], (4, 2))  # robot 1 on the ring hears robot 4 only
+    assert inbox.accept(4, _estimate(sender=4, seq=0)).seq == 0
+    cases = [
+        (4, _estimate(sender=3, seq=1), "sender_mismatch"),  # robot 3's message on robot 4's key
+        (3, _estimate(sender=3, seq=1), "foreign_sender"),  # robot 3 is not an in-neighbour
+        (4, _estimate(sender=4, seq=0), "duplicate"),
+        (4, _estimate(sender=4, seq=1, xhat=np.zeros((3, 2))), "shape"),
+        (4, wire.encode("state", 4, 0, 5, {"x": np.zeros(2)}), "kind"),
+    ]
+    for key_sender, payload, reason in cases:
+        with pytest.raises(WireError) as exc:
+            inbox.accept(key_sender, payload)
+        assert exc.value.reason == reason
+    assert inbox.accept(4, _estimate(sender=4, seq=3)).seq == 3
+    with pytest.raises(WireError) as exc:
+        inbox.accept(4, _estimate(sender=4, seq=2))
+    assert exc.value.reason == "stale"
+    # the rejections did not disturb the sequence: the next one is still accepted
+    assert inbox.accept(4, _estimate(sender=4, seq=4)).seq == 4
