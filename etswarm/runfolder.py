@@ -13,7 +13,6 @@ Only I/O lives here; the figures come from :func:`summarize` on plain arrays.
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 import json
 import logging
@@ -146,14 +145,14 @@ def timeseries(res) -> dict:
 
 
 def write_events(path: Path, res) -> None:
-    """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N."""
+    """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N, floats exact (repr)."""
     n = res.steps_done
     steps, robots = np.nonzero(res.fired[:n])
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["step", "t", "robot", "delta_norm", "threshold"])
-        for k, i in zip(steps.tolist(), robots.tolist()):
-            w.writerow([k, repr(float(res.t[k])), i + 1, repr(float(res.delta_norm[k, i])), repr(float(res.threshold[k, i]))])
+    t = res.t[steps].tolist()
+    dn = res.delta_norm[steps, robots].tolist()
+    thr = res.threshold[steps, robots].tolist()
+    rows = [f"{k},{tk!r},{i + 1},{d!r},{h!r}" for k, tk, i, d, h in zip(steps.tolist(), t, robots.tolist(), dn, thr)]
+    path.write_text("step,t,robot,delta_norm,threshold\n" + "".join(r + "\n" for r in rows))
 
 
 def _atomic_json(path: Path, data: dict) -> None:

@@ -177,10 +177,8 @@ def reliable_publisher(session, key: str):
     """
     import zenoh
 
-    import os
-
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                     reliability=zenoh.Reliability.RELIABLE, express=os.environ.get("EXPRESS") == "1")
+                                     reliability=zenoh.Reliability.RELIABLE)
 
 
 def has_subscriber(publisher) -> bool:

@@ -147,20 +147,16 @@ class Plant:
         self.msg["state_published"] += self.n
 
     def _tick(self):
-        """All inputs of ``self.step`` are in: integrate, record, send the next tick."""
+        """All inputs of ``self.step`` are in: integrate, send the next tick, then record (off the critical path)."""
         self.got = {}
         self.last_progress = time.monotonic()
-        k = self.step
         if self.phase == "init":
-            self._record(0)
             self.phase = "input"
             self.t_loop = time.monotonic()
+            k = 0
         else:
             self.x += self.scn.dt * self.buf_u
-            self._record(k + 1)
-            if self.bar is not None and k % 256 == 0:
-                self.bar(k + 1, self.scn.steps + 1)
-            self.step = k = k + 1
+            self.step = k = self.step + 1
         if k < self.scn.steps:
             self._send("state", k, self.x)
         else:
@@ -168,6 +164,9 @@ class Plant:
             self.phase = "bye"
             self._send("stop", k, np.zeros((self.n, self.scn.dims)))
             self.bye_deadline = time.monotonic() + 5.0
+        self._record(k)
+        if self.bar is not None and k % 256 == 0:
+            self.bar(k + 1, self.scn.steps + 1)
 
     def _record(self, k):
         """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder."""

@@ -1,0 +1,78 @@
+"""Lockstep runtime figures: ticks/s of the launched thesis scenario (N = 4, 8, 16, ring) beside a bare
+Zenoh lockstep loop (plant -> agents -> plant, the same message sizes, no computation) run in the same
+session, interleaved, so the runtime's overhead over the transport is a ratio.
+
+    python bench/lockstep.py [--sizes 4,8,16] [--repeat 3] [--duration 3] [--full]
+
+Prints figures; asserts nothing. The machine is shared and noisy: medians of interleaved repeats.
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import ROOT, THESIS, ring_team_overrides  # noqa: E402
+
+from etswarm import launch  # noqa: E402
+
+
+def free_base(start, count):
+    b = start
+    while not all(launch.port_free(b + i) for i in range(count)):
+        b += 100
+    return b
+
+
+def runtime(n, duration, extra=()):
+    sets = [f"duration={duration}"] + (ring_team_overrides(n) if n != 4 else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out), "--quiet", "--no-plots",
+               "--port", str(free_base(9000, n + 1)), *[a for s in sets for a in ("--set", s)], *extra]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
+        wall = time.perf_counter() - t0
+        s = json.loads((out / "summary.json").read_text())
+    return s["ticks_per_s"], wall
+
+
+def bare(n, ticks):
+    cmd = [sys.executable, str(Path(__file__).parent / "bare_lockstep.py"), "--n", str(n), "--ticks", str(ticks),
+           "--port", str(free_base(9500, n + 1))]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
+    return float(out.strip().split()[-2])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="4,8,16")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per launched run (1 ms steps)")
+    ap.add_argument("--full", action="store_true", help="also time one full 12 s thesis run (N = 4)")
+    args = ap.parse_args()
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats")
+    print(f"{'N':>4} {'runtime ticks/s':>16} {'bare ticks/s':>13} {'ratio':>6}")
+    for n in (int(s) for s in args.sizes.split(",")):
+        rt, bl = [], []
+        for _ in range(args.repeat):
+            rt.append(runtime(n, args.duration)[0])
+            bl.append(bare(n, int(args.duration * 1000)))
+        r, b = statistics.median(rt), statistics.median(bl)
+        print(f"{n:4d} {r:16.0f} {b:13.0f} {r / b:6.2f}   (runtime {', '.join(f'{v:.0f}' for v in rt)};"
+              f" bare {', '.join(f'{v:.0f}' for v in bl)})")
+    if args.full:
+        tps, wall = runtime(4, 12.0)
+        print(f"full thesis run, N = 4, 12 001 ticks: {tps:.0f} ticks/s in the loop, {wall:.1f} s wall "
+              "for the whole launch (imports, start-up, run folder)")
+
+
+if __name__ == "__main__":
+    main()
