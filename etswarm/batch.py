@@ -29,7 +29,7 @@ from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
 from etswarm.controller import estimated_inputs
-from etswarm.metrics import record_step
+from etswarm.metrics import new_aggregates, record_step
 from etswarm.observer import observer_rate
 
 logger = logging.getLogger(__name__)
@@ -38,13 +38,13 @@ logger = logging.getLogger(__name__)
 CHUNK_WALL_S = 0.2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, delay,
                 x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
                 uhat, rate, fired, dnorm, thr,
                 x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
-                rec_every, xhat_rec):
+                rec_every, xhat_rec, keep_history, agg):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place."""
     n_agents, n_robots, dims = xhat.shape
     n_links = link_src.shape[0]
@@ -78,8 +78,9 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                             held[e, j, d] = pend_val[e, slot, j, d]
                 pend_stamp[e, slot] = -1
         # metrics of step k
-        record_step(k, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err, form_err,
-                    fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec)
+        h = k if keep_history else 0
+        record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err, form_err,
+                    fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
         if k == n_steps:
             break
         # 3. compute
@@ -112,19 +113,21 @@ class RunResult:
     xhat_rec: np.ndarray  # (R, N, N, n) estimates every rec_every steps [m]
     rec_every: int
     steps_done: int  # samples recorded: K+1 when complete
+    aggregates: np.ndarray  # etswarm.metrics layout: per-robot max estimation error, max tracking errors, Σ worst
+    counts: np.ndarray  # (N,) broadcasts per robot
     wall_time_s: float
     complete: bool = True
     extra: dict = field(default_factory=dict)
 
     @property
     def broadcasts(self) -> np.ndarray:
-        return self.fired[: self.steps_done].sum(axis=0)
+        return self.counts
 
 
 class BatchEngine:
     """The state of one batch run, stepped in chunks (so a run can report progress and be interrupted)."""
 
-    def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None):
+    def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None, keep_history: bool = True):
         self.scn = scn
         self.design = dsg if dsg is not None else design(scn)
         n_robots, dims, n_steps = scn.n_robots, scn.dims, scn.steps
@@ -160,8 +163,10 @@ class BatchEngine:
         self.fired = np.zeros(n_robots, dtype=np.bool_)
         self.dnorm = np.zeros(n_robots)
         self.thr = np.zeros(n_robots)
-        # records
-        shape_k = n_steps + 1
+        # records: every step, or (keep_history=False, for sweeps) only the latest
+        self.keep_history = keep_history
+        shape_k = n_steps + 1 if keep_history else 1
+        self.agg = new_aggregates(n_robots)
         self.x_hist = np.zeros((shape_k, n_robots, dims))
         self.est_err = np.zeros((shape_k, n_robots))
         self.cen_err = np.zeros(shape_k)
@@ -172,8 +177,10 @@ class BatchEngine:
         self.thr_hist = np.zeros((shape_k, n_robots))
         if record_every is None:
             record_every = max(1, int(round(0.01 / scn.dt)))  # about 100 Hz of simulated time
+        if not keep_history:
+            record_every = 0
         self.rec_every = record_every
-        self.xhat_rec = np.zeros((n_steps // record_every + 1, n_robots, n_robots, dims))
+        self.xhat_rec = np.zeros((n_steps // record_every + 1 if record_every else 0, n_robots, n_robots, dims))
         self.k = 0
         self.wall_time_s = 0.0
 
@@ -192,7 +199,7 @@ class BatchEngine:
                     self.x, self.xhat, self.last, self.held, self.held_stamp, self.pend_val, self.pend_stamp,
                     self.counts, self.last_time, self.uhat, self.rate, self.fired, self.dnorm, self.thr,
                     self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist, self.last_hist,
-                    self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec)
+                    self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.keep_history, self.agg)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_end - self.k
         self.k = k_end
@@ -224,13 +231,14 @@ class BatchEngine:
 
     def result(self, *, complete: bool = True) -> RunResult:
         n = self.k
-        n_rec = (n - 1) // self.rec_every + 1 if n else 0
+        n_rec = (n - 1) // self.rec_every + 1 if n and self.rec_every else 0
         return RunResult(
             scenario=self.scn, design=self.design, t=self.t[:n], x=self.x_hist[:n],
             estimation_error=self.est_err[:n], centroid_error=self.cen_err[:n], formation_error=self.form_err[:n],
             fired=self.fired_hist[:n], last_update=self.last_hist[:n], delta_norm=self.dn_hist[:n],
             threshold=self.thr_hist[:n], xhat_rec=self.xhat_rec[:n_rec], rec_every=self.rec_every,
             steps_done=n, wall_time_s=self.wall_time_s, complete=complete and n == self.n_steps + 1,
+            aggregates=self.agg.copy(), counts=self.counts.copy(),
         )
 
 

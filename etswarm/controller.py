@@ -19,7 +19,7 @@ from __future__ import annotations
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def estimated_inputs(xhat, s1d, s1d_dot, offsets, k1, k2, s1, s2, out):
     """Estimated inputs of every robot, per agent (2.31), (2.43).
 

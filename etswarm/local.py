@@ -17,7 +17,7 @@ from etswarm.controller import estimated_inputs
 from etswarm.observer import observer_rate
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tick(k, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
           xhat, last, held, x_own, uhat, rate, u, x_next, fired, dnorm, thr):
     """Sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).

@@ -1,37 +1,56 @@
-"""Per-step metrics of a run (SPEC §3, §8), shared by the batch engine and the plant server."""
+"""Per-step metrics of a run (SPEC §3, §8), shared by the batch engine, the sweeps and the plant server."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
+# layout of the running aggregates after the N per-robot maxima of ||x - ^i x̂||
+AGG_MAX_CENTROID, AGG_MAX_FORMATION, AGG_SUM_WORST = 0, 1, 2
+N_AGG = 3
 
-@njit(cache=True)
-def record_step(k, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
-                x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec):
-    """Record step k (after sub-step 1, before sub-step 4).
 
-    ``est_err[k, i] = ||x - ^i x̂||``, ``cen_err[k] = ||σ1d - J1 x||`` (2.14),
-    ``form_err[k] = ||σ2d - J2 x||`` with ``σ2d = J2 f`` (2.16); a robot that
-    fired at step k gets ``last_time = t``. ``xhat`` is ``(N, N, n)``, agent by agent.
+def new_aggregates(n_robots: int) -> np.ndarray:
+    """``(N + N_AGG,)``: per-robot max estimation error, then max centroid/formation error and Σ_k max_i error."""
+    return np.zeros(n_robots + N_AGG)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
+                x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg):
+    """Record step k (after sub-step 1, before sub-step 4) into history row ``h``, and update ``agg``.
+
+    ``est_err[h, i] = ||x - ^i x̂||``, ``cen_err[h] = ||σ1d - J1 x||`` (2.14),
+    ``form_err[h] = ||σ2d - J2 x||`` with ``σ2d = J2 f`` (2.16); a robot that
+    fired at step k gets ``last_time = t``. ``xhat`` is ``(N, N, n)``, agent by
+    agent. ``h = k`` keeps every step; a sweep passes ``h = 0`` (only the last
+    step is kept) and reads the aggregates.
     """
     n_robots, dims = x.shape
+    worst = 0.0
     for i in range(n_robots):
         if fired[i]:
             last_time[i] = t
         for d in range(dims):
-            x_hist[k, i, d] = x[i, d]
+            x_hist[h, i, d] = x[i, d]
         s_err = 0.0
         for j in range(n_robots):
             for d in range(dims):
                 diff = x[j, d] - xhat[i, j, d]
                 s_err += diff * diff
-        est_err[k, i] = math.sqrt(s_err)
-        fired_hist[k, i] = fired[i]
-        last_hist[k, i] = last_time[i]
-        dn_hist[k, i] = dnorm[i]
-        thr_hist[k, i] = thr[i]
+        e = math.sqrt(s_err)
+        est_err[h, i] = e
+        if e > agg[i]:
+            agg[i] = e
+        if e > worst:
+            worst = e
+        fired_hist[h, i] = fired[i]
+        last_hist[h, i] = last_time[i]
+        dn_hist[h, i] = dnorm[i]
+        thr_hist[h, i] = thr[i]
+    agg[n_robots + AGG_SUM_WORST] += worst
     c2 = 0.0
     for d in range(dims):
         cx = 0.0
@@ -39,13 +58,19 @@ def record_step(k, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
             cx += x[i, d]
         diff = s1d[k, d] - cx / n_robots
         c2 += diff * diff
-    cen_err[k] = math.sqrt(c2)
+    c = math.sqrt(c2)
+    cen_err[h] = c
+    if c > agg[n_robots + AGG_MAX_CENTROID]:
+        agg[n_robots + AGG_MAX_CENTROID] = c
     f2 = 0.0
     for i in range(n_robots - 1):
         for d in range(dims):
             diff = (offsets[i + 1, d] - offsets[i, d]) - (x[i + 1, d] - x[i, d])
             f2 += diff * diff
-    form_err[k] = math.sqrt(f2)
+    f = math.sqrt(f2)
+    form_err[h] = f
+    if f > agg[n_robots + AGG_MAX_FORMATION]:
+        agg[n_robots + AGG_MAX_FORMATION] = f
     if rec_every > 0 and k % rec_every == 0:
         r = k // rec_every
         for i in range(n_robots):

@@ -12,7 +12,7 @@ from __future__ import annotations
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
     """Observer derivative (2.57) of each agent.
 

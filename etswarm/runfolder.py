@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from etswarm import metrics
 from etswarm.errors import RunFolderError
 
 logger = logging.getLogger(__name__)
@@ -59,16 +60,49 @@ def time_to_converge(err: np.ndarray, t: np.ndarray, tol: float) -> float | None
     return float(t[above[-1] + 1])
 
 
+def figures(res) -> dict:
+    """The headline figures of a run, from its counters, aggregates and last recorded step.
+
+    Works with or without per-step histories (sweeps keep none), so a sweep's
+    row and ``summary.json`` of the same point are the same numbers.
+    """
+    scn = res.scenario
+    n_robots = scn.n_robots
+    agg = res.aggregates
+    broadcasts = np.asarray(res.counts).astype(int)
+    done = res.steps_done > 0
+    final_est = res.estimation_error[-1] if done else None
+    final_c = float(res.centroid_error[-1]) if done else None
+    final_f = float(res.formation_error[-1]) if done else None
+    finals = [float(final_est.max())] if done else []
+    if done and scn.s1:
+        finals.append(final_c)
+    if done and scn.s2:
+        finals.append(final_f)
+    return {
+        "broadcasts": broadcasts.tolist(),
+        "broadcasts_total": int(broadcasts.sum()),
+        "broadcast_ratio": float(broadcasts.sum() / (n_robots * (scn.steps + 1))),
+        "final": {
+            "t": float(res.t[res.steps_done - 1]) if done else None,
+            "estimation_error": final_est.tolist() if done else None,
+            "centroid_error": final_c,
+            "formation_error": final_f,
+        },
+        "max_estimation_error": agg[:n_robots].tolist() if done else None,
+        "max_centroid_error": float(agg[n_robots + metrics.AGG_MAX_CENTROID]) if done else None,
+        "max_formation_error": float(agg[n_robots + metrics.AGG_MAX_FORMATION]) if done else None,
+        "integral_estimation_error": float(agg[n_robots + metrics.AGG_SUM_WORST] * scn.dt) if done else None,
+        "converged": bool(finals) and bool(res.complete) and max(finals) < scn.tolerance,
+    }
+
+
 def summarize(res, *, extra: dict | None = None) -> dict:
     """The ``summary.json`` of a :class:`etswarm.batch.RunResult`."""
     scn = res.scenario
     n = res.steps_done
-    n_robots = scn.n_robots
-    broadcasts = res.fired[:n].sum(axis=0).astype(int)
     gaps = inter_event_times(res.fired[:n], scn.dt)
-    est = res.estimation_error[:n]
-    final_idx = n - 1
-    worst_est = est.max(axis=1) if n else np.zeros(0)
+    worst_est = res.estimation_error[:n].max(axis=1) if n else np.zeros(0)
     summary = {
         "name": scn.name,
         "engine": "batch",
@@ -78,7 +112,7 @@ def summarize(res, *, extra: dict | None = None) -> dict:
         "steps_done": int(n),
         "dt": scn.dt,
         "duration_s": scn.duration,
-        "n_robots": n_robots,
+        "n_robots": scn.n_robots,
         "dims": scn.dims,
         "seed": scn.seed,
         "trigger": scn.trigger.kind,
@@ -86,19 +120,7 @@ def summarize(res, *, extra: dict | None = None) -> dict:
         "lambda_M": res.design.lambda_M,
         "mu": res.design.mu if scn.trigger.kind == "lyapunov" else None,
         "mu_theory": res.design.mu_theory,
-        "broadcasts": broadcasts.tolist(),
-        "broadcasts_total": int(broadcasts.sum()),
-        "broadcast_ratio": float(broadcasts.sum() / (n_robots * (scn.steps + 1))),
-        "final": {
-            "t": float(res.t[final_idx]) if n else None,
-            "estimation_error": est[final_idx].tolist() if n else None,
-            "centroid_error": float(res.centroid_error[final_idx]) if n else None,
-            "formation_error": float(res.formation_error[final_idx]) if n else None,
-        },
-        "max_estimation_error": est.max(axis=0).tolist() if n else None,
-        "max_centroid_error": float(res.centroid_error[:n].max()) if n else None,
-        "max_formation_error": float(res.formation_error[:n].max()) if n else None,
-        "integral_estimation_error": float(worst_est.sum() * scn.dt) if n else None,
+        **figures(res),
         "tolerance": scn.tolerance,
         "time_to_converge_s": {
             "estimation_error": time_to_converge(worst_est, res.t[:n], scn.tolerance),
@@ -112,12 +134,6 @@ def summarize(res, *, extra: dict | None = None) -> dict:
         },
         "wall_time_s": res.wall_time_s,
     }
-    finals = [float(worst_est[-1])] if n else []
-    if n and scn.s1:
-        finals.append(float(res.centroid_error[n - 1]))
-    if n and scn.s2:
-        finals.append(float(res.formation_error[n - 1]))
-    summary["converged"] = bool(finals) and res.complete and max(finals) < scn.tolerance
     if extra:
         summary.update(extra)
     return summary

@@ -40,7 +40,7 @@ def parameters(trigger, *, lambda_m: float, mu: float | None) -> np.ndarray:
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_norm, threshold):
     """Evaluate each agent's condition at step k, time t [s].
 

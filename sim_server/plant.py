@@ -171,9 +171,10 @@ class Plant:
     def _record(self, k):
         """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder."""
         e = self.eng
-        record_step(k, k * self.scn.dt, self.x, self.buf_xhat, self.buf_fired, self.buf_dn, self.buf_thr, e.last_time,
+        record_step(k, k, k * self.scn.dt, self.x, self.buf_xhat, self.buf_fired, self.buf_dn, self.buf_thr, e.last_time,
                     e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err, e.fired_hist, e.last_hist,
-                    e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec)
+                    e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
+        e.counts[:] = self.counts
         e.k = k + 1
 
     def _fail(self, reason, missing):
