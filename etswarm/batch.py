@@ -28,9 +28,8 @@ from numba import njit
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
-from etswarm.controller import estimated_inputs
 from etswarm.metrics import new_aggregates, record_step
-from etswarm.observer import observer_rate
+from etswarm.observer import advance
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +41,7 @@ CHUNK_WALL_S = 0.2
 def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, delay,
                 x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
-                uhat, rate, fired, dnorm, thr,
+                u_app, fired, dnorm, thr,
                 x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
                 rec_every, xhat_rec, keep_history, agg):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place."""
@@ -61,6 +60,12 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                         last[i, j, d] = xhat[i, j, d]
                 for q in range(out_ptr[i], out_ptr[i + 1]):
                     e = out_links[q]
+                    if delay[e] == 0:  # usable in this same step: straight to the receiver
+                        held_stamp[e] = k
+                        for j in range(n_robots):
+                            for d in range(dims):
+                                held[e, j, d] = xhat[i, j, d]
+                        continue
                     slot = (k + delay[e]) % ring
                     pend_stamp[e, slot] = k
                     for j in range(n_robots):
@@ -83,16 +88,11 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                     fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
         if k == n_steps:
             break
-        # 3. compute
-        estimated_inputs(xhat, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, uhat)
-        observer_rate(xhat, ids, x, held, in_ptr, uhat, ko, rate)
-        # 4. integrate
+        # 3.-4. compute (2.43), (2.57) and integrate the estimates, then the plant
+        advance(xhat, ids, x, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
         for i in range(n_agents):
-            for j in range(n_robots):
-                for d in range(dims):
-                    xhat[i, j, d] += dt * rate[i, j, d]
             for d in range(dims):
-                x[i, d] += dt * uhat[i, i, d]
+                x[i, d] += dt * u_app[i, d]
 
 
 @dataclass
@@ -158,8 +158,7 @@ class BatchEngine:
         self.pend_stamp = np.full((n_links, ring), -1, dtype=np.int64)
         self.counts = np.zeros(n_robots, dtype=np.int64)
         self.last_time = np.zeros(n_robots)
-        self.uhat = np.zeros((n_robots, n_robots, dims))
-        self.rate = np.zeros((n_robots, n_robots, dims))
+        self.u_app = np.zeros((n_robots, dims))
         self.fired = np.zeros(n_robots, dtype=np.bool_)
         self.dnorm = np.zeros(n_robots)
         self.thr = np.zeros(n_robots)
@@ -197,7 +196,7 @@ class BatchEngine:
                     float(scn.s1), float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
                     self.link_src, self.out_ptr, self.out_links, self.delay,
                     self.x, self.xhat, self.last, self.held, self.held_stamp, self.pend_val, self.pend_stamp,
-                    self.counts, self.last_time, self.uhat, self.rate, self.fired, self.dnorm, self.thr,
+                    self.counts, self.last_time, self.u_app, self.fired, self.dnorm, self.thr,
                     self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist, self.last_hist,
                     self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.keep_history, self.agg)
         self.wall_time_s += time.perf_counter() - t0
@@ -245,3 +244,59 @@ class BatchEngine:
 def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
     """Run a scenario in the batch engine (SPEC §3) and return its records."""
     return BatchEngine(scn, dsg=dsg).run(progress=progress)
+
+
+@njit(cache=True)
+def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_dot_u, offsets, x0, xhat0,
+                ids, in_ptr, link_src, out_ptr, out_links, delay,
+                out_counts, out_agg, out_final_est, out_final_c, out_final_f):
+    """Run P points of one structure (same N, n, K, graph, trigger kind and tasks) with no per-step history.
+
+    The batch dimension is the leading axis of ``params`` (P, 8), ``gains``
+    (P, 3: k_o, k1, k2), ``offsets``/``x0`` (P, N, n), ``xhat0`` (P, N, N, n);
+    ``path_idx`` picks each point's desired-centroid samples in ``s1d_u``.
+    Each point runs :func:`_step_range`, the engine's own step, start to end.
+    """
+    n_points = params.shape[0]
+    n_robots, dims = x0.shape[1], x0.shape[2]
+    n_links = link_src.shape[0]
+    ring = 1
+    for e in range(n_links):
+        if delay[e] + 1 > ring:
+            ring = delay[e] + 1
+    for p in range(n_points):
+        x = x0[p].copy()
+        xhat = xhat0[p].copy()
+        last = xhat0[p].copy()
+        held = np.empty((n_links, n_robots, dims))
+        for e in range(n_links):
+            held[e] = xhat0[p, link_src[e]]
+        held_stamp = np.full(n_links, -1, dtype=np.int64)
+        pend_val = np.zeros((n_links, ring, n_robots, dims))
+        pend_stamp = np.full((n_links, ring), -1, dtype=np.int64)
+        counts = np.zeros(n_robots, dtype=np.int64)
+        last_time = np.zeros(n_robots)
+        u_app = np.zeros((n_robots, dims))
+        fired = np.zeros(n_robots, dtype=np.bool_)
+        dnorm = np.zeros(n_robots)
+        thr = np.zeros(n_robots)
+        x_hist = np.zeros((1, n_robots, dims))
+        est_err = np.zeros((1, n_robots))
+        cen_err = np.zeros(1)
+        form_err = np.zeros(1)
+        fired_hist = np.zeros((1, n_robots), dtype=np.bool_)
+        last_hist = np.zeros((1, n_robots))
+        dn_hist = np.zeros((1, n_robots))
+        thr_hist = np.zeros((1, n_robots))
+        xhat_rec = np.zeros((0, n_robots, n_robots, dims))
+        agg = np.zeros(out_agg.shape[1])
+        _step_range(0, n_steps + 1, n_steps, dt, kind, params[p], gains[p, 0], gains[p, 1], gains[p, 2], s1, s2,
+                    s1d_u[path_idx[p]], s1d_dot_u[path_idx[p]], offsets[p], ids, in_ptr, link_src, out_ptr,
+                    out_links, delay, x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
+                    u_app, fired, dnorm, thr, x_hist, est_err, cen_err, form_err, fired_hist, last_hist,
+                    dn_hist, thr_hist, 0, xhat_rec, False, agg)
+        out_counts[p] = counts
+        out_agg[p] = agg
+        out_final_est[p] = est_err[0]
+        out_final_c[p] = cen_err[0]
+        out_final_f[p] = form_err[0]

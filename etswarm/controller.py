@@ -20,6 +20,26 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def task_means(xhat, m, offsets, d):
+    """``(J1 ^m x̂)_d`` and ``mean_l (f_l - ^m x̂_l)_d``: the two means (2.43) needs, for dimension d."""
+    n_robots = xhat.shape[1]
+    mean_x = 0.0
+    mean_f = 0.0
+    for j in range(n_robots):
+        mean_x += xhat[m, j, d]
+        mean_f += offsets[j, d] - xhat[m, j, d]
+    return mean_x / n_robots, mean_f / n_robots
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def input_component(s1, s2, k1, k2, s1d_d, s1d_dot_d, mean_x, mean_f, f_jd, xhat_jd):
+    """Component d of ``u_j(t, ^m x̂)`` (2.43), from the means of :func:`task_means`."""
+    u_centroid = s1d_dot_d + k1 * (s1d_d - mean_x)
+    u_formation = k2 * ((f_jd - xhat_jd) - mean_f)
+    return s1 * u_centroid + s2 * u_formation
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def estimated_inputs(xhat, s1d, s1d_dot, offsets, k1, k2, s1, s2, out):
     """Estimated inputs of every robot, per agent (2.31), (2.43).
 
@@ -34,14 +54,7 @@ def estimated_inputs(xhat, s1d, s1d_dot, offsets, k1, k2, s1, s2, out):
     n_agents, n_robots, dims = xhat.shape
     for m in range(n_agents):
         for d in range(dims):
-            mean_x = 0.0
-            mean_f = 0.0
+            mean_x, mean_f = task_means(xhat, m, offsets, d)
             for j in range(n_robots):
-                mean_x += xhat[m, j, d]
-                mean_f += offsets[j, d] - xhat[m, j, d]
-            mean_x /= n_robots
-            mean_f /= n_robots
-            u_centroid = s1d_dot[d] + k1 * (s1d[d] - mean_x)
-            for j in range(n_robots):
-                u_formation = k2 * ((offsets[j, d] - xhat[m, j, d]) - mean_f)
-                out[m, j, d] = s1 * u_centroid + s2 * u_formation
+                out[m, j, d] = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x, mean_f,
+                                               offsets[j, d], xhat[m, j, d])

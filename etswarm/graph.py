@@ -11,7 +11,7 @@ import logging
 
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +72,8 @@ def unreachable_pair(adjacency: np.ndarray) -> tuple[int, int] | None:
     a = np.asarray(adjacency)
     n = a.shape[0]
     flow = csr_matrix((a.T != 0).astype(np.int8))
+    if connected_components(flow, directed=True, connection="strong", return_labels=False) == 1:
+        return None
     for src in range(n):
         reached = breadth_first_order(flow, src, directed=True, return_predecessors=False)
         if reached.size < n:

@@ -13,28 +13,21 @@ from numba import njit
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
-from etswarm.controller import estimated_inputs
-from etswarm.observer import observer_rate
+from etswarm.observer import advance
 
 
 @njit(cache=True, error_model="numpy")
 def _tick(k, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
-          xhat, last, held, x_own, uhat, rate, u, x_next, fired, dnorm, thr):
+          xhat, last, held, x_own, u, x_next, fired, dnorm, thr):
     """Sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
 
     ``x_next = x_own + dt u`` is the plant's own Euler step (the same bits), so
     the trigger of k+1 sees the position the plant will send.
     """
-    estimated_inputs(xhat, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, uhat)
-    observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, rate)
+    advance(xhat, ids, x_own, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
     _, nr, dims = xhat.shape
-    for j in range(nr):
-        for d in range(dims):
-            xhat[0, j, d] += dt * rate[0, j, d]
-    i = ids[0]
     for d in range(dims):
-        u[d] = uhat[0, i, d]
-        x_next[0, d] = x_own[0, d] + dt * u[d]
+        x_next[0, d] = x_own[0, d] + dt * u[0, d]
     triggers.evaluate(kind, k + 1, (k + 1) * dt, xhat, last, ids, x_next, n_robots, params, fired, dnorm, thr)
     if fired[0]:
         for j in range(nr):
@@ -65,12 +58,11 @@ class LocalAgent:
         self.last = self.xhat.copy()
         self.held = np.ascontiguousarray(scn.xhat0[self.in_neighbours]).copy()  # (deg, N, n)
         self.x_own = np.zeros((1, dims))
-        self.uhat = np.zeros((1, n_robots, dims))
-        self.rate = np.zeros((1, n_robots, dims))
+
         self.fired = np.zeros(1, dtype=np.bool_)
         self.dnorm = np.zeros(1)
         self.thr = np.zeros(1)
-        self.u = np.zeros(dims)
+        self.u = np.zeros((1, dims))
         self.x_next = np.zeros((1, dims))
         self.broadcasts = 0
 
@@ -99,11 +91,9 @@ class LocalAgent:
         """Sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the estimate."""
         scn = self.scn
         self.x_own[0] = x_own
-        estimated_inputs(self.xhat, self.s1d[k], self.s1d_dot[k], scn.offsets, scn.k1, scn.k2,
-                         float(scn.s1), float(scn.s2), self.uhat)
-        observer_rate(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.uhat, scn.ko, self.rate)
-        self.xhat += scn.dt * self.rate
-        return self.uhat[0, self.robot].copy()
+        advance(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
+                scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
+        return self.u[0].copy()
 
     def tick(self, k: int, x_own) -> tuple[np.ndarray, bool]:
         """Sub-steps 3-4 at step k, then the trigger of step k+1 at the position the plant will integrate.
@@ -114,8 +104,8 @@ class LocalAgent:
         self.x_own[0] = x_own
         _tick(k, scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2),
               self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat, self.last, self.held,
-              self.x_own, self.uhat, self.rate, self.u, self.x_next, self.fired, self.dnorm, self.thr)
+              self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr)
         fired = bool(self.fired[0])
         if fired:
             self.broadcasts += 1
-        return self.u, fired
+        return self.u[0], fired

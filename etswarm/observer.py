@@ -11,6 +11,20 @@ from __future__ import annotations
 
 from numba import njit
 
+from etswarm.controller import input_component, task_means
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
+    """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
+    xh = xhat[m, j, d]
+    c = 0.0
+    for e in range(e0, e1):
+        c += held[e, j, d] - xh
+    if j == i:
+        c += x_own[m, d] - xh
+    return ko * c + u
+
 
 @njit(cache=True, error_model="numpy", inline="always")
 def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
@@ -30,15 +44,30 @@ def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
     """
     n_agents, n_robots, dims = xhat.shape
     for m in range(n_agents):
+        for j in range(n_robots):
+            for d in range(dims):
+                out[m, j, d] = rate_component(xhat, m, ids[m], j, d, x_own, held, in_ptr[m], in_ptr[m + 1],
+                                              uhat[m, j, d], ko)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out):
+    """Sub-steps 3-4 of SPEC §3 for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
+
+    ``xhat`` is advanced in place; ``u_out[m]`` receives agent m's applied
+    input ``u_i(t, ^i x̂)`` [m/s]. The same numbers as :func:`estimated_inputs`
+    followed by :func:`observer_rate` and ``xhat += dt * rate``, in one pass.
+    """
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
         i = ids[m]
         e0 = in_ptr[m]
         e1 = in_ptr[m + 1]
-        for j in range(n_robots):
-            for d in range(dims):
-                xh = xhat[m, j, d]
-                c = 0.0
-                for e in range(e0, e1):
-                    c += held[e, j, d] - xh
+        for d in range(dims):
+            mean_x, mean_f = task_means(xhat, m, offsets, d)
+            for j in range(n_robots):
+                u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x, mean_f, offsets[j, d], xhat[m, j, d])
+                r = rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko)
                 if j == i:
-                    c += x_own[m, d] - xh
-                out[m, j, d] = ko * c + uhat[m, j, d]
+                    u_out[m, d] = u
+                xhat[m, j, d] = xhat[m, j, d] + dt * r

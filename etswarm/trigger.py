@@ -55,6 +55,14 @@ def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_
         condition the square root of its right-hand side); 0 for always/periodic.
     """
     n_agents, nr, dims = xhat.shape
+    # the time-dependent parts of the thresholds are the same for every agent
+    if kind == ESTIMATION_ERROR:
+        thr_t = (params[P_SIGMA] * params[P_DELTA_BAR] / (n_robots * n_robots)
+                 * math.exp((params[P_LAMBDA_M] + params[P_EPSILON]) * t))
+    elif kind == LYAPUNOV:
+        thr_t = params[P_OMEGA0] * math.exp(-params[P_OMEGA_RATE] * t)
+    else:
+        thr_t = 0.0
     for m in range(n_agents):
         s = 0.0
         for j in range(nr):
@@ -70,16 +78,14 @@ def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_
             threshold[m] = 0.0
             fired[m] = k % int(params[P_PERIOD]) == 0
         elif kind == ESTIMATION_ERROR:
-            thr = (params[P_SIGMA] * params[P_DELTA_BAR] / (n_robots * n_robots)
-                   * math.exp((params[P_LAMBDA_M] + params[P_EPSILON]) * t))
-            threshold[m] = thr
-            fired[m] = dn > 0.0 and dn >= thr
+            threshold[m] = thr_t
+            fired[m] = dn > 0.0 and dn >= thr_t
         else:
             i = ids[m]
             e2 = 0.0
             for d in range(dims):
                 e = x_own[m, d] - xhat[m, i, d]
                 e2 += e * e
-            rhs = max(params[P_MU] * e2, params[P_OMEGA0] * math.exp(-params[P_OMEGA_RATE] * t))
+            rhs = max(params[P_MU] * e2, thr_t)
             threshold[m] = math.sqrt(rhs)
             fired[m] = s > 0.0 and s >= rhs
