@@ -13,9 +13,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.sparse as sp
-import scipy.sparse.linalg
 
 from etswarm import tasks
 from etswarm.errors import AnalysisError
@@ -35,11 +32,13 @@ def kc_row(n_robots: int, dims: int, j: int, *, k1: float, k2: float, s1: int, s
     return s1 * k1 * tasks.j1(n_robots, dims) + s2 * k2 * (j2p @ tasks.j2(n_robots, dims))
 
 
-def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int) -> sp.csr_matrix:
+def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int):
     """``K_c*`` of (2.49)-(2.50), shape ``(N²n, N²n)``, sparse.
 
     Block row i (agent i's error), rows of robot j: ``K_{c,j}^T (^i x̃ - ^j x̃)``.
     """
+    import scipy.sparse as sp
+
     nn = n_robots * dims
     rows, cols, vals = [], [], []
     for j in range(n_robots):
@@ -62,8 +61,10 @@ def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int)
     return m.tocsr()
 
 
-def pi_star(n_robots: int, dims: int) -> sp.csr_matrix:
+def pi_star(n_robots: int, dims: int):
     """``Π* = diag(Π_1, ..., Π_N)``, ``Π_i = Γ_i Γ_i^T`` (2.34)."""
+    import scipy.sparse as sp
+
     nn = n_robots * dims
     diag = np.zeros(n_robots * nn)
     for i in range(n_robots):
@@ -71,8 +72,10 @@ def pi_star(n_robots: int, dims: int) -> sp.csr_matrix:
     return sp.diags(diag).tocsr()
 
 
-def error_matrix(adjacency, dims: int, *, ko: float, k1: float, k2: float, s1: int, s2: int) -> sp.csr_matrix:
+def error_matrix(adjacency, dims: int, *, ko: float, k1: float, k2: float, s1: int, s2: int):
     """``L̃c = -(k_o L* + k_o Π* + K_c*)`` (2.51), ``L* = L ⊗ I_{Nn}`` (2.34); sparse."""
+    import scipy.sparse as sp
+
     n_robots = np.asarray(adjacency).shape[0]
     l_star = sp.kron(sp.csr_matrix(laplacian(adjacency)), sp.identity(n_robots * dims))
     return (-(ko * l_star + ko * pi_star(n_robots, dims) + kc_star(n_robots, dims, k1=k1, k2=k2, s1=s1, s2=s2))).tocsr()
@@ -103,6 +106,8 @@ def lambda_max(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int) 
     m = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2)
     if m.shape[0] <= DENSE_LIMIT:
         return float(np.linalg.eigvals(m.toarray()).real.max())
+    import scipy.sparse.linalg
+
     logger.info("lambda_M for N=%d by sparse eigen-solver", n_robots)
     try:
         vals = scipy.sparse.linalg.eigs(m, k=4, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12)
@@ -146,6 +151,8 @@ def lyapunov_mu(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int,
     ``Q_c = I`` so ``λ_Qm = 1``; ``d = λ_Qm / (2 λ_PM)`` unless given, and a
     given d must satisfy (2.77).
     """
+    import scipy.linalg
+
     n_robots = np.asarray(adjacency).shape[0]
     check_dense_size(n_robots, "the theoretical mu (Lyapunov equation)")
     a = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2).toarray() / ko

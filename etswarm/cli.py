@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -132,6 +133,41 @@ def _raise_interrupt(*_):
     raise KeyboardInterrupt
 
 
+def cmd_sweep(args) -> int:
+    import time
+
+    from etswarm import runfolder, sweep
+    from etswarm.progress import Progress
+
+    t0 = time.perf_counter()
+    if not args.params:
+        raise EtswarmError("give at least one --param KEY=SPEC")
+    if args.jobs < 1:
+        raise EtswarmError(f"--jobs must be >= 1, got {args.jobs}")
+    params = [sweep.parse_param(p) for p in args.params]
+    points = sweep.build_points(args.config, params, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides)
+    keys_ = [k for k, _ in params]
+    out = Path(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{points[0].scn.name}-sweep")
+    out.mkdir(parents=True, exist_ok=True)
+    bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
+    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
+    bar.close()
+    sweep.write_csv(out / "sweep.csv", rows, keys_)
+    best = sweep.best_point(rows)
+    if best is not None:
+        sweep.write_best(out / "best.toml", points[best])
+    sweep.plot_pareto(out / "pareto.png", rows, keys_, error_key=args.objective,
+                      title=f"{points[0].scn.name}: {len(rows)} points, trigger {points[0].scn.trigger.kind}, "
+                            f"tasks {points[0].scn.tasks_name}")
+    n_conv = sum(r["converged"] for r in rows)
+    best_txt = ("no point converged (no best.toml)" if best is None else
+                "best: " + ", ".join(f"{k} = {rows[best][k]!r}" for k in keys_)
+                + f" ({rows[best]['broadcasts']} broadcasts, ratio {rows[best]['broadcast_ratio']:.3f})")
+    print(f"sweep folder: {out} | {len(rows)} points, {n_conv} converged | {best_txt} | "
+          f"{time.perf_counter() - t0:.2f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
@@ -161,6 +197,21 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--no-plots", action="store_true")
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
     la.set_defaults(func=cmd_launch)
+
+    sw = sub.add_parser("sweep", help="sweep parameters in the batch engine: messages against error")
+    _scenario_args(sw)
+    sw.add_argument("--param", dest="params", action="append", default=[], metavar="KEY=SPEC",
+                    help="a swept key: list 0.1,0.3,0.5, range start:stop:count or log:start:stop:count; "
+                         "several --param form a grid")
+    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    sw.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="local processes, or a Ray cluster (pip install -e '.[ray]'; RAY_ADDRESS picks the cluster)")
+    sw.add_argument("--objective", default="integral_estimation_error",
+                    choices=["integral_estimation_error", "max_estimation_error", "final_estimation_error"],
+                    help="the error plotted against the broadcast ratio in pareto.png")
+    sw.add_argument("--out", help="sweep folder (default: a fresh one under sweeps/)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("report", help="(re)draw the plots of a run folder")
     r.add_argument("run_dir")

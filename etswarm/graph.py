@@ -10,8 +10,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 logger = logging.getLogger(__name__)
 
@@ -63,23 +61,35 @@ def links(adjacency: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=np.int64).reshape(-1, 2)
 
 
+def _reached_from(flow: list, src: int) -> set:
+    seen, stack = {src}, [src]
+    while stack:
+        for nxt in flow[stack.pop()]:
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return seen
+
+
 def unreachable_pair(adjacency: np.ndarray) -> tuple[int, int] | None:
     """A 0-based pair ``(src, dst)`` such that no message path leads from src to dst.
 
     ``None`` when the graph is strongly connected. Messages flow from j to i
-    where ``a_ij = 1``, so the flow graph is ``A.T``.
+    where ``a_ij = 1``. Strong connectivity is checked as "robot 0 reaches
+    everyone and everyone reaches robot 0"; only a failing graph is searched
+    further for a named pair.
     """
-    a = np.asarray(adjacency)
+    a = np.asarray(adjacency) != 0
     n = a.shape[0]
-    flow = csr_matrix((a.T != 0).astype(np.int8))
-    if connected_components(flow, directed=True, connection="strong", return_labels=False) == 1:
+    forward = [np.flatnonzero(a[:, j]).tolist() for j in range(n)]  # j -> receivers
+    backward = [np.flatnonzero(a[i]).tolist() for i in range(n)]  # i <- senders
+    if len(_reached_from(forward, 0)) == n and len(_reached_from(backward, 0)) == n:
         return None
     for src in range(n):
-        reached = breadth_first_order(flow, src, directed=True, return_predecessors=False)
-        if reached.size < n:
-            missing = sorted(set(range(n)) - set(reached.tolist()))
-            return src, missing[0]
-    return None
+        reached = _reached_from(forward, src)
+        if len(reached) < n:
+            return src, min(set(range(n)) - reached)
+    return None  # pragma: no cover - unreachable: one of the two searches above failed
 
 
 def is_strongly_connected(adjacency: np.ndarray) -> bool:

@@ -175,6 +175,13 @@ def run_packed(a: dict) -> dict:
     return out
 
 
+def prime(a: dict) -> None:
+    """Load (or compile) the sweep kernel for these array types with a one-step, one-point run."""
+    one = {k: (v[:1] if k in ("params", "gains", "path_idx", "offsets", "x0", "xhat0") else v) for k, v in a.items()}
+    one["n_steps"] = 1
+    run_packed(one)
+
+
 def _row(point: Point, out: dict, j: int) -> dict:
     """One sweep row, from the same figures :func:`etswarm.runfolder.figures` gives ``summary.json``."""
     from etswarm import runfolder
@@ -215,7 +222,7 @@ def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
 
 def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None) -> list[dict]:
     """Run every point; rows come back in grid order."""
-    parts = chunks(points, size=max(1, min(CHUNK, math.ceil(len(points) / max(jobs, 1)))))
+    parts = chunks(points, size=max(1, min(CHUNK, math.ceil(len(points) / (2 * max(jobs, 1))))))
     packed = [pack(c) for c in parts]
     rows: dict[int, dict] = {}
     done = 0
@@ -243,6 +250,7 @@ def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=
     elif jobs > 1 and len(parts) > 1:
         import multiprocessing
 
+        prime(packed[0])  # load the compiled kernel once, before the workers are forked
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(min(jobs, len(parts))) as pool:
             for i, out in pool.imap_unordered(_indexed_run, list(enumerate(packed))):
@@ -261,11 +269,9 @@ def _indexed_run(item):
 def pareto_front(cost_a, cost_b) -> np.ndarray:
     """Mask of the points no other point beats in both costs (both minimised)."""
     a, b = np.asarray(cost_a, float), np.asarray(cost_b, float)
-    mask = np.ones(a.size, bool)
-    for i in range(a.size):
-        dominated = (a <= a[i]) & (b <= b[i]) & ((a < a[i]) | (b < b[i]))
-        mask[i] = not dominated.any()
-    return mask
+    le = (a[None, :] <= a[:, None]) & (b[None, :] <= b[:, None])  # [i, j]: j is no worse than i in both
+    lt = (a[None, :] < a[:, None]) | (b[None, :] < b[:, None])  # [i, j]: j is better than i in one
+    return ~np.any(le & lt, axis=1)
 
 
 def best_point(rows: list[dict]) -> int | None:
@@ -274,3 +280,63 @@ def best_point(rows: list[dict]) -> int | None:
     if not ok:
         return None
     return min(ok, key=lambda i: (rows[i]["broadcasts"], rows[i]["integral_estimation_error"]))
+
+
+# ----------------------------------------------------------------------------- outputs (I/O only)
+
+
+def write_csv(path: Path, rows: list[dict], keys_: list[str]) -> None:
+    cols = list(keys_) + list(ROW_FIGURES)
+
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return repr(v)
+        return str(v)
+
+    lines = [",".join(cols)] + [",".join(fmt(r[c]) for c in cols) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_best(path: Path, point: Point) -> None:
+    import tomli_w
+
+    swept = ", ".join(f"{k} = {v!r}" for k, v in point.values.items())
+    path.write_text(f"# best sweep point: fewest broadcasts among the converged ({swept})\n"
+                    + tomli_w.dumps(point.scn.to_dict()))
+
+
+def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.array([r["broadcast_ratio"] for r in rows])
+    y = np.array([r[error_key] for r in rows], dtype=float)
+    conv = np.array([r["converged"] for r in rows])
+    front = pareto_front(x, y)
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    ax.scatter(x[conv], y[conv], s=18, c="tab:blue", alpha=0.6, label="converged")
+    ax.scatter(x[~conv], y[~conv], s=18, c="tab:gray", marker="x", alpha=0.6, label="not converged")
+    order = np.argsort(x[front])
+    ax.plot(x[front][order], y[front][order], "-o", color="tab:red", ms=6, mfc="none", label="Pareto front")
+    idx = np.flatnonzero(front)[order]
+    for i in idx[:: max(1, len(idx) // 12)]:
+        label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys_)
+        ax.annotate(label, (x[i], y[i]), textcoords="offset points", xytext=(5, 5), fontsize=7, color="tab:red")
+    ax.set_xlabel("broadcast ratio [broadcasts / (robots × steps)]")
+    ax.set_ylabel({"integral_estimation_error": "∫ max_i ‖x − ⁱx̂‖ dt [m·s]"}.get(error_key, f"{error_key} [m]"))
+    if np.all(y > 0):
+        ax.set_yscale("log")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _short(v):
+    return f"{v:.3g}" if isinstance(v, float) else str(v)

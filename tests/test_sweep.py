@@ -1,0 +1,156 @@
+"""Sweeps: rows equal single runs, the Pareto front, best.toml, bad specs, process and Ray backends."""
+
+import csv
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from etswarm import batch, runfolder, scenario, sweep
+from etswarm.errors import ScenarioError
+
+from conftest import THESIS
+
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+
+
+def _summary_of(values: dict, *sets, trigger=None):
+    scn = scenario.load(THESIS, overrides=[*sets, *[f"{k}={sweep.toml_value(v)}" for k, v in values.items()]],
+                        trigger=trigger)
+    return runfolder.summarize(batch.simulate(scn))
+
+
+def _assert_row_is_summary(row, s):
+    assert row["broadcasts"] == s["broadcasts_total"]
+    assert row["broadcast_ratio"] == s["broadcast_ratio"]
+    assert row["final_estimation_error"] == max(s["final"]["estimation_error"])
+    assert row["max_estimation_error"] == max(s["max_estimation_error"])
+    assert row["final_centroid_error"] == s["final"]["centroid_error"]
+    assert row["final_formation_error"] == s["final"]["formation_error"]
+    assert row["integral_estimation_error"] == s["integral_estimation_error"]
+    assert row["converged"] == s["converged"]
+
+
+@pytest.mark.parametrize("trigger", ["estimation_error", "lyapunov"])
+def test_rows_equal_individual_runs(trigger):
+    params = [sweep.parse_param("trigger.sigma=0.2,0.7"), sweep.parse_param("gains.observer=2.0,4.0")]
+    points = sweep.build_points(THESIS, params, trigger=trigger, overrides=["duration=1.5"])
+    rows = sweep.run(points, jobs=1)
+    assert [(r["trigger.sigma"], r["gains.observer"]) for r in rows] == [(0.2, 2.0), (0.2, 4.0), (0.7, 2.0), (0.7, 4.0)]
+    for r in rows:
+        _assert_row_is_summary(r, _summary_of({"trigger.sigma": r["trigger.sigma"],
+                                               "gains.observer": r["gains.observer"]}, "duration=1.5", trigger=trigger))
+    # the swept numbers matter: fewer broadcasts with a larger sigma
+    assert rows[2]["broadcasts"] < rows[0]["broadcasts"]
+
+
+def test_processes_give_the_same_rows_as_one_process():
+    params = [sweep.parse_param("trigger.delta_bar=log:0.1:10:6"), sweep.parse_param("trigger.epsilon=0.1,0.3")]
+    points = sweep.build_points(THESIS, params, overrides=["duration=1.0"])
+    assert sweep.run(points, jobs=2) == sweep.run(points, jobs=1)
+
+
+def test_ranges():
+    assert sweep.parse_param("trigger.sigma=0.1:0.9:5") == ("trigger.sigma", pytest.approx([0.1, 0.3, 0.5, 0.7, 0.9]))
+    key, vals = sweep.parse_param("trigger.delta_bar=log:1e-3:1:4")
+    assert key == "trigger.delta_bar" and vals == pytest.approx([1e-3, 1e-2, 1e-1, 1.0])
+    assert sweep.parse_param("trigger.kind=always,lyapunov") == ("trigger.kind", ["always", "lyapunov"])
+
+
+def test_pareto_front_on_a_hand_made_table():
+    #            A    B    C    D    E    F (= B)
+    ratio = [0.9, 0.5, 0.2, 0.6, 0.2, 0.5]
+    error = [1.0, 2.0, 5.0, 3.0, 6.0, 2.0]
+    # D is beaten by B (0.5 < 0.6, 2 < 3); E by C (same ratio, smaller error); B and F tie and both stay
+    assert sweep.pareto_front(ratio, error).tolist() == [True, True, True, False, False, True]
+
+
+def test_best_point_is_the_fewest_broadcasts_among_the_converged():
+    rows = [{"broadcasts": 10, "converged": False, "integral_estimation_error": 1.0},
+            {"broadcasts": 30, "converged": True, "integral_estimation_error": 2.0},
+            {"broadcasts": 20, "converged": True, "integral_estimation_error": 3.0}]
+    assert sweep.best_point(rows) == 2
+    assert sweep.best_point([rows[0]]) is None
+
+
+@pytest.mark.parametrize("spec,needle", [
+    ("trigger.sigma=0.1:0.9", "start:stop:count"),
+    ("trigger.sigma=log:0.1:0.9", "log:start:stop:count"),
+    ("trigger.sigma=a:b:3", "numbers"),
+    ("trigger.delta_bar=log:-1:1:3", "> 0"),
+    ("trigger.sigma=0.1:0.9:0", "count"),
+    ("trigger.sigma", "KEY=SPEC"),
+])
+def test_bad_specs(spec, needle):
+    with pytest.raises(ScenarioError, match=needle):
+        sweep.parse_param(spec)
+
+
+def _cli(*args):
+    return subprocess.run(ETSWARM.split() + [str(a) for a in args], capture_output=True, text=True, timeout=180)
+
+
+@pytest.mark.parametrize("param,needles", [
+    ("trigger.sigma=0.1:0.9", ["start:stop:count"]),
+    ("trigger.sgima=0.1,0.2", ["unknown key", "trigger.sgima"]),
+    ("trigger.sigma=0.5,1.2", ["trigger.sigma = 1.2", "(0, 1)"]),
+    ("trigger.epsilon=0.2,0.9", ["trigger.epsilon = 0.9", "lambda_M"]),
+])
+def test_bad_sweeps_give_one_line_and_exit_2(tmp_path, param, needles):
+    proc = _cli("sweep", THESIS, "--param", param, "--out", tmp_path / "sw", "--quiet")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    for n in needles:
+        assert n in lines[0]
+    assert not (tmp_path / "sw" / "sweep.csv").exists()
+
+
+def test_sweep_folder_from_the_cli(tmp_path):
+    out = tmp_path / "sw"
+    proc = _cli("sweep", THESIS, "--param", "trigger.sigma=0.3:0.9:3", "--param", "trigger.delta_bar=0.5,4",
+                "--set", "duration=3.0", "--jobs", "2", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "sweep folder" in proc.stdout.strip().splitlines()[-1]
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 6
+    assert list(rows[0])[:2] == ["trigger.sigma", "trigger.delta_bar"]
+    for col in ("broadcasts", "broadcast_ratio", "final_estimation_error", "max_estimation_error",
+                "final_centroid_error", "final_formation_error", "integral_estimation_error", "converged"):
+        assert col in rows[0]
+    # a row equals `etswarm simulate` of that point, run separately
+    r = rows[4]  # sigma 0.9, delta_bar 0.5
+    sim = _cli("simulate", THESIS, "--set", "duration=3.0", "--set", f"trigger.sigma={r['trigger.sigma']}",
+               "--set", f"trigger.delta_bar={r['trigger.delta_bar']}", "--out", tmp_path / "one", "--no-plots",
+               "--quiet")
+    assert sim.returncode == 0, sim.stderr
+    s = runfolder.load(tmp_path / "one")[0]
+    assert int(r["broadcasts"]) == s["broadcasts_total"]
+    assert float(r["integral_estimation_error"]) == s["integral_estimation_error"]
+    assert float(r["final_estimation_error"]) == max(s["final"]["estimation_error"])
+    # best.toml: the fewest broadcasts among converged points, and it runs
+    converged = [x for x in rows if x["converged"] == "true"]
+    assert (out / "best.toml").exists() == bool(converged)
+    if converged:
+        fewest = min(int(x["broadcasts"]) for x in converged)
+        best = scenario.load(out / "best.toml")
+        assert int(batch.simulate(best).broadcasts.sum()) == fewest
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "pareto.png")
+    assert img.shape[0] > 200 and img[..., :3].std() > 0.02
+
+
+def test_ray_backend_on_a_local_instance():
+    import ray  # part of the dev extra, so this runs wherever the tests do
+    params = [sweep.parse_param("trigger.sigma=0.2,0.6"), sweep.parse_param("trigger.delta_bar=1,3")]
+    points = sweep.build_points(THESIS, params, overrides=["duration=0.5"])
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        rows = sweep.run(points, backend="ray")
+    finally:
+        ray.shutdown()
+    assert rows == sweep.run(points, jobs=1)
