@@ -149,13 +149,12 @@ def run(plan: Plan, *, env=None) -> int:
             except subprocess.TimeoutExpired:
                 pass
             for i, a in enumerate(agents, start=1):
-                code = a.poll()
-                if status is None and code not in (None, 0, 3):
-                    # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now
-                    print(f"etswarm: agent {i} exited with status {code}; stopping the run", file=sys.stderr)
+                if status is None and a.poll() == 2:
+                    # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now.
+                    # (An agent that dies later is the plant's to notice, by liveliness, and to record.)
+                    print(f"etswarm: agent {i} could not start (status 2); stopping the run", file=sys.stderr)
                     _stop([plant], signal.SIGTERM, 15.0)
-                    status = plant.poll() if plant.poll() is not None else 1
-                    status = status or 1
+                    status = plant.poll() or 1
                     break
         # the plant told the agents to stop; give them a moment, then make sure
         deadline = time.monotonic() + 5.0

@@ -290,6 +290,9 @@ def main(argv=None) -> int:
         status, error = 130, "interrupted"
         plant.abort(error)
     finally:
+        # from here on the run folder is being written: a second Ctrl-C or SIGTERM must not cut it short
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         bar.close()
         wall = time.monotonic() - t_start
         eng.wall_time_s = wall
