@@ -151,6 +151,7 @@ class Robot:
             while q and q[0][0] <= k:
                 self.local.hold(j - 1, q.popleft()[1])
         if msg.kind == "init":
+            self.cpu0 = time.process_time()
             self.started.set()
             self._report("init", 0, self.zero_u, self.local.trigger(0, msg.arrays["x"]))
         elif msg.kind == "state":
@@ -176,7 +177,7 @@ class Robot:
         self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
                                     rejected=dict(self.rejected), startup_s=self.startup_s,
                                     estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
-                                    wait_s=self.wait_s))
+                                    wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0)))
 
     # ------------------------------------------------------------------ set-up and supervision
     def open(self, session):

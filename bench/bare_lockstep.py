@@ -97,6 +97,7 @@ def plant(args):
         while len(alive) < args.n or not all(wire.has_subscriber(p) for p in pubs):
             time.sleep(0.01)
         payload = b"s" * STATE_BYTES
+        c0 = time.process_time()
         t0 = time.perf_counter()
         for _ in range(args.ticks):
             done.clear()
@@ -110,7 +111,9 @@ def plant(args):
             elif not done.wait(10):
                 raise SystemExit("bare loop stalled")
         el = time.perf_counter() - t0
-        print(f"bare lockstep N={args.n} mode={args.mode}: {args.ticks / el:.0f} ticks/s")
+        cpu = time.process_time() - c0
+        print(f"bare lockstep N={args.n} mode={args.mode}: plant CPU {1e6 * cpu / args.ticks:.0f} us/tick; "
+              f"{args.ticks / el:.0f} ticks/s")
         for p in pubs:
             p.put(b"stop")
     finally:

@@ -153,6 +153,7 @@ class Plant:
         if self.phase == "init":
             self.phase = "input"
             self.t_loop = time.monotonic()
+            self.cpu0 = time.process_time()
             k = 0
         else:
             self.x += self.scn.dt * self.buf_u
@@ -161,6 +162,7 @@ class Plant:
             self._send("state", k, self.x)
         else:
             self.loop_s = time.monotonic() - self.t_loop
+            self.loop_cpu_s = time.process_time() - self.cpu0
             self.phase = "bye"
             self._send("stop", k, np.zeros((self.n, self.scn.dims)))
             self.bye_deadline = time.monotonic() + 5.0
@@ -304,10 +306,13 @@ def main(argv=None) -> int:
         startup = {"plant": plant.startup_s}
         startup.update({str(i): m.get("startup_s") for i, m in sorted(plant.byes.items())})
         waits = {str(i): {"ticks": m.get("waited_ticks"), "wait_s": m.get("wait_s")} for i, m in sorted(plant.byes.items())}
+        cpu = {"plant": getattr(plant, "loop_cpu_s", None)}
+        cpu.update({str(i): m.get("cpu_s") for i, m in sorted(plant.byes.items())})
         extra = {
             "engine": "lockstep", "mode": "lockstep", "run_id": args.run, "messages": messages, "rejected": rejected,
             "ticks_per_s": (scn.steps / loop_s) if loop_s else None, "startup_s": startup,
             "waited_for_neighbours": waits,
+            "cpu_s": cpu,
         }
         if error:
             extra["error"] = error
