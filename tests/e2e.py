@@ -119,3 +119,17 @@ def terminate(proc, sig=signal.SIGTERM):
         os.killpg(proc.pid, sig)
     except ProcessLookupError:
         pass
+
+
+def start_observed_launch(out, run_id, obs: "Observer", duration: float, *, min_ticks: int):
+    """Start ``etswarm launch`` (connected to ``obs``) and return once ``min_ticks`` state messages were seen."""
+    proc = subprocess.Popen(launch_cmd(out, run_id, free_port(), "--set", f"duration={duration}",
+                                       "--connect", obs.endpoint),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while obs.count("plant", None, "state", "state") < min_ticks:
+        if time.monotonic() > deadline or proc.poll() is not None:
+            terminate(proc, signal.SIGKILL)
+            raise AssertionError(f"the run never reached tick {min_ticks}: {proc.communicate()[1]}")
+        time.sleep(0.05)
+    return proc

@@ -106,15 +106,9 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
     from etswarm import keys, wire
 
     obs = e2e.Observer(e2e.free_port(1))
-    port = e2e.free_port()
-    proc = subprocess.Popen(e2e.launch_cmd(tmp_path / "run", run_id, port, "--set", "duration=3.0",
-                                           "--connect", obs.endpoint),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = None
     try:
-        deadline = time.monotonic() + 60
-        while obs.count("plant", None, "state", "state") < 400:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
-            time.sleep(0.05)
+        proc = e2e.start_observed_launch(tmp_path / "run", run_id, obs, 3.0, min_ticks=400)
         key = keys.estimate(run_id, 4)  # robot 1 listens to robot 4
         pub = wire.reliable_publisher(obs.session, key)
         bad_nan = np.zeros((4, 2))
@@ -135,22 +129,17 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
         assert rej.get("stale", 0) + rej.get("duplicate", 0) == 1
         _assert_equal_to_batch(ts, _batch(3.0))
     finally:
-        e2e.terminate(proc, signal.SIGKILL)
+        if proc is not None:
+            e2e.terminate(proc, signal.SIGKILL)
         obs.close()
     e2e.assert_no_process_left(run_id)
 
 
 def test_a_killed_agent_ends_the_run_with_a_readable_incomplete_folder(tmp_path, run_id):
     obs = e2e.Observer(e2e.free_port(1))
-    port = e2e.free_port()
-    proc = subprocess.Popen(e2e.launch_cmd(tmp_path / "run", run_id, port, "--set", "duration=60.0",
-                                           "--connect", obs.endpoint),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = None
     try:
-        deadline = time.monotonic() + 60
-        while obs.count("plant", None, "state", "state") < 800:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
-            time.sleep(0.05)
+        proc = e2e.start_observed_launch(tmp_path / "run", run_id, obs, 60.0, min_ticks=800)
         victim = [p for p in e2e.project_processes(run_id) if "agent" in p.cmdline() and "2" in p.cmdline()[
             p.cmdline().index("--id") + 1:p.cmdline().index("--id") + 2]]
         assert len(victim) == 1
@@ -170,7 +159,8 @@ def test_a_killed_agent_ends_the_run_with_a_readable_incomplete_folder(tmp_path,
         np.testing.assert_allclose(ts["x"], res.x[:n], atol=1e-9, rtol=0)
         np.testing.assert_array_equal(ts["fired"], res.fired[:n])
     finally:
-        e2e.terminate(proc, signal.SIGKILL)
+        if proc is not None:
+            e2e.terminate(proc, signal.SIGKILL)
         obs.close()
     e2e.assert_no_process_left(run_id)
 
