@@ -32,7 +32,7 @@ class WireError(ValueError):
         self.reason = reason
 
 
-@dataclass
+@dataclass(slots=True)
 class Message:
     kind: str
     sender: int  # 1..N, 0 = plant
@@ -53,11 +53,7 @@ def encode(kind: str, sender: int, step: int, seq: int, arrays: dict | None = No
     return msgpack.packb(body, use_bin_type=True)
 
 
-def _int(body, key):
-    v = body.get(key)
-    if not isinstance(v, int) or isinstance(v, bool):
-        raise WireError("malformed", f"{key!r} must be an integer")
-    return v
+_KIND_SET = frozenset(KINDS)
 
 
 def decode(payload: bytes, *, kinds: tuple | None = None, shapes: dict | None = None) -> Message:
@@ -67,50 +63,63 @@ def decode(payload: bytes, *, kinds: tuple | None = None, shapes: dict | None = 
     ----------
     kinds : accepted kinds (others: ``kind``).
     shapes : required array shapes by name (missing or different: ``shape``).
+
+    This runs for every message of a run, so it is written for speed, but it
+    checks everything: types, version, kind, every array's byte length against
+    its shape, and that no value is NaN or Inf.
     """
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise WireError("malformed", f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(body, dict):
+    if body.__class__ is not dict:
         raise WireError("malformed", "not a map")
     if body.get("v") != SCHEMA_VERSION:
         raise WireError("version", f"schema {body.get('v')!r}, expected {SCHEMA_VERSION}")
     kind = body.get("kind")
-    if kind not in KINDS or (kinds is not None and kind not in kinds):
+    if kind not in _KIND_SET or (kinds is not None and kind not in kinds):
         raise WireError("kind", f"unexpected kind {kind!r}")
-    sender, step, seq = _int(body, "from"), _int(body, "step"), _int(body, "seq")
-    raw_arrays = body.get("arrays", {})
-    if not isinstance(raw_arrays, dict):
+    sender, step, seq = body.get("from"), body.get("step"), body.get("seq")
+    if sender.__class__ is not int or step.__class__ is not int or seq.__class__ is not int:
+        raise WireError("malformed", "'from', 'step' and 'seq' must be integers")
+    raw_arrays = body.get("arrays", _EMPTY)
+    if raw_arrays.__class__ is not dict:
         raise WireError("malformed", "arrays must be a map")
     arrays = {}
     for name, spec in raw_arrays.items():
         try:
             data, shape = spec["data"], tuple(spec["shape"])
             size = 1
-            for s in shape:
-                if s.__class__ is not int or s < 0:
+            for n in shape:
+                if n.__class__ is not int or n < 0:
                     raise TypeError
-                size *= s
+                size *= n
             if data.__class__ is not bytes:
                 raise TypeError
         except (TypeError, KeyError):
             raise WireError("malformed", f"array {name!r}") from None
         if len(data) != 8 * size:
             raise WireError("shape", f"array {name!r}: {len(data)} bytes for shape {list(shape)}")
-        a = np.frombuffer(data, dtype=_F64).reshape(shape)
-        finite = all(map(math.isfinite, a.ravel().tolist())) if size <= 256 else bool(np.isfinite(a).all())
+        if size <= 1024:
+            finite = all(map(math.isfinite, memoryview(data).cast("d")))
+        else:
+            finite = bool(np.isfinite(np.frombuffer(data, dtype=_F64)).all())
         if not finite:
             raise WireError("nonfinite", f"array {name!r} has NaN or Inf")
-        arrays[name] = a
-    for name, shape in (shapes or {}).items():
-        if name not in arrays or arrays[name].shape != tuple(shape):
-            got = list(arrays[name].shape) if name in arrays else None
-            raise WireError("shape", f"array {name!r}: expected {list(shape)}, got {got}")
-    meta = body.get("meta", {})
-    if not isinstance(meta, dict):
+        arrays[name] = np.frombuffer(data, dtype=_F64).reshape(shape)
+    if shapes:
+        for name, shape in shapes.items():
+            a = arrays.get(name)
+            if a is None or a.shape != shape:
+                got = None if a is None else list(a.shape)
+                raise WireError("shape", f"array {name!r}: expected {list(shape)}, got {got}")
+    meta = body.get("meta", _EMPTY)
+    if meta.__class__ is not dict:
         raise WireError("malformed", "meta must be a map")
-    return Message(kind=kind, sender=sender, step=step, seq=seq, arrays=arrays, meta=meta)
+    return Message(kind, sender, step, seq, arrays, meta)
+
+
+_EMPTY: dict = {}
 
 
 class EstimateInbox:

@@ -79,6 +79,7 @@ class Plant:
         self.missing = []
         self.last_progress = time.monotonic()
         self.shapes = {"u": (scn.dims,), "xhat": (self.n, scn.dims)}
+        self.kinds_in = ("init", "input", "bye")
         # this tick's reports, row i-1 for robot i
         self.buf_u = np.zeros((self.n, scn.dims))
         self.buf_xhat = np.zeros((self.n, self.n, scn.dims))
@@ -107,7 +108,7 @@ class Plant:
         payload = sample.payload.to_bytes()
         with self.lock:
             try:
-                msg = wire.decode(payload, kinds=("init", "input", "bye"))
+                msg = wire.decode(payload, kinds=self.kinds_in, shapes=self.shapes if self.phase in ("init", "input") else None)
                 if msg.sender != who or not 1 <= msg.sender <= self.n:
                     raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
             except wire.WireError as exc:
@@ -122,9 +123,6 @@ class Plant:
                 return
             if msg.kind != self.phase or msg.step != self.step:
                 self.rejected["stale"] += 1
-                return
-            if any(msg.arrays.get(k, np.zeros(0)).shape != shp for k, shp in self.shapes.items()):
-                self.rejected["shape"] += 1
                 return
             i = msg.sender - 1
             self.got[msg.sender] = True

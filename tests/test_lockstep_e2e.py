@@ -249,3 +249,36 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
         e2e.terminate(proc, signal.SIGKILL)
         e2e.kill_tagged(rid2)
     e2e.assert_no_process_left(rid2)
+
+
+def test_launch_config_errors_are_one_line_before_any_process_starts(tmp_path):
+    proc = subprocess.run(e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--set", "trigger.sigma=2",
+                                                 "--out", str(tmp_path / "run")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "trigger.sigma" in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
+    """Agent 3 cannot open its Zenoh session (a bad endpoint): the launch stops instead of waiting for it."""
+    from etswarm import launch
+
+    plan = launch.make_plan(e2e.THESIS, overrides=["duration=5.0"], out=str(tmp_path / "run"), run_id=run_id,
+                            port=e2e.free_port(), plant_args=["--quiet", "--no-plots"])
+    agent_cmd = plan.agent_cmd
+
+    def broken(robot):
+        cmd = agent_cmd(robot)
+        return cmd + ["--listen", "tcp/999.999.999.999:1"] if robot == 3 else cmd
+
+    plan.agent_cmd = broken
+    t0 = time.monotonic()
+    status = launch.run(plan)
+    took = time.monotonic() - t0
+    assert status != 0
+    assert took < 40, f"the launch took {took:.1f} s to give up"
+    summary, ts = e2e.load_run(tmp_path / "run")  # the plant still wrote its (empty, incomplete) folder
+    assert summary["complete"] is False
+    e2e.assert_no_process_left(run_id)
