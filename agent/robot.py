@@ -70,6 +70,7 @@ class Robot:
         self.startup_s = None
         self.x_shape = {"x": (scn.dims,)}
         self.zero_u = np.zeros(scn.dims)
+        self.viz = None  # viz.rerun_log.RunLogger when this agent logs to rerun
         self.waiting = False
         self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
         self.wait_s = 0.0
@@ -153,10 +154,13 @@ class Robot:
         if msg.kind == "init":
             self.cpu0 = time.process_time()
             self.started.set()
-            self._report("init", 0, self.zero_u, self.local.trigger(0, msg.arrays["x"]))
+            fired = self.local.trigger(0, msg.arrays["x"])
+            self._report("init", 0, self.zero_u, fired)
+            self._visualise(0, fired)
         elif msg.kind == "state":
             u, fired = self.local.tick(k, msg.arrays["x"])
             self._report("input", k, u, fired)
+            self._visualise(k + 1, fired)
         else:  # stop: every broadcast up to the last step is in; report and leave
             self._bye(k)
             self._end(0, None)
@@ -172,8 +176,18 @@ class Robot:
                                     delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))
         self.seq_input += 1
 
+    def _visualise(self, k, fired):
+        """This agent's part of the recording at step k: its view of the team, and its broadcasts."""
+        if self.viz is not None:
+            if k % self.viz.every == 0:
+                self.viz.agent_frame(self.rid, k, self.local.xhat[0])
+            if fired:
+                self.viz.event(self.rid, k)
+
     def _bye(self, step):
         delivered = {f"{j}->{self.rid}": int(self.received[j]) for j in self.in_nb}
+        if self.viz is not None:
+            self.viz.close()
         self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
                                     rejected=dict(self.rejected), startup_s=self.startup_s,
                                     estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
@@ -235,6 +249,11 @@ def main(argv=None) -> int:
                          mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
         robot = Robot(args, scn, dsg)
         robot.local.warm_up()
+        from viz import rerun_log
+
+        rec = procargs.rerun_stream(args, args.run, scn.n_robots)
+        if rec is not None:
+            robot.viz = rerun_log.RunLogger(rec, scn, every=rerun_log.rerun_every(args, scn.dt))
         listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
         connect = args.connect or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
     except (EtswarmError, ValueError) as exc:

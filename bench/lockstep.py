@@ -59,19 +59,28 @@ def main():
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats")
-    print(f"{'N':>4} {'runtime ticks/s':>16} {'bare ticks/s':>13} {'ratio':>6}")
+    print(f"{'N':>4} {'runtime ticks/s':>16} {'no rerun':>9} {'bare ticks/s':>13} {'ratio':>6} {'rerun cost':>11}")
     for n in (int(s) for s in args.sizes.split(",")):
-        rt, bl = [], []
+        rt, nr, bl = [], [], []
         for _ in range(args.repeat):
             rt.append(runtime(n, args.duration)[0])
+            nr.append(runtime(n, args.duration, ["--no-rerun"])[0])
             bl.append(bare(n, int(args.duration * 1000)))
-        r, b = statistics.median(rt), statistics.median(bl)
-        print(f"{n:4d} {r:16.0f} {b:13.0f} {r / b:6.2f}   (runtime {', '.join(f'{v:.0f}' for v in rt)};"
+        r, q, b = statistics.median(rt), statistics.median(nr), statistics.median(bl)
+        print(f"{n:4d} {r:16.0f} {q:9.0f} {b:13.0f} {q / b:6.2f} {100 * (1 - r / q):10.1f}%   "
+              f"(with rerun {', '.join(f'{v:.0f}' for v in rt)}; without {', '.join(f'{v:.0f}' for v in nr)};"
               f" bare {', '.join(f'{v:.0f}' for v in bl)})")
     if args.full:
-        tps, wall = runtime(4, 12.0)
-        print(f"full thesis run, N = 4, 12 001 ticks: {tps:.0f} ticks/s in the loop, {wall:.1f} s wall "
-              "for the whole launch (imports, start-up, run folder)")
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "full"
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out), "--quiet",
+                            "--no-plots", "--port", str(free_base(9000, 5))], check=True, capture_output=True, cwd=ROOT)
+            wall = time.perf_counter() - t0
+            s = json.loads((out / "summary.json").read_text())
+            size = (out / "recording.rrd").stat().st_size / 2**20
+        print(f"full thesis run, N = 4, 12 001 ticks: {s['ticks_per_s']:.0f} ticks/s in the loop, {wall:.1f} s wall "
+              f"for the whole launch (imports, start-up, run folder); recording.rrd {size:.1f} MB")
 
 
 if __name__ == "__main__":

@@ -56,13 +56,21 @@ def cmd_simulate(args) -> int:
     from etswarm import batch, runfolder
     from etswarm.progress import Progress
 
+    from viz import rerun_log
+
     scn = _load(args)
+    every = rerun_log.rerun_every(args, scn.dt)
     out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}")
-    engine = batch.BatchEngine(scn)
+    engine = batch.BatchEngine(scn, record_every=every)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
     res = engine.run(progress=bar)
     bar.close()
     summary = runfolder.write(res, out, plots=not args.no_plots)
+    rec = None if args.no_rerun else rerun_log.open_stream(
+        out.name, n_robots=scn.n_robots, save=args.save or str(out / "recording.rrd"), connect=args.rerun_connect,
+        spawn=args.spawn, serve=args.serve, headless=args.headless)
+    if rec is not None:
+        rerun_log.log_batch(res, rec, every=every)
     print(headline(out, summary))
     return 0 if res.complete else EXIT_INTERRUPTED
 
@@ -118,9 +126,22 @@ def cmd_launch(args) -> int:
         plant_args.append("--quiet")
     if args.no_plots:
         plant_args.append("--no-plots")
+    from viz import rerun_log
+
+    every = args.rerun_every
+    if every is not None and every < 1:
+        raise EtswarmError(f"--rerun-every must be >= 1, got {every}")
+    url = args.rerun_connect
+    if args.spawn and not args.print_plan:
+        import rerun as rr
+
+        rr.spawn(connect=False, hide_welcome_screen=True)  # one viewer for every process of the run
+        url = url or "default"
     plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
                             out=args.out, run_id=args.run, port=args.port, plant_args=plant_args,
-                            connect=args.connect)
+                            connect=args.connect, rerun_url=None if url is None else
+                            (rerun_log.DEFAULT_URL if url == "default" else url),
+                            rerun_serve=args.serve, rerun_save=args.save, rerun_every=every, rerun_off=args.no_rerun)
     if args.print_plan:
         print(launch.shell_plan(plan))
         return 0
@@ -173,11 +194,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    from viz import rerun_log
+
     s = sub.add_parser("simulate", help="run a scenario in the batch engine and write a run folder")
     _scenario_args(s)
     s.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="skip drawing plots (etswarm report draws them later)")
+    rerun_log.add_args(s)
     s.set_defaults(func=cmd_simulate)
 
     a = sub.add_parser("analyze", help="design-time analysis: connectivity, spectra, lambda_M, mu")
@@ -185,17 +209,18 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=cmd_analyze)
 
+    from viz import rerun_log
+
     la = sub.add_parser("launch", help="run a scenario as real processes over Zenoh (plant + one agent per robot)")
     _scenario_args(la)
     la.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     la.add_argument("--run", help="run id (default: fresh); namespaces every Zenoh key")
     la.add_argument("--port", type=int, help="plant port on 127.0.0.1 (default 7447, or the next free block)")
-    la.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                    help="an extra Zenoh endpoint the plant connects to (e.g. an observer)")
     la.add_argument("--agent-timeout", type=float, default=10.0, help="seconds of silence before an agent is declared lost")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
+    rerun_log.add_args(la, zenoh=True)
     la.set_defaults(func=cmd_launch)
 
     sw = sub.add_parser("sweep", help="sweep parameters in the batch engine: messages against error")

@@ -69,11 +69,44 @@ class Plan:
     mu: float | None
     plant_args: list = field(default_factory=list)
     agent_args: list = field(default_factory=list)
-    connect: list = field(default_factory=list)  # extra endpoints every process connects to
+    connect: list = field(default_factory=list)  # extra Zenoh endpoints the plant connects to
+    rerun_url: str | None = None  # a live viewer every process streams to
+    rerun_serve: bool = False  # the plant serves the recording, the agents stream to it
+    rerun_save: str | None = None  # the merged recording (default OUT/recording.rrd; None with a live viewer)
+    rerun_every: int | None = None
+    rerun_off: bool = False
+
+    @property
+    def rerun_parts(self) -> dict:
+        """Per-process part files, merged into ``rerun_save`` when the run ends."""
+        if not self.rerun_save or self.rerun_off:
+            return {}
+        d = Path(self.out) / "rerun"
+        return {"plant": str(d / "plant.rrd"), **{i: str(d / f"agent-{i}.rrd") for i in range(1, self.n_robots + 1)}}
+
+    def _viz_args(self, who) -> list[str]:
+        out = []
+        if self.rerun_off:
+            return out
+        if who == "plant" and self.rerun_serve:
+            out.append("--serve")
+        elif self.rerun_url or self.rerun_serve:
+            out += ["--connect", self.rerun_url or "rerun+http://127.0.0.1:9876/proxy"]
+        if who in self.rerun_parts:
+            out += ["--rerun-part", self.rerun_parts[who]]
+        if self.rerun_every:
+            out += ["--rerun-every", str(self.rerun_every)]
+        return out
+
+    def merge_cmd(self) -> list[str] | None:
+        if not self.rerun_parts:
+            return None
+        return [sys.executable, "-m", "viz", "merge", self.rerun_save, self.run_id, str(self.n_robots),
+                *self.rerun_parts.values()]
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
-               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, *self.plant_args]
+               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, *self.plant_args, *self._viz_args("plant")]
         for c in self.connect:
             cmd += ["--connect", c]
         return cmd
@@ -81,14 +114,16 @@ class Plan:
     def agent_cmd(self, robot: int) -> list[str]:
         cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
                "--run", self.run_id, "--listen", f"tcp/127.0.0.1:{self.port + robot}",
-               "--connect", f"tcp/127.0.0.1:{self.port}", "--lambda-m", repr(self.lambda_m), *self.agent_args]
+               "--connect", f"tcp/127.0.0.1:{self.port}", "--lambda-m", repr(self.lambda_m), *self.agent_args,
+               *self._viz_args(robot)]
         if self.mu is not None:
             cmd += ["--mu", repr(self.mu)]
         return cmd
 
 
 def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None,
-              plant_args=(), agent_args=(), connect=()) -> Plan:
+              plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
+              rerun_every=None, rerun_off=False) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
     dsg = design(scn)
@@ -105,7 +140,9 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
         sargs += ["--set", o]
     return Plan(config=str(config), scenario_args=sargs, run_id=run_id, port=base, n_robots=scn.n_robots,
                 out=str(out), lambda_m=dsg.lambda_M, mu=dsg.mu, plant_args=list(plant_args),
-                agent_args=list(agent_args), connect=list(connect))
+                agent_args=list(agent_args), connect=list(connect), rerun_url=rerun_url, rerun_serve=rerun_serve,
+                rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
+                rerun_every=rerun_every, rerun_off=rerun_off)
 
 
 def shell_plan(plan: Plan) -> str:
@@ -114,6 +151,8 @@ def shell_plan(plan: Plan) -> str:
              f"OUT={shlex.quote(plan.out)}", f"PLANT_CMD=({' '.join(shlex.quote(c) for c in plan.plant_cmd())})"]
     for i in range(1, plan.n_robots + 1):
         lines.append(f"AGENT_CMD_{i}=({' '.join(shlex.quote(c) for c in plan.agent_cmd(i))})")
+    merge = plan.merge_cmd()
+    lines.append(f"MERGE_CMD=({' '.join(shlex.quote(c) for c in merge)})" if merge else "MERGE_CMD=()")
     return "\n".join(lines)
 
 
@@ -171,3 +210,6 @@ def run(plan: Plan, *, env=None) -> int:
     finally:
         _stop(agents, signal.SIGTERM, 3.0)
         _stop([plant, *agents], signal.SIGKILL, 2.0)
+        merge = plan.merge_cmd()
+        if merge:
+            subprocess.run(merge, env=env)

@@ -20,7 +20,22 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
     p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
+    from viz import rerun_log  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
+
+    rerun_log.add_args(p, zenoh=True)
+
+
+def rerun_stream(args, run_id: str, n_robots: int):
+    """This process's recording stream: a live viewer if asked, its part file if given, else none."""
+    from viz import rerun_log
+
+    live = bool(args.rerun_connect or args.spawn or args.serve)
+    save = args.rerun_part or (args.save if live else None)
+    if not (live or save):
+        return None
+    return rerun_log.open_stream(run_id, n_robots=n_robots, save=save, connect=args.rerun_connect,
+                                 spawn=args.spawn, serve=args.serve, headless=args.headless)
 
 
 def endpoint_port(endpoint: str) -> int | None:

@@ -28,6 +28,7 @@ stop_all() {
   sleep 0.5
   for p in "$plant" "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
   wait 2>/dev/null
+  [ ${#MERGE_CMD[@]} -gt 0 ] && "${MERGE_CMD[@]}"
   exit 130
 }
 trap stop_all INT TERM
@@ -52,4 +53,6 @@ for _ in $(seq 25); do
 done
 for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
 wait 2>/dev/null
+# one recording from the per-process rerun parts
+[ ${#MERGE_CMD[@]} -gt 0 ] && "${MERGE_CMD[@]}"
 exit $status

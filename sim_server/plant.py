@@ -88,6 +88,8 @@ class Plant:
         self.buf_thr = np.zeros(self.n)
         self.startup_s = None
         self.loop_s = None
+        self.viz = None  # viz.rerun_log.RunLogger when the plant logs to rerun
+        self.viz_count = 0
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample):
@@ -176,6 +178,11 @@ class Plant:
                     e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
         e.counts[:] = self.counts
         e.k = k + 1
+        if self.viz is not None and k % self.viz.every == 0:
+            total = int(self.counts.sum())
+            rate = (total - self.viz_count) / (self.viz.every * self.scn.dt) if k else 0.0
+            self.viz_count = total
+            self.viz.plant_frame(k, self.x, e.s1d[k], e.cen_err[k], e.form_err[k], e.est_err[k], rate)
 
     def _fail(self, reason, missing):
         if self.error is None:
@@ -276,6 +283,12 @@ def main(argv=None) -> int:
     eng = batch.BatchEngine(scn, dsg=dsg)
     bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
     plant = Plant(args, scn, eng, bar)
+    from viz import rerun_log
+
+    rec = procargs.rerun_stream(args, args.run, scn.n_robots)
+    if rec is not None:
+        plant.viz = rerun_log.RunLogger(rec, scn, every=rerun_log.rerun_every(args, scn.dt))
+        plant.viz.static()
     status, error, missing = 0, None, []
     t_start = time.monotonic()
     try:
@@ -298,6 +311,8 @@ def main(argv=None) -> int:
         eng.wall_time_s = wall
         with plant.lock:
             plant.phase = "closed"  # late callbacks change nothing from here on
+            if plant.viz is not None:
+                plant.viz.close()
             res = eng.result(complete=status == 0)
             messages, rejected = plant.messages()
         loop_s = plant.loop_s

@@ -1,5 +1,6 @@
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -7,8 +8,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "config" / "thesis.toml"
 
-# rerun: never phone home or write into the user's home from the test suite
-os.environ.setdefault("RERUN_ANALYTICS", "0")
+# The suite never writes into the user's home (matplotlib's and rerun's config and caches) and never
+# phones home: every process it starts inherits these.
+_SANDBOX = Path(tempfile.mkdtemp(prefix="etswarm-tests-home-"))
+for _var in ("XDG_CONFIG_HOME", "XDG_CACHE_HOME", "XDG_DATA_HOME"):
+    os.environ[_var] = str(_SANDBOX / _var.lower())
+os.environ["MPLCONFIGDIR"] = str(_SANDBOX / "matplotlib")
+os.environ["RERUN_ANALYTICS"] = "0"
 
 
 @pytest.fixture

@@ -1,0 +1,26 @@
+"""``python -m viz merge OUT RUN_ID N PART...``: merge the per-process rerun parts of a run into one recording."""
+
+import shutil
+import sys
+from pathlib import Path
+
+from viz.rerun_log import merge_parts
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) < 4 or argv[0] != "merge":
+        print("usage: python -m viz merge OUT.rrd RUN_ID N_ROBOTS PART.rrd ...", file=sys.stderr)
+        return 2
+    out, run_id, n, parts = Path(argv[1]), argv[2], int(argv[3]), [Path(p) for p in argv[4:]]
+    if merge_parts(parts, out, run_id, n) is None:
+        return 1
+    for d in {p.parent for p in parts}:
+        if d.name == "rerun":
+            shutil.rmtree(d, ignore_errors=True)
+    print(f"recording: {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
