@@ -137,6 +137,9 @@ def cmd_launch(args) -> int:
 
         rr.spawn(connect=False, hide_welcome_screen=True)  # one viewer for every process of the run
         url = url or "default"
+        if not rerun_log.viewer_reachable(rerun_log.DEFAULT_URL if url == "default" else url, wait_s=15.0):
+            print("etswarm: the rerun viewer did not start; the run goes on without it", file=sys.stderr)
+            url = None
     plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
                             out=args.out, run_id=args.run, port=args.port, plant_args=plant_args,
                             connect=args.connect, rerun_url=None if url is None else
