@@ -45,7 +45,7 @@ class LocalAgent:
     def __init__(self, scn, robot: int, dsg: Design):
         self.scn = scn
         self.robot = robot
-        n_robots, dims = scn.n_robots, scn.dims
+        dims = scn.dims
         self.in_neighbours = graphs.in_neighbours(scn.adjacency, robot)  # 0-based, ascending
         deg = len(self.in_neighbours)
         self.slot = {int(j): s for s, j in enumerate(self.in_neighbours)}
