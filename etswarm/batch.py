@@ -37,62 +37,188 @@ logger = logging.getLogger(__name__)
 CHUNK_WALL_S = 0.2
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, uni, link_dst, down,
+          held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
+    """One broadcast (index b of its sender) stamped k onto link e, through the network model (SPEC §7)."""
+    n_robots, dims = value.shape
+    if not net_on:  # a perfect network: usable by the receiver in this same step
+        counters[e, 0] += 1
+        counters[e, 1] += 1
+        held_stamp[e] = k
+        for j in range(n_robots):
+            for d in range(dims):
+                held[e, j, d] = value[j, d]
+        return
+    counters[e, 0] += 1
+    if blocked[e, k]:
+        counters[e, 3] += 1
+        return
+    p = loss[e]
+    if has_burst[e]:  # Gilbert-Elliott: the state moves first, then the loss draw
+        if ge_bad[e]:
+            if uni[e, b, 2] < burst[e, 1]:
+                ge_bad[e] = False
+        elif uni[e, b, 2] < burst[e, 0]:
+            ge_bad[e] = True
+        if ge_bad[e]:
+            p = burst[e, 2]
+    if uni[e, b, 0] < p:
+        counters[e, 2] += 1
+        return
+    jit = int(uni[e, b, 1] * (jitter[e] + 1))
+    if jit > jitter[e]:
+        jit = jitter[e]
+    usable = k + delay[e] + jit
+    for q in range(pend_stamp.shape[1]):
+        if pend_stamp[e, q] < 0:
+            pend_stamp[e, q] = k
+            pend_usable[e, q] = usable
+            for j in range(n_robots):
+                for d in range(dims):
+                    pend_val[e, q, j, d] = value[j, d]
+            return
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _deliver(k, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
+    """Sub-step 2 with a network model: of the messages usable at step k on a link, the newest stamp is held
+    (if newer than what is held); the others are stale. A receiver that is down drops them."""
+    n_links, n_slots = pend_stamp.shape
+    n_robots, dims = held.shape[1], held.shape[2]
+    for e in range(n_links):
+        best = -1
+        for q in range(n_slots):
+            if pend_stamp[e, q] >= 0 and pend_usable[e, q] == k:
+                if down[link_dst[e], k]:
+                    counters[e, 5] += 1
+                    pend_stamp[e, q] = -1
+                elif best < 0 or pend_stamp[e, q] > pend_stamp[e, best]:
+                    if best >= 0:
+                        counters[e, 4] += 1
+                        pend_stamp[e, best] = -1
+                    best = q
+                else:
+                    counters[e, 4] += 1
+                    pend_stamp[e, q] = -1
+        if best >= 0:
+            s = pend_stamp[e, best]
+            if s > held_stamp[e]:
+                held_stamp[e] = s
+                for j in range(n_robots):
+                    for d in range(dims):
+                        held[e, j, d] = pend_val[e, best, j, d]
+                counters[e, 1] += 1
+                delay_sum[e] += k - s
+                if k - s > delay_max[e]:
+                    delay_max[e] = k - s
+            else:
+                counters[e, 4] += 1
+            pend_stamp[e, best] = -1
+
+
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
-                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, delay,
-                x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
-                u_app, fired, dnorm, thr,
+                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links,
+                x, xhat, last, held, held_stamp, counts, last_time, u_app, fired, dnorm, thr,
                 x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
-                rec_every, xhat_rec, keep_history, agg):
-    """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place."""
+                rec_every, xhat_rec, keep_history, agg,
+                net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni,
+                link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last, xhat0,
+                missed_hist):
+    """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
+
+    With ``net_on`` every broadcast goes through the link model and the fault
+    schedule of :mod:`etswarm.network` (SPEC §7); without, the network is perfect.
+    """
     n_agents, n_robots, dims = xhat.shape
-    n_links = link_src.shape[0]
-    ring = pend_stamp.shape[1]
+    frozen = np.empty_like(xhat)  # the estimates of crashed agents, which do not move
     for k in range(k_begin, k_end):
         t = k * dt
+        if net_on:  # a restarted agent is a fresh process: initial estimate, initial held values
+            for i in range(n_agents):
+                if restart[i, k]:
+                    xhat[i] = xhat0[i]
+                    last[i] = xhat0[i]
+                    for e in range(in_ptr[i], in_ptr[i + 1]):
+                        held[e] = xhat0[link_src[e]]
+                        held_stamp[e] = -1
         # 1. trigger
         triggers.evaluate(kind, k, t, xhat, last, ids, x, n_robots, params, fired, dnorm, thr)
         for i in range(n_agents):
+            if net_on and down[i, k]:
+                fired[i] = False
+                dnorm[i] = 0.0
+                thr[i] = 0.0
             if fired[i]:
+                b = counts[i]
                 counts[i] += 1
                 for j in range(n_robots):
                     for d in range(dims):
                         last[i, j, d] = xhat[i, j, d]
                 for q in range(out_ptr[i], out_ptr[i + 1]):
-                    e = out_links[q]
-                    if delay[e] == 0:  # usable in this same step: straight to the receiver
-                        held_stamp[e] = k
-                        for j in range(n_robots):
-                            for d in range(dims):
-                                held[e, j, d] = xhat[i, j, d]
-                        continue
-                    slot = (k + delay[e]) % ring
-                    pend_stamp[e, slot] = k
-                    for j in range(n_robots):
-                        for d in range(dims):
-                            pend_val[e, slot, j, d] = xhat[i, j, d]
+                    _send(out_links[q], k, b, xhat[i], net_on, delay, jitter, loss, burst, has_burst, ge_bad,
+                          blocked, uni, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable,
+                          counters, delay_sum, delay_max)
         # 2. delivery
-        for e in range(n_links):
-            slot = k % ring
-            s = pend_stamp[e, slot]
-            if s >= 0 and s + delay[e] == k:
-                if s > held_stamp[e]:
-                    held_stamp[e] = s
-                    for j in range(n_robots):
-                        for d in range(dims):
-                            held[e, j, d] = pend_val[e, slot, j, d]
-                pend_stamp[e, slot] = -1
+        if net_on:
+            _deliver(k, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable, counters,
+                     delay_sum, delay_max)
         # metrics of step k
         h = k if keep_history else 0
+        if net_on:  # messages that did not get through so far (lost, cut, or to a crashed agent)
+            missed = 0
+            for e in range(counters.shape[0]):
+                missed += counters[e, 2] + counters[e, 3] + counters[e, 5]
+            missed_hist[h] = missed
         record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err, form_err,
                     fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
         if k == n_steps:
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates, then the plant
+        if net_on:
+            for i in range(n_agents):
+                if down[i, k]:
+                    frozen[i] = xhat[i]
         advance(xhat, ids, x, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
         for i in range(n_agents):
+            if net_on and down[i, k]:  # a crashed agent computes nothing; its robot holds still or keeps its input
+                xhat[i] = frozen[i]
+                for d in range(dims):
+                    u_app[i, d] = u_last[i, d] if hold_last[i] else 0.0
             for d in range(dims):
+                u_last[i, d] = u_app[i, d]
                 x[i, d] += dt * u_app[i, d]
+
+
+NET_FIELDS = ("net_on", "delay", "jitter", "loss", "burst", "has_burst", "ge_bad", "blocked", "down", "restart",
+              "hold_last", "uni", "link_dst", "pend_val", "pend_stamp", "pend_usable", "counters", "delay_sum",
+              "delay_max", "u_last")
+
+
+def network_state(net, n_steps: int, n_robots: int, dims: int, links: np.ndarray) -> tuple:
+    """The kernel's network arguments (in :data:`NET_FIELDS` order) for a :class:`etswarm.network.Network`.
+
+    A perfect network gets minimal arrays and ``net_on = False`` (the kernel's fast path).
+    """
+    n_links = len(links)
+    on = net is not None and net.active
+    slots = net.max_delay + 1 if on else 1
+    if on:
+        arrays = (net.delay.astype(np.int64), net.jitter.astype(np.int64), net.loss.astype(float),
+                  net.burst.astype(float), net.has_burst.astype(np.bool_), np.zeros(n_links, dtype=np.bool_),
+                  np.ascontiguousarray(net.blocked), np.ascontiguousarray(net.down),
+                  np.ascontiguousarray(net.restart), net.hold_last.astype(np.bool_), net.uniforms(n_steps + 1))
+    else:
+        arrays = (np.zeros(n_links, dtype=np.int64), np.zeros(n_links, dtype=np.int64), np.zeros(n_links),
+                  np.zeros((n_links, 3)), np.zeros(n_links, dtype=np.bool_), np.zeros(n_links, dtype=np.bool_),
+                  np.zeros((n_links, 1), dtype=np.bool_), np.zeros((n_robots, 1), dtype=np.bool_),
+                  np.zeros((n_robots, 1), dtype=np.bool_), np.zeros(n_robots, dtype=np.bool_),
+                  np.zeros((n_links, 0, 3)))
+    return (on, *arrays, np.ascontiguousarray(links[:, 1]).astype(np.int64),
+            np.zeros((n_links, slots, n_robots, dims)), np.full((n_links, slots), -1, dtype=np.int64),
+            np.zeros((n_links, slots), dtype=np.int64), np.zeros((n_links, 6), dtype=np.int64),
+            np.zeros(n_links), np.zeros(n_links, dtype=np.int64), np.zeros((n_robots, dims)))
 
 
 @dataclass
@@ -118,6 +244,8 @@ class RunResult:
     wall_time_s: float
     complete: bool = True
     extra: dict = field(default_factory=dict)
+    network: dict | None = None  # summary.json's "network": per-link accounting and the faults (None: perfect)
+    missed: np.ndarray | None = None  # (K+1,) cumulative messages lost, cut or dropped
 
     @property
     def broadcasts(self) -> np.ndarray:
@@ -143,8 +271,9 @@ class BatchEngine:
         order = np.argsort(lk[:, 0], kind="stable")
         self.out_links = order.astype(np.int64)
         self.out_ptr = np.searchsorted(lk[order, 0], np.arange(n_robots + 1)).astype(np.int64)
-        self.delay = np.zeros(n_links, dtype=np.int64)
-        ring = int(self.delay.max()) + 1 if n_links else 1
+        self.net = network_state(scn.network, n_steps, n_robots, dims, lk)
+        net = dict(zip(NET_FIELDS, self.net))
+        self.link_counters, self.delay_sum, self.delay_max = net["counters"], net["delay_sum"], net["delay_max"]
         self.kind = triggers.KIND_CODES[scn.trigger.kind]
         self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
         self.ids = np.arange(n_robots, dtype=np.int64)
@@ -154,8 +283,6 @@ class BatchEngine:
         self.last = scn.xhat0.copy()
         self.held = np.ascontiguousarray(scn.xhat0[self.link_src])
         self.held_stamp = np.full(n_links, -1, dtype=np.int64)
-        self.pend_val = np.zeros((n_links, ring, n_robots, dims))
-        self.pend_stamp = np.full((n_links, ring), -1, dtype=np.int64)
         self.counts = np.zeros(n_robots, dtype=np.int64)
         self.last_time = np.zeros(n_robots)
         self.u_app = np.zeros((n_robots, dims))
@@ -174,6 +301,7 @@ class BatchEngine:
         self.last_hist = np.zeros((shape_k, n_robots))
         self.dn_hist = np.zeros((shape_k, n_robots))
         self.thr_hist = np.zeros((shape_k, n_robots))
+        self.missed_hist = np.zeros(shape_k, dtype=np.int64)
         if record_every is None:
             record_every = max(1, int(round(0.01 / scn.dt)))  # about 100 Hz of simulated time
         if not keep_history:
@@ -187,6 +315,21 @@ class BatchEngine:
     def done(self) -> bool:
         return self.k > self.n_steps
 
+    def network_summary(self) -> dict:
+        """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
+        scn = self.scn
+        out = link_accounting(self.links, self.link_counters, self.delay_sum, self.delay_max)
+        faults = []
+        for kind, what, k0, k1 in (scn.network.faults if scn.network is not None else ()):
+            f = {"kind": kind, "what": what, "start_step": k0, "start_s": k0 * scn.dt,
+                 "end_step": min(k1, scn.steps + 1), "end_s": min(k1, scn.steps + 1) * scn.dt}
+            if kind == "crash":
+                f["crash_detected_step"] = k0
+                f["rejoined_step"] = k1 if k1 <= scn.steps else None
+            faults.append(f)
+        out["faults"] = faults
+        return out
+
     def advance(self, n: int) -> int:
         """Run up to n more steps; returns the number run."""
         k_end = min(self.k + n, self.n_steps + 1)
@@ -194,11 +337,12 @@ class BatchEngine:
         scn = self.scn
         _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
                     float(scn.s1), float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
-                    self.link_src, self.out_ptr, self.out_links, self.delay,
-                    self.x, self.xhat, self.last, self.held, self.held_stamp, self.pend_val, self.pend_stamp,
+                    self.link_src, self.out_ptr, self.out_links,
+                    self.x, self.xhat, self.last, self.held, self.held_stamp,
                     self.counts, self.last_time, self.u_app, self.fired, self.dnorm, self.thr,
                     self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist, self.last_hist,
-                    self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.keep_history, self.agg)
+                    self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.keep_history, self.agg,
+                    *self.net, scn.xhat0, self.missed_hist)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_end - self.k
         self.k = k_end
@@ -238,7 +382,23 @@ class BatchEngine:
             threshold=self.thr_hist[:n], xhat_rec=self.xhat_rec[:n_rec], rec_every=self.rec_every,
             steps_done=n, wall_time_s=self.wall_time_s, complete=complete and n == self.n_steps + 1,
             aggregates=self.agg.copy(), counts=self.counts.copy(),
+            network=self.network_summary(),
+            missed=self.missed_hist[:n].copy() if self.net[0] and self.keep_history else None,
         )
+
+
+def link_accounting(links, counters, delay_sum, delay_max) -> dict:
+    """Per-link message accounting (robots 1..N, ``"j->i"``) with totals."""
+    from etswarm.network import COUNTER_NAMES
+
+    per_link = {}
+    for e, (j, i) in enumerate(links):
+        row = {name: int(counters[e, c]) for c, name in enumerate(COUNTER_NAMES)}
+        row["mean_delay_steps"] = float(delay_sum[e] / row["delivered"]) if row["delivered"] else None
+        row["max_delay_steps"] = int(delay_max[e]) if row["delivered"] else None
+        per_link[f"{int(j) + 1}->{int(i) + 1}"] = row
+    totals = {name: int(counters[:, c].sum()) for c, name in enumerate(COUNTER_NAMES)}
+    return {"links": per_link, "totals": totals}
 
 
 def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
@@ -248,9 +408,10 @@ def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
 
 @njit(cache=True)
 def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_dot_u, offsets, x0, xhat0,
-                ids, in_ptr, link_src, out_ptr, out_links, delay,
+                ids, in_ptr, link_src, out_ptr, out_links, net_template,
                 out_counts, out_agg, out_final_est, out_final_c, out_final_f):
-    """Run P points of one structure (same N, n, K, graph, trigger kind and tasks) with no per-step history.
+    """Run P points of one structure (same N, n, K, graph, trigger kind and tasks, a perfect network)
+    with no per-step history.
 
     The batch dimension is the leading axis of ``params`` (P, 8), ``gains``
     (P, 3: k_o, k1, k2), ``offsets``/``x0`` (P, N, n), ``xhat0`` (P, N, N, n);
@@ -260,10 +421,8 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
     n_points = params.shape[0]
     n_robots, dims = x0.shape[1], x0.shape[2]
     n_links = link_src.shape[0]
-    ring = 1
-    for e in range(n_links):
-        if delay[e] + 1 > ring:
-            ring = delay[e] + 1
+    (net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni, link_dst,
+     pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last) = net_template
     for p in range(n_points):
         x = x0[p].copy()
         xhat = xhat0[p].copy()
@@ -272,8 +431,6 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
         for e in range(n_links):
             held[e] = xhat0[p, link_src[e]]
         held_stamp = np.full(n_links, -1, dtype=np.int64)
-        pend_val = np.zeros((n_links, ring, n_robots, dims))
-        pend_stamp = np.full((n_links, ring), -1, dtype=np.int64)
         counts = np.zeros(n_robots, dtype=np.int64)
         last_time = np.zeros(n_robots)
         u_app = np.zeros((n_robots, dims))
@@ -292,9 +449,11 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
         agg = np.zeros(out_agg.shape[1])
         _step_range(0, n_steps + 1, n_steps, dt, kind, params[p], gains[p, 0], gains[p, 1], gains[p, 2], s1, s2,
                     s1d_u[path_idx[p]], s1d_dot_u[path_idx[p]], offsets[p], ids, in_ptr, link_src, out_ptr,
-                    out_links, delay, x, xhat, last, held, held_stamp, pend_val, pend_stamp, counts, last_time,
-                    u_app, fired, dnorm, thr, x_hist, est_err, cen_err, form_err, fired_hist, last_hist,
-                    dn_hist, thr_hist, 0, xhat_rec, False, agg)
+                    out_links, x, xhat, last, held, held_stamp, counts, last_time, u_app, fired, dnorm, thr,
+                    x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, 0, xhat_rec,
+                    False, agg, False, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart,
+                    hold_last, uni, link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max,
+                    u_last, xhat0[p], np.zeros(1, dtype=np.int64))
         out_counts[p] = counts
         out_agg[p] = agg
         out_final_est[p] = est_err[0]

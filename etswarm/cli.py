@@ -192,6 +192,23 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from etswarm import compare, runfolder
+
+    if len(args.run_dirs) < 2:
+        raise EtswarmError("give two or more run folders to compare")
+    runs, rows = [], []
+    for d in args.run_dirs:
+        summary, ts = runfolder.load(d)
+        runs.append((Path(d).name, summary, ts))
+        rows.append(compare.row(Path(d), summary, ts))
+    print(compare.table(rows))
+    out = Path(args.out) if args.out else runfolder.new_run_dir("runs", "compare")
+    written = compare.plot(runs, out)
+    print(f"overlay plots: {', '.join(str(p) for p in written)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
@@ -240,6 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="sweep folder (default: a fresh one under sweeps/)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+
+    c = sub.add_parser("compare", help="a table of runs' summaries and overlay plots of their errors")
+    c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    c.add_argument("--out", help="folder for the overlay plots (default: a fresh one under runs/)")
+    c.set_defaults(func=cmd_compare)
 
     r = sub.add_parser("report", help="(re)draw the plots of a run folder")
     r.add_argument("run_dir")

@@ -126,6 +126,9 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
               rerun_every=None, rerun_off=False) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
+    if scn.network.active:
+        raise EtswarmError("[network] and [[faults]] run in the batch engine only so far "
+                           "(etswarm simulate); the distributed runtime does not apply them yet")
     dsg = design(scn)
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
     base = pick_ports(port or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)

@@ -33,6 +33,18 @@ def _legend(ax, n):
         ax.legend(loc="upper right", fontsize=8, ncol=2 if n > 6 else 1)
 
 
+def _faults(ax, summary):
+    """Shade the fault intervals of a run (SPEC §7) on a time axis."""
+    net = summary.get("network") or {}
+    shown = set()
+    colours = {"cut": "tab:orange", "partition": "tab:purple", "crash": "tab:red"}
+    for f in net.get("faults", []):
+        label = f"{f['kind']} {f['what']}"
+        ax.axvspan(f["start_s"], f["end_s"], color=colours.get(f["kind"], "0.5"), alpha=0.12,
+                   label=label if label not in shown else None)
+        shown.add(label)
+
+
 def _save(fig, path):
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
@@ -52,9 +64,10 @@ def estimation_errors(ts, summary, path):
     axes[1].set_ylabel("estimation error [m] (log)")
     axes[1].set_xlabel("time [s]")
     axes[0].set_title(_title(summary, "Estimation errors"))
-    _legend(axes[0], n)
     for ax in axes:
+        _faults(ax, summary)
         ax.grid(True, alpha=0.3)
+    _legend(axes[0], n + 3)
     return _save(fig, path)
 
 
@@ -67,8 +80,27 @@ def tracking_errors(ts, summary, path):
     ax.set_xlabel("time [s]")
     ax.set_ylabel("tracking error [m]")
     ax.set_title(_title(summary, "Tracking errors"))
+    _faults(ax, summary)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def messages_lost(ts, summary, path, window_s=0.1):
+    """Messages that did not get through (lost, cut, or sent to a crashed agent) per second."""
+    t, missed = ts["t"], ts["missed_messages"]
+    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+    w = max(1, int(round(window_s / dt)))
+    rate = np.zeros_like(t)
+    rate[w:] = (missed[w:] - missed[:-w]) / (w * dt)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, rate, lw=1, color="tab:red", label=f"lost, cut or dropped (over {window_s:g} s)")
+    _faults(ax, summary)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("messages lost per second [1/s]")
+    ax.set_title(_title(summary, "Messages lost"))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
     return _save(fig, path)
 
 
@@ -155,4 +187,7 @@ def draw_all(ts: dict, summary: dict, out_dir: str | Path) -> list[Path]:
     """Draw every figure of a run into ``out_dir``; returns the written paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return [fn(ts, summary, out / name) for name, fn in FIGURES.items()]
+    written = [fn(ts, summary, out / name) for name, fn in FIGURES.items()]
+    if "missed_messages" in ts:
+        written.append(messages_lost(ts, summary, out / "messages_lost.png"))
+    return written

@@ -134,6 +134,8 @@ def summarize(res, *, extra: dict | None = None) -> dict:
         },
         "wall_time_s": res.wall_time_s,
     }
+    if res.network is not None:
+        summary["network"] = res.network
     if extra:
         summary.update(extra)
     return summary
@@ -157,6 +159,7 @@ def timeseries(res) -> dict:
         "offsets": res.scenario.offsets,
         "xhat_every": np.array(res.rec_every),
         "xhat": res.xhat_rec,
+        **({"missed_messages": res.missed[:n]} if res.missed is not None else {}),
     }
 
 

@@ -92,6 +92,48 @@ class TriggerModel(_Strict):
         return v
 
 
+class BurstModel(_Strict):
+    """Gilbert-Elliott bursty loss: probabilities per broadcast."""
+
+    enter_bad: float = Field(ge=0, le=1)
+    leave_bad: float = Field(ge=0, le=1)
+    loss_in_bad: float = Field(ge=0, le=1)
+
+
+class LinkParams(_Strict):
+    delay_steps: int | None = Field(default=None, ge=0)
+    delay_ms: float | None = Field(default=None, ge=0)
+    jitter_steps: int = Field(default=0, ge=0)
+    loss: float = Field(default=0.0, ge=0, le=1)
+    burst: BurstModel | None = None
+
+
+class LinkOverride(LinkParams):
+    from_: int = Field(alias="from", ge=1)
+    to: int = Field(ge=1)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    jitter_steps: int | None = Field(default=None, ge=0)
+    loss: float | None = Field(default=None, ge=0, le=1)
+
+
+class NetworkModel(LinkParams):
+    links: list[LinkOverride] = []
+
+
+class FaultModel(_Strict):
+    kind: Literal["cut", "partition", "crash"]
+    from_: int | None = Field(default=None, alias="from", ge=1)
+    to: int | None = Field(default=None, ge=1)
+    groups: list[list[int]] | None = None
+    robot: int | None = Field(default=None, ge=1)
+    start: float | None = Field(default=None, ge=0)
+    end: float | None = Field(default=None, ge=0)
+    at: float | None = Field(default=None, ge=0)
+    restart: float | None = Field(default=None, ge=0)
+    policy: Literal["hold", "last"] = "hold"
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
 class ScenarioModel(_Strict):
     name: str = "scenario"
     dims: int = Field(default=2, ge=1, le=3)
@@ -104,6 +146,8 @@ class ScenarioModel(_Strict):
     tasks: TasksModel
     gains: GainsModel
     trigger: TriggerModel = TriggerModel()
+    network: NetworkModel = NetworkModel()
+    faults: list[FaultModel] = []
 
     @field_validator("dt")
     @classmethod
@@ -149,6 +193,7 @@ class Scenario:
     k1: float
     k2: float
     trigger: TriggerModel
+    network: object = None  # etswarm.network.Network: the link model and the fault schedule
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -170,7 +215,7 @@ class Scenario:
 
     def to_dict(self) -> dict:
         """The resolved config as plain TOML-able data."""
-        return self.model.model_dump(mode="json", exclude_none=True)
+        return self.model.model_dump(mode="json", exclude_none=True, by_alias=True)
 
 
 # ----------------------------------------------------------------------------- loading
@@ -355,11 +400,17 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     steps = int(round(m.duration / m.dt))
     if steps < 1:
         fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
+    from etswarm import network as networks
+
+    try:
+        net = networks.resolve(m.network, m.faults, adjacency=a, dt=m.dt, steps=steps, seed=m.seed)
+    except ScenarioError as exc:
+        fail(str(exc))
 
     return Scenario(
         model=m, name=m.name, dims=n, dt=m.dt, duration=m.duration, steps=steps, seed=m.seed,
         tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
         s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
         path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
-        trigger=m.trigger, source=source,
+        trigger=m.trigger, network=net, source=source,
     )

@@ -157,7 +157,9 @@ def pack(points: list[Point]) -> dict:
         "x0": np.stack([p.scn.x0 for p in points]),
         "xhat0": np.stack([p.scn.xhat0 for p in points]),
         "ids": eng.ids, "in_ptr": eng.in_ptr, "link_src": eng.link_src, "out_ptr": eng.out_ptr,
-        "out_links": eng.out_links, "delay": eng.delay,
+        "out_links": eng.out_links, "net": eng.net,
+        # points with a network model run one by one through the engine (their draws and faults differ)
+        "scenarios": [(p.scn, p.dsg) for p in points] if any(p.scn.network.active for p in points) else None,
     }
 
 
@@ -167,17 +169,25 @@ def run_packed(a: dict) -> dict:
     out = {"counts": np.zeros((n_points, n_robots), dtype=np.int64), "agg": np.zeros((n_points, n_robots + N_AGG)),
            "final_est": np.zeros((n_points, n_robots)), "final_c": np.zeros(n_points), "final_f": np.zeros(n_points)}
     t0 = time.perf_counter()
-    batch._run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"], a["path_idx"],
-                      a["s1d_u"], a["s1d_dot_u"], a["offsets"], a["x0"], a["xhat0"], a["ids"], a["in_ptr"],
-                      a["link_src"], a["out_ptr"], a["out_links"], a["delay"],
-                      out["counts"], out["agg"], out["final_est"], out["final_c"], out["final_f"])
+    if a.get("scenarios"):
+        for p, (scn, dsg) in enumerate(a["scenarios"]):
+            res = batch.BatchEngine(scn, dsg=dsg, keep_history=False).run()
+            out["counts"][p], out["agg"][p] = res.counts, res.aggregates
+            out["final_est"][p], out["final_c"][p], out["final_f"][p] = (
+                res.estimation_error[-1], res.centroid_error[-1], res.formation_error[-1])
+    else:
+        batch._run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"],
+                          a["path_idx"], a["s1d_u"], a["s1d_dot_u"], a["offsets"], a["x0"], a["xhat0"], a["ids"],
+                          a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], a["net"],
+                          out["counts"], out["agg"], out["final_est"], out["final_c"], out["final_f"])
     out["wall_s"] = time.perf_counter() - t0
     return out
 
 
 def prime(a: dict) -> None:
     """Load (or compile) the sweep kernel for these array types with a one-step, one-point run."""
-    one = {k: (v[:1] if k in ("params", "gains", "path_idx", "offsets", "x0", "xhat0") else v) for k, v in a.items()}
+    one = {k: (v[:1] if k in ("params", "gains", "path_idx", "offsets", "x0", "xhat0", "scenarios") and v is not None
+               else v) for k, v in a.items()}
     one["n_steps"] = 1
     run_packed(one)
 

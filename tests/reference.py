@@ -8,7 +8,9 @@ validated scenario (plain numbers) and λ_M/μ are taken from etswarm.
 import numpy as np
 
 
-def run(scn, lambda_m, mu):
+def run(scn, lambda_m, mu, network=False):
+    """SPEC §3 step by step; with ``network``, SPEC §7's delay, jitter, loss and cuts per link, drawn from
+    ``default_rng([seed, j, i])`` (one loss draw, then one jitter draw, per broadcast of j)."""
     N, n, dt, K = scn.n_robots, scn.dims, scn.dt, scn.steps
     I = np.eye(n)
     J1 = np.kron(np.ones((1, N)) / N, I)
@@ -30,6 +32,11 @@ def run(scn, lambda_m, mu):
     xh = [scn.xhat0[i].reshape(-1).copy() for i in range(N)]
     last = [v.copy() for v in xh]
     held = {(i, j): scn.xhat0[j].reshape(-1).copy() for i in range(N) for j in range(N) if A[i, j]}
+    held_stamp = {key: -1 for key in held}
+    pending = {key: [] for key in held}  # (usable step, stamp, value)
+    rngs = {(i, j): np.random.default_rng([scn.seed, j + 1, i + 1]) for (i, j) in held}
+    net = scn.network
+    link_index = {(int(j), int(i)): e for e, (j, i) in enumerate(net.links)}
     xs, est, cen, form, fired_all = [], [], [], [], []
     for k in range(K + 1):
         t = k * dt
@@ -50,8 +57,22 @@ def run(scn, lambda_m, mu):
             if fire:
                 last[i] = xh[i].copy()
         for (i, j) in held:
+            if not network:
+                if fired[j]:
+                    held[(i, j)] = last[j].copy()
+                continue
+            e = link_index[(j, i)]
             if fired[j]:
-                held[(i, j)] = last[j].copy()
+                u_loss, u_jit = rngs[(i, j)].random(), rngs[(i, j)].random()
+                if not net.blocked[e, k] and not u_loss < net.loss[e]:
+                    jit = min(int(u_jit * (net.jitter[e] + 1)), net.jitter[e])
+                    pending[(i, j)].append((k + net.delay[e] + jit, k, last[j].copy()))
+            arrived = [m for m in pending[(i, j)] if m[0] == k]
+            pending[(i, j)] = [m for m in pending[(i, j)] if m[0] != k]
+            if arrived:
+                _, stamp, value = max(arrived, key=lambda m: m[1])
+                if stamp > held_stamp[(i, j)]:
+                    held[(i, j)], held_stamp[(i, j)] = value, stamp
         xs.append(x.reshape(N, n).copy())
         est.append([np.linalg.norm(x - xh[i]) for i in range(N)])
         tau = min(t / tf, 1.0)
