@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 
 import numpy as np
 
@@ -54,7 +54,6 @@ class Robot:
         self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
         self.run = keys.check_run_id(args.run)
         self.inbox = wire.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims))
-        self.pending = {j: deque() for j in self.in_nb}  # received, not yet usable: (stamp, value)
         self.received = {j: 0 for j in self.in_nb}
         self.heard = set()
         self.rejected = Counter()
@@ -81,7 +80,12 @@ class Robot:
         with self.lock:
             self.last_activity = time.monotonic()
             try:
-                msg = wire.decode(payload, kinds=("init", "state", "stop"), shapes=self.x_shape)
+                msg = wire.decode(payload, kinds=("init", "state", "stop", "hello"))
+                if msg.kind == "hello":  # the plant asks: a fresh neighbour wants to hear from us
+                    self.pub_est.put(wire.encode("hello", self.rid, msg.step, 0))
+                    return
+                if msg.arrays.get("x") is None or msg.arrays["x"].shape != self.x_shape["x"]:
+                    raise wire.WireError("shape", f"plant message without a position of shape {self.x_shape['x']}")
             except wire.WireError as exc:
                 self._reject(exc, "the plant")
                 return
@@ -100,7 +104,7 @@ class Robot:
                 self.heard.add(msg.sender)
                 return
             self.received[msg.sender] += 1
-            self.pending[msg.sender].append((msg.step, msg.arrays["xhat"]))
+            self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
             if self.state is not None:
                 self._advance()
 
@@ -148,15 +152,28 @@ class Robot:
             self.wait_s += time.perf_counter() - self.wait_t0
         self.state = None
         k = msg.step
-        for j, q in self.pending.items():
-            while q and q[0][0] <= k:
-                self.local.hold(j - 1, q.popleft()[1])
-        if msg.kind == "init":
+        if msg.kind != "init":
+            self.local.deliver(k)  # sub-step 2 of step k: the link model decides what is usable now
+        if msg.kind == "init":  # step 0, or a fresh agent rejoining at step k
             self.cpu0 = time.process_time()
             self.started.set()
-            fired = self.local.trigger(0, msg.arrays["x"])
-            self._report("init", 0, self.zero_u, fired)
-            self._visualise(0, fired)
+            self.local.broadcasts = int(msg.meta.get("count", 0))
+            # a fresh agent never sees what its neighbours broadcast before it joined: count from here
+            for j, c in zip(self.in_nb, msg.meta.get("counts", ())):
+                self.received[j] = max(self.received[j], int(c))
+            fired = self.local.trigger(k, msg.arrays["x"])
+            self._report("init", k, self.zero_u, fired)
+            self._visualise(k, fired)
+        elif msg.kind == "state" and msg.meta.get("final"):
+            # this agent's process dies before step k+1 (a crash fault): no trigger for k+1
+            u = self.local.step(k, msg.arrays["x"])
+            self.local.dnorm[0] = self.local.thr[0] = 0.0
+            self._report("input", k, u, False)
+            self.pub_in.put(wire.encode("bye", self.rid, k, self.seq_input, crash=True,
+                                        links=self.local.link_report(in_flight="dropped")))
+            if self.viz is not None:
+                self.viz.close()
+            self._end(0, None)
         elif msg.kind == "state":
             u, fired = self.local.tick(k, msg.arrays["x"])
             self._report("input", k, u, fired)
@@ -169,7 +186,7 @@ class Robot:
         """Broadcast if the trigger of the next step fired, then report to the plant."""
         lo = self.local
         if fired:
-            k_next = step + 1 if kind == "input" else 0
+            k_next = step + 1 if kind == "input" else step
             self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
         self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
                                     count=lo.broadcasts, fired=fired,
@@ -189,6 +206,7 @@ class Robot:
         if self.viz is not None:
             self.viz.close()
         self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
+                                    links=self.local.link_report(),
                                     rejected=dict(self.rejected), startup_s=self.startup_s,
                                     estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
                                     wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0)))

@@ -39,7 +39,7 @@ CHUNK_WALL_S = 0.2
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, uni, link_dst, down,
-          held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
+          restart, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """One broadcast (index b of its sender) stamped k onto link e, through the network model (SPEC §7)."""
     n_robots, dims = value.shape
     if not net_on:  # a perfect network: usable by the receiver in this same step
@@ -53,6 +53,10 @@ def _send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad,
     counters[e, 0] += 1
     if blocked[e, k]:
         counters[e, 3] += 1
+        return
+    if down[link_dst[e], k] or restart[link_dst[e], k]:
+        # nobody is listening: the receiver's agent is gone, or its fresh process has not joined yet
+        counters[e, 5] += 1
         return
     p = loss[e]
     if has_burst[e]:  # Gilbert-Elliott: the state moves first, then the loss draw
@@ -81,19 +85,16 @@ def _send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad,
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _deliver(k, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
+def _deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """Sub-step 2 with a network model: of the messages usable at step k on a link, the newest stamp is held
-    (if newer than what is held); the others are stale. A receiver that is down drops them."""
+    (if newer than what is held); the others are stale."""
     n_links, n_slots = pend_stamp.shape
     n_robots, dims = held.shape[1], held.shape[2]
     for e in range(n_links):
         best = -1
         for q in range(n_slots):
             if pend_stamp[e, q] >= 0 and pend_usable[e, q] == k:
-                if down[link_dst[e], k]:
-                    counters[e, 5] += 1
-                    pend_stamp[e, q] = -1
-                elif best < 0 or pend_stamp[e, q] > pend_stamp[e, best]:
+                if best < 0 or pend_stamp[e, q] > pend_stamp[e, best]:
                     if best >= 0:
                         counters[e, 4] += 1
                         pend_stamp[e, best] = -1
@@ -135,14 +136,21 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
     frozen = np.empty_like(xhat)  # the estimates of crashed agents, which do not move
     for k in range(k_begin, k_end):
         t = k * dt
-        if net_on:  # a restarted agent is a fresh process: initial estimate, initial held values
+        if net_on:
             for i in range(n_agents):
-                if restart[i, k]:
+                if down[i, k] and (k == 0 or not down[i, k - 1]):  # a crash: what was in flight to i is gone
+                    for e in range(in_ptr[i], in_ptr[i + 1]):
+                        for q in range(pend_stamp.shape[1]):
+                            if pend_stamp[e, q] >= 0:
+                                pend_stamp[e, q] = -1
+                                counters[e, 5] += 1
+                if restart[i, k]:  # a fresh process: initial estimate, initial held values, fresh link state
                     xhat[i] = xhat0[i]
                     last[i] = xhat0[i]
                     for e in range(in_ptr[i], in_ptr[i + 1]):
                         held[e] = xhat0[link_src[e]]
                         held_stamp[e] = -1
+                        ge_bad[e] = False
         # 1. trigger
         triggers.evaluate(kind, k, t, xhat, last, ids, x, n_robots, params, fired, dnorm, thr)
         for i in range(n_agents):
@@ -158,12 +166,11 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                         last[i, j, d] = xhat[i, j, d]
                 for q in range(out_ptr[i], out_ptr[i + 1]):
                     _send(out_links[q], k, b, xhat[i], net_on, delay, jitter, loss, burst, has_burst, ge_bad,
-                          blocked, uni, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable,
-                          counters, delay_sum, delay_max)
+                          blocked, uni, link_dst, down, restart, held, held_stamp, pend_val, pend_stamp,
+                          pend_usable, counters, delay_sum, delay_max)
         # 2. delivery
         if net_on:
-            _deliver(k, link_dst, down, held, held_stamp, pend_val, pend_stamp, pend_usable, counters,
-                     delay_sum, delay_max)
+            _deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
         # metrics of step k
         h = k if keep_history else 0
         if net_on:  # messages that did not get through so far (lost, cut, or to a crashed agent)
@@ -203,7 +210,7 @@ def network_state(net, n_steps: int, n_robots: int, dims: int, links: np.ndarray
     """
     n_links = len(links)
     on = net is not None and net.active
-    slots = net.max_delay + 1 if on else 1
+    slots = net.max_delay + 2 if on else 1
     if on:
         arrays = (net.delay.astype(np.int64), net.jitter.astype(np.int64), net.loss.astype(float),
                   net.burst.astype(float), net.has_burst.astype(np.bool_), np.zeros(n_links, dtype=np.bool_),
@@ -317,17 +324,8 @@ class BatchEngine:
 
     def network_summary(self) -> dict:
         """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
-        scn = self.scn
         out = link_accounting(self.links, self.link_counters, self.delay_sum, self.delay_max)
-        faults = []
-        for kind, what, k0, k1 in (scn.network.faults if scn.network is not None else ()):
-            f = {"kind": kind, "what": what, "start_step": k0, "start_s": k0 * scn.dt,
-                 "end_step": min(k1, scn.steps + 1), "end_s": min(k1, scn.steps + 1) * scn.dt}
-            if kind == "crash":
-                f["crash_detected_step"] = k0
-                f["rejoined_step"] = k1 if k1 <= scn.steps else None
-            faults.append(f)
-        out["faults"] = faults
+        out["faults"] = fault_timeline(self.scn)
         return out
 
     def advance(self, n: int) -> int:
@@ -399,6 +397,68 @@ def link_accounting(links, counters, delay_sum, delay_max) -> dict:
         per_link[f"{int(j) + 1}->{int(i) + 1}"] = row
     totals = {name: int(counters[:, c].sum()) for c, name in enumerate(COUNTER_NAMES)}
     return {"links": per_link, "totals": totals}
+
+
+def fault_timeline(scn) -> list[dict]:
+    """The scheduled faults as ``summary.json`` lists them (steps and seconds)."""
+    faults = []
+    for kind, what, k0, k1 in (scn.network.faults if scn.network is not None else ()):
+        f = {"kind": kind, "what": what, "start_step": k0, "start_s": k0 * scn.dt,
+             "end_step": min(k1, scn.steps + 1), "end_s": min(k1, scn.steps + 1) * scn.dt}
+        if kind == "crash":
+            f["crash_detected_step"] = k0
+            f["rejoined_step"] = k1 if k1 <= scn.steps else None
+        faults.append(f)
+    return faults
+
+
+def merge_accounting(reports: list, links) -> dict:
+    """``link_accounting``'s layout from per-link rows reported by the receivers (lockstep), in link order.
+
+    Several reports of one link (an agent before its crash and its fresh successor, the plant's count of
+    what was sent to nobody) are added up; the mean delay is weighted by the deliveries.
+    """
+    from etswarm.network import COUNTER_NAMES
+
+    merged: dict = {}
+    for report in reports:
+        for name, row in report.items():
+            m = merged.setdefault(name, {c: 0 for c in COUNTER_NAMES} | {"_delay": 0.0, "max_delay_steps": None})
+            for c in COUNTER_NAMES:
+                m[c] += int(row.get(c, 0))
+            if row.get("delivered"):
+                m["_delay"] += (row.get("mean_delay_steps") or 0.0) * row["delivered"]
+                md = row.get("max_delay_steps")
+                if md is not None:
+                    m["max_delay_steps"] = md if m["max_delay_steps"] is None else max(m["max_delay_steps"], md)
+    rows = {}
+    for j, i in links:
+        name = f"{int(j) + 1}->{int(i) + 1}"
+        if name in merged:
+            m = merged[name]
+            delay = m.pop("_delay")
+            m["mean_delay_steps"] = delay / m["delivered"] if m["delivered"] else None
+            m["max_delay_steps"] = m["max_delay_steps"] if m["delivered"] else None
+            rows[name] = {c: m[c] for c in (*COUNTER_NAMES, "mean_delay_steps", "max_delay_steps")}
+    totals = {name: int(sum(r[name] for r in rows.values())) for name in COUNTER_NAMES}
+    return {"links": rows, "totals": totals}
+
+
+def sent_to_nobody(scn, fired: np.ndarray, links) -> dict:
+    """Per in-link rows for broadcasts sent while the receiver's agent was gone (crash faults): what the
+    receivers cannot count themselves. Same rule as the kernel: cut first, otherwise dropped."""
+    net = scn.network
+    out = {}
+    for e, (j, i) in enumerate(links):
+        gone = net.down[i] | net.restart[i]
+        if not gone.any():
+            continue
+        n = min(fired.shape[0], gone.size)
+        sent = fired[:n, j] & gone[:n]
+        cut = int((sent & net.blocked[e, :n]).sum())
+        out[f"{int(j) + 1}->{int(i) + 1}"] = {"sent": int(sent.sum()), "cut": cut, "dropped": int(sent.sum()) - cut,
+                                              "delivered": 0}
+    return out
 
 
 def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:

@@ -7,6 +7,7 @@ design quantities), so the two start exactly the same processes.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shlex
@@ -75,6 +76,7 @@ class Plan:
     rerun_save: str | None = None  # the merged recording (default OUT/recording.rrd; None with a live viewer)
     rerun_every: int | None = None
     rerun_off: bool = False
+    restarts: list = field(default_factory=list)  # robots whose agent a crash fault restarts
 
     @property
     def rerun_parts(self) -> dict:
@@ -102,11 +104,20 @@ class Plan:
         if not self.rerun_parts:
             return None
         return [sys.executable, "-m", "viz", "merge", self.rerun_save, self.run_id, str(self.n_robots),
-                *self.rerun_parts.values()]
+                str(Path(self.out) / "rerun")]
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
                "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, *self.plant_args, *self._viz_args("plant")]
+        if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
+            cmds = {}
+            for r in self.restarts:
+                c = self.agent_cmd(r)
+                if "--rerun-part" in c:
+                    at = c.index("--rerun-part") + 1
+                    c[at] = c[at].replace(".rrd", ".rejoined.rrd")
+                cmds[str(r)] = c
+            cmd += ["--agent-commands", json.dumps(cmds)]
         for c in self.connect:
             cmd += ["--connect", c]
         return cmd
@@ -126,9 +137,6 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
               rerun_every=None, rerun_off=False) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
-    if scn.network.active:
-        raise EtswarmError("[network] and [[faults]] run in the batch engine only so far "
-                           "(etswarm simulate); the distributed runtime does not apply them yet")
     dsg = design(scn)
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
     base = pick_ports(port or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
@@ -145,7 +153,8 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
                 out=str(out), lambda_m=dsg.lambda_M, mu=dsg.mu, plant_args=list(plant_args),
                 agent_args=list(agent_args), connect=list(connect), rerun_url=rerun_url, rerun_serve=rerun_serve,
                 rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
-                rerun_every=rerun_every, rerun_off=rerun_off)
+                rerun_every=rerun_every, rerun_off=rerun_off,
+                restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()])
 
 
 def shell_plan(plan: Plan) -> str:

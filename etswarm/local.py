@@ -13,6 +13,7 @@ from numba import njit
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
+from etswarm.batch import _deliver, _send, link_accounting
 from etswarm.observer import advance
 
 
@@ -65,6 +66,65 @@ class LocalAgent:
         self.u = np.zeros((1, dims))
         self.x_next = np.zeros((1, dims))
         self.broadcasts = 0
+        self._init_links(scn, robot)
+
+    def _init_links(self, scn, robot):
+        """The network model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
+        lk = graphs.links(scn.adjacency)
+        mine = np.flatnonzero(lk[:, 1] == robot)  # sender order, like self.in_neighbours
+        net = scn.network
+        deg, n_robots, dims, k1 = len(mine), scn.n_robots, scn.dims, scn.steps + 1
+        if net is not None and net.active:
+            self.link_delay, self.link_jitter = net.delay[mine].copy(), net.jitter[mine].copy()
+            self.link_loss, self.link_burst = net.loss[mine].copy(), net.burst[mine].copy()
+            self.link_has_burst = net.has_burst[mine].copy()
+            self.link_blocked = np.ascontiguousarray(net.blocked[mine])
+            self.link_uni = np.ascontiguousarray(net.uniforms(k1)[mine])
+            slots = net.max_delay + 2
+        else:
+            self.link_delay = np.zeros(deg, dtype=np.int64)
+            self.link_jitter = np.zeros(deg, dtype=np.int64)
+            self.link_loss, self.link_burst = np.zeros(deg), np.zeros((deg, 3))
+            self.link_has_burst = np.zeros(deg, dtype=np.bool_)
+            self.link_blocked = np.zeros((deg, k1), dtype=np.bool_)
+            self.link_uni = np.zeros((deg, k1, 3))
+            slots = 2
+        self.links_in = lk[mine]
+        self.ge_bad = np.zeros(deg, dtype=np.bool_)
+        self.up = np.zeros((1, k1), dtype=np.bool_)  # "down" of the receiver: an agent that runs is up
+        self.link_dst = np.zeros(deg, dtype=np.int64)
+        self.held_stamp = np.full(deg, -1, dtype=np.int64)
+        self.pend_val = np.zeros((deg, slots, n_robots, dims))
+        self.pend_stamp = np.full((deg, slots), -1, dtype=np.int64)
+        self.pend_usable = np.zeros((deg, slots), dtype=np.int64)
+        self.link_counters = np.zeros((deg, 6), dtype=np.int64)
+        self.delay_sum = np.zeros(deg)
+        self.delay_max = np.zeros(deg, dtype=np.int64)
+
+    def receive(self, sender: int, stamp: int, seq: int, value) -> None:
+        """A broadcast of 0-based in-neighbour ``sender`` (its ``seq``-th, stamped ``stamp``) has arrived:
+        loss, cut, delay and jitter of the link decide when, if ever, it becomes usable (SPEC §7)."""
+        _send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, self.link_delay, self.link_jitter,
+              self.link_loss, self.link_burst, self.link_has_burst, self.ge_bad, self.link_blocked, self.link_uni,
+              self.link_dst, self.up, self.up, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,
+              self.link_counters, self.delay_sum, self.delay_max)
+
+    def deliver(self, k: int) -> None:
+        """Sub-step 2 at step k: the newest broadcast usable now on each in-link becomes the held value."""
+        _deliver(k, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,
+                 self.link_counters, self.delay_sum, self.delay_max)
+
+    def link_report(self, *, in_flight: str | None = None) -> dict:
+        """Per in-link accounting, ``"j->i"`` (robots 1..N), as the batch engine's ``network.links``.
+
+        ``in_flight="dropped"``: the agent is about to die, what it still holds in flight is lost with it.
+        """
+        if in_flight == "dropped":
+            for e in range(self.pend_stamp.shape[0]):
+                waiting = int((self.pend_stamp[e] >= 0).sum())
+                self.link_counters[e, 5] += waiting
+                self.pend_stamp[e] = -1
+        return link_accounting(self.links_in, self.link_counters, self.delay_sum, self.delay_max)["links"]
 
     def warm_up(self) -> None:
         """Load the compiled kernels now (numba loads each from its cache on first call, which takes a while)."""

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import json
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -46,6 +48,8 @@ def parse_args(argv=None):
     p.add_argument("--agent-timeout", type=float, default=10.0,
                    help="seconds to wait for an agent's input before ending the run")
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent to join")
+    p.add_argument("--agent-commands", default=None, metavar="JSON",
+                   help="{robot: argv} to start a fresh agent with, for crash faults with a restart")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -90,6 +94,18 @@ class Plant:
         self.loop_s = None
         self.viz = None  # viz.rerun_log.RunLogger when the plant logs to rerun
         self.viz_count = 0
+        net = scn.network
+        self.down, self.restart_at, self.hold_last = net.down, net.restart, net.hold_last
+        self.crash_reports = {}  # robot -> the link report its agent sent before it died
+        self.crash_seen = {}  # robot -> step at which its liveliness token vanished
+        self.rejoined = {}  # robot -> step at which a fresh agent rejoined
+        self.rejoin_s = {}  # robot -> wall time from starting its fresh agent to resuming [s]
+        self.restarting = None  # robot being restarted (the main thread does it)
+        self.restart_queue = []
+        self.wake = threading.Event()
+        self.resume = threading.Event()
+        self.children = []  # agent processes this plant started (restarts)
+        self.commands = json.loads(args.agent_commands) if args.agent_commands else {}
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample):
@@ -99,18 +115,26 @@ class Plant:
         if not who.isdigit():
             return
         with self.lock:
+            r = int(who)
             if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(int(who))
-            elif int(who) in self.alive:
-                self.alive.discard(int(who))
-                if self.phase in ("init", "input"):
-                    self._fail(f"agent {who} died (its liveliness token vanished)", [int(who)])
+                self.alive.add(r)
+            elif r in self.alive:
+                self.alive.discard(r)
+                if self._scheduled_down(r):
+                    self.crash_seen.setdefault(r, self.step)
+                elif self.phase in ("init", "input"):
+                    self._fail(f"agent {who} died (its liveliness token vanished)", [r])
 
     def _on_input(self, who, sample):
         payload = sample.payload.to_bytes()
         with self.lock:
             try:
-                msg = wire.decode(payload, kinds=self.kinds_in, shapes=self.shapes if self.phase in ("init", "input") else None)
+                msg = wire.decode(payload, kinds=self.kinds_in)
+                if msg.kind != "bye":
+                    for name, shape in self.shapes.items():
+                        a = msg.arrays.get(name)
+                        if a is None or a.shape != shape:
+                            raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
                 if msg.sender != who or not 1 <= msg.sender <= self.n:
                     raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
             except wire.WireError as exc:
@@ -118,33 +142,66 @@ class Plant:
                 logger.warning("rejected an input message: %s", exc)
                 return
             if msg.kind == "bye":
+                if msg.meta.get("crash"):
+                    self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
+                    return
                 self.byes[msg.sender] = msg.meta
-                if self.phase == "bye" and len(self.byes) == self.n:
+                if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
                     self.phase = "done"
                     self.done.set()
                 return
+            if self.phase == "restart" and msg.kind == "init" and msg.sender == self.restarting:
+                self._take(msg)
+                self.resume.set()
+                return
+            if self.phase == "restart":
+                return  # simulated time is paused
             if msg.kind != self.phase or msg.step != self.step:
                 self.rejected["stale"] += 1
                 return
-            i = msg.sender - 1
-            self.got[msg.sender] = True
-            self.buf_u[i] = msg.arrays["u"]
-            self.buf_xhat[i] = msg.arrays["xhat"]
-            meta = msg.meta
-            self.buf_fired[i] = bool(meta.get("fired"))
-            self.buf_dn[i] = meta.get("delta_norm", 0.0)
-            self.buf_thr[i] = meta.get("threshold", 0.0)
-            self.counts[i] = meta.get("count", 0)
-            self.msg["input_published"] += 1
-            if len(self.got) == self.n:
+            if msg.sender not in self._expected(self.step):
+                self.rejected["stale"] += 1
+                return
+            self._take(msg)
+            if len(self.got) == len(self._expected(self.step)):
                 self._tick()
 
+    def _take(self, msg):
+        """Keep an agent's report of this tick (lock held)."""
+        i = msg.sender - 1
+        self.got[msg.sender] = True
+        self.buf_u[i] = msg.arrays["u"]
+        self.buf_xhat[i] = msg.arrays["xhat"]
+        meta = msg.meta
+        self.buf_fired[i] = bool(meta.get("fired"))
+        self.buf_dn[i] = meta.get("delta_norm", 0.0)
+        self.buf_thr[i] = meta.get("threshold", 0.0)
+        self.counts[i] = meta.get("count", 0)
+        self.msg["input_published"] += 1
+
+    def _scheduled_down(self, robot, k=None) -> bool:
+        k = self.step if k is None else k
+        row = self.down[robot - 1]
+        return bool(row[min(k, row.size - 1)] or row[min(k + 1, row.size - 1)])
+
+    def _expected(self, k):
+        """Robots whose agent reports at step k (not crashed then)."""
+        return [i for i in range(1, self.n + 1) if not self.down[i - 1, k]]
+
     # ------------------------------------------------------------------ the clock (lock held)
-    def _send(self, kind, step, x):
+    def _send(self, kind, step, x, only=None):
+        nxt = min(step + 1, self.scn.steps)
         for i in range(self.n):
-            self.pubs[i].put(wire.encode(kind, 0, step, step, {"x": x[i]},
-                                         counts=[int(self.counts[j]) for j in self.in_nb[i]]))
-        self.msg["state_published"] += self.n
+            if (only is not None and i + 1 != only) or (kind != "stop" and self.down[i, step]) or \
+                    (kind == "stop" and self.down[i, step]):
+                continue
+            meta = {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
+            if kind == "state" and self.down[i, nxt] and not self.down[i, step]:
+                meta["final"] = True  # its agent dies before step k+1: no trigger for k+1, then exit
+            if only is not None:
+                meta["count"] = int(self.counts[i])  # a fresh agent goes on numbering its broadcasts
+            self.pubs[i].put(wire.encode(kind, 0, step, step, {"x": x[i]}, **meta))
+            self.msg["state_published"] += 1
 
     def _tick(self):
         """All inputs of ``self.step`` are in: integrate, send the next tick, then record (off the critical path)."""
@@ -156,8 +213,28 @@ class Plant:
             self.cpu0 = time.process_time()
             k = 0
         else:
-            self.x += self.scn.dt * self.buf_u
+            u = self.buf_u.copy()
+            for i in range(self.n):
+                if self.down[i, self.step]:  # a crashed robot holds still, or keeps its last input
+                    if not self.hold_last[i]:
+                        u[i] = 0.0
+                    self.buf_fired[i] = False
+                    self.buf_dn[i] = self.buf_thr[i] = 0.0
+            self.x += self.scn.dt * u
             self.step = k = self.step + 1
+            back = [i + 1 for i in range(self.n) if self.restart_at[i, k]] if k <= self.scn.steps else []
+            if back:
+                self.restarting = back[0]
+                self.phase = "restart"  # simulated time pauses while the main thread brings a fresh agent
+                self.restart_queue = back
+                self.wake.set()
+                return
+        self._continue(k)
+        if self.bar is not None and k % 256 == 0:
+            self.bar(k + 1, self.scn.steps + 1)
+
+    def _continue(self, k):
+        """Send tick k (or stop) and record step k: the tail of :meth:`_tick` (lock held)."""
         if k < self.scn.steps:
             self._send("state", k, self.x)
         else:
@@ -167,8 +244,49 @@ class Plant:
             self._send("stop", k, np.zeros((self.n, self.scn.dims)))
             self.bye_deadline = time.monotonic() + 5.0
         self._record(k)
-        if self.bar is not None and k % 256 == 0:
-            self.bar(k + 1, self.scn.steps + 1)
+
+    def restart_agents(self):
+        """Start a fresh agent for each robot due back at this step; simulated time waits (main thread)."""
+        k = self.step
+        for robot in self.restart_queue:
+            cmd = self.commands.get(str(robot))
+            if cmd is None:
+                self._fail(f"robot {robot} is due back at step {k} but the plant has no command to start it "
+                           "(launch it with etswarm launch)", [robot])
+                return
+            with self.lock:
+                self.restarting = robot
+                self.resume.clear()
+            t_spawn = time.monotonic()
+            self.children.append(subprocess.Popen(cmd, start_new_session=True))
+            deadline = time.monotonic() + self.args.startup_timeout
+            # its in-neighbours say hello until the fresh agent has heard each of them (per-link confirmation)
+            while True:
+                with self.lock:
+                    joined = robot in self.alive
+                if joined and wire.has_subscriber(self.pubs[robot - 1]):
+                    break
+                if time.monotonic() > deadline:
+                    self._fail(f"the fresh agent of robot {robot} never joined", [robot])
+                    return
+                for j in self.in_nb[robot - 1]:
+                    if not self.down[j, k]:
+                        self.pubs[j].put(wire.encode("hello", 0, k, k))
+                time.sleep(0.02)
+            with self.lock:
+                self._send("init", k, self.x, only=robot)
+            if not self.resume.wait(self.args.agent_timeout):
+                self._fail(f"the fresh agent of robot {robot} did not report", [robot])
+                return
+            self.rejoined[robot] = k
+            self.rejoin_s[robot] = time.monotonic() - t_spawn
+        with self.lock:
+            self.restarting = None
+            self.restart_queue = []
+            self.phase = "input"
+            self.got = {}
+            self.last_progress = time.monotonic()
+            self._continue(k)
 
     def _record(self, k):
         """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder."""
@@ -222,14 +340,21 @@ class Plant:
 
     def supervise(self):
         """Wait for the run to end; an agent silent for ``--agent-timeout`` ends it."""
-        while not self.done.wait(0.2):
+        while not self.done.is_set():
+            self.wake.wait(0.2)
+            if self.wake.is_set():
+                self.wake.clear()
+                if self.phase == "restart":
+                    self.restart_agents()
+                    continue
             with self.lock:
                 if self.phase in ("init", "input") and time.monotonic() - self.last_progress > self.args.agent_timeout:
-                    missing = sorted(set(range(1, self.n + 1)) - set(self.got))
+                    missing = sorted(set(self._expected(self.step)) - set(self.got))
                     self._fail(f"agents {missing} stopped answering at step {self.step} "
                                f"(no input for {self.args.agent_timeout} s)", missing)
                 elif self.phase == "bye" and time.monotonic() > self.bye_deadline:
-                    logger.warning("agents %s sent no final report", sorted(set(range(1, self.n + 1)) - set(self.byes)))
+                    logger.warning("agents %s sent no final report", sorted(set(self._expected(self.scn.steps))
+                                                                            - set(self.byes)))
                     self.phase = "done"
                     self.done.set()
         if self.error:
@@ -315,6 +440,17 @@ def main(argv=None) -> int:
                 plant.viz.close()
             res = eng.result(complete=status == 0)
             messages, rejected = plant.messages()
+            # the link model runs at the receivers: their accounting is the run's
+            reports = [m.get("links", {}) for m in plant.byes.values()]
+            reports += [m.get("links", {}) for ms in plant.crash_reports.values() for m in ms]
+            reports.append(batch.sent_to_nobody(scn, eng.fired_hist[:eng.k], eng.links))
+            res.network = {**batch.merge_accounting(reports, eng.links), "faults": batch.fault_timeline(scn)}
+            for f in res.network["faults"]:
+                if f["kind"] == "crash":
+                    robot = int(f["what"].split()[-1])
+                    f["crash_detected_step"] = plant.crash_seen.get(robot)
+                    f["rejoined_step"] = plant.rejoined.get(robot)
+                    f["rejoin_wall_s"] = plant.rejoin_s.get(robot)
         loop_s = plant.loop_s
         startup = {"plant": plant.startup_s}
         startup.update({str(i): m.get("startup_s") for i, m in sorted(plant.byes.items())})
@@ -330,6 +466,11 @@ def main(argv=None) -> int:
         if error:
             extra["error"] = error
             extra["missing_agents"] = missing
+        for child in plant.children:  # fresh agents this plant started
+            try:
+                child.wait(5)
+            except subprocess.TimeoutExpired:
+                child.kill()
         try:
             summary = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1)
             from etswarm.cli import headline

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from etswarm import batch
+from etswarm import graph as graphs
 from etswarm.analysis import design
 from etswarm.local import LocalAgent
 
@@ -57,3 +58,43 @@ def test_the_fused_tick_equals_the_batch_engine(kind):
         fired.append(f)
     np.testing.assert_array_equal(np.array(fired), res.fired)
     np.testing.assert_array_equal(np.array(xs), res.x)
+
+
+@pytest.mark.parametrize("net", [[], ["network.loss=0.3", "network.delay_steps=4", "network.jitter_steps=3",
+                                      'faults=[{kind = "cut", from = 2, to = 3, start = 0.1, end = 0.2}]']])
+def test_agents_applying_the_network_model_on_receipt_equal_the_batch_engine(net):
+    """As the agent process runs: every broadcast handed over at once (it may arrive a tick early),
+    the link model applied on receipt, delivery at each tick."""
+    scn = short_thesis(duration=0.5, set=dict(s.split("=", 1) for s in net)) if net else short_thesis(duration=0.5)
+    dsg = design(scn)
+    res = batch.simulate(scn, dsg=dsg)
+    agents = [LocalAgent(scn, i, dsg) for i in range(scn.n_robots)]
+    x = scn.x0.copy()
+    f = [a.trigger(0, x[i]) for i, a in enumerate(agents)]
+    xs, fired = [x.copy()], [f]
+
+    def hand_over(k, f):
+        for j, a in enumerate(agents):
+            if f[j]:
+                for r in agents:
+                    if j in r.in_neighbours:
+                        r.receive(j, k, a.broadcasts - 1, a.last[0])
+
+    hand_over(0, f)
+    for k in range(scn.steps):
+        for a in agents:
+            a.deliver(k)
+        out = [a.tick(k, x[i]) for i, a in enumerate(agents)]
+        x = x + scn.dt * np.array([u for u, _ in out])
+        f = [fi for _, fi in out]
+        hand_over(k + 1, f)
+        xs.append(x.copy())
+        fired.append(f)
+    for a in agents:
+        a.deliver(scn.steps)  # the last step has its delivery too (SPEC §3)
+    np.testing.assert_array_equal(np.array(fired), res.fired)
+    np.testing.assert_array_equal(np.array(xs), res.x)
+    merged = {}
+    for a in agents:
+        merged.update(a.link_report())
+    assert batch.merge_accounting([merged], graphs.links(scn.adjacency))["links"] == res.network["links"]

@@ -282,3 +282,31 @@ def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
     summary, ts = e2e.load_run(tmp_path / "run")  # the plant still wrote its (empty, incomplete) folder
     assert summary["complete"] is False
     e2e.assert_no_process_left(run_id)
+
+
+@pytest.mark.parametrize("sets", [
+    ["network.loss=0.3", "network.delay_steps=5", "network.jitter_steps=3",
+     'faults=[{kind = "cut", from = 1, to = 2, start = 0.3, end = 0.6}, '
+     '{kind = "partition", groups = [[1, 2], [3, 4]], start = 0.8, end = 1.1}]'],
+    ["network.burst={enter_bad = 0.05, leave_bad = 0.2, loss_in_bad = 0.8}",
+     "network.links=[{from = 4, to = 1, delay_steps = 12}]"],
+    ['faults=[{kind = "crash", robot = 3, at = 0.4, restart = 0.9}]'],
+    ['faults=[{kind = "crash", robot = 2, at = 0.6, policy = "last"}]'],
+])
+def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, sets):
+    """SPEC §7 in both engines: same trajectories, decisions and message accounting with every fault kind."""
+    args = [a for s in ["duration=1.5", *sets] for a in ("--set", s)]
+    proc = e2e.run_launch(tmp_path / "run", run_id, *args, "--trigger", "always")
+    assert proc.returncode == 0, proc.stderr
+    summary, ts = e2e.load_run(tmp_path / "run")
+    assert summary["complete"] is True
+    res = _batch(1.5, *sets, trigger="always")
+    _assert_equal_to_batch(ts, res)
+    assert summary["network"]["links"] == res.network["links"]
+    assert summary["network"]["totals"] == res.network["totals"]
+    for f in summary["network"]["faults"]:
+        if f["kind"] == "crash":
+            assert f["crash_detected_step"] is not None and f["crash_detected_step"] >= f["start_step"]
+            if f["end_step"] <= 1500:
+                assert f["rejoined_step"] == f["end_step"] and f["rejoin_wall_s"] < 30
+    e2e.assert_no_process_left(run_id)

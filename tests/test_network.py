@@ -109,7 +109,9 @@ def test_a_crashed_robot_stops_and_a_fresh_agent_rejoins(policy):
     # the fresh agent starts from the initial estimate (zeros): its error is |x| at the restart step
     np.testing.assert_allclose(res.estimation_error[1000, 2], np.linalg.norm(res.x[1000]), rtol=1e-12)
     links = _links(res)
-    assert links["2->3"]["dropped"] == 500  # robot 2's broadcasts reached nobody while 3 was down
+    # robot 2's broadcasts reached nobody while 3 was down, nor the one stamped at the restart step
+    # (sent before the fresh process joined)
+    assert links["2->3"]["dropped"] == 501
     assert links["3->4"]["sent"] == 2001 - 500
     f = res.network["faults"][0]
     assert f["crash_detected_step"] == 500 and f["rejoined_step"] == 1000
@@ -160,9 +162,3 @@ def test_compare_prints_a_table_and_draws_overlays(tmp_path):
     assert int(base[cols.index("lost")]) == 0
     for name in ("estimation_errors.png", "centroid_errors.png", "formation_errors.png"):
         assert mpimg.imread(tmp_path / "cmp" / name)[..., :3].std() > 0.02
-
-
-def test_launch_refuses_network_configs_for_now():
-    proc = subprocess.run(ETSWARM.split() + ["launch", str(ROOT / "config" / "faults-loss.toml")],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "batch engine only" in proc.stderr and "Traceback" not in proc.stderr

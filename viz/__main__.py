@@ -12,10 +12,13 @@ def main(argv=None) -> int:
     if len(argv) < 4 or argv[0] != "merge":
         print("usage: python -m viz merge OUT.rrd RUN_ID N_ROBOTS PART.rrd ...", file=sys.stderr)
         return 2
-    out, run_id, n, parts = Path(argv[1]), argv[2], int(argv[3]), [Path(p) for p in argv[4:]]
+    out, run_id, n = Path(argv[1]), argv[2], int(argv[3])
+    parts = []
+    for p in map(Path, argv[4:]):  # files, or folders of parts
+        parts += sorted(p.glob("*.rrd")) if p.is_dir() else [p]
     if merge_parts(parts, out, run_id, n) is None:
         return 1
-    for d in {p.parent for p in parts}:
+    for d in {p.parent for p in parts} | {Path(a) for a in argv[4:] if Path(a).is_dir()}:
         if d.name == "rerun":
             shutil.rmtree(d, ignore_errors=True)
     print(f"recording: {out}", file=sys.stderr)
