@@ -104,6 +104,9 @@ class LocalAgent:
     def receive(self, sender: int, stamp: int, seq: int, value) -> None:
         """A broadcast of 0-based in-neighbour ``sender`` (its ``seq``-th, stamped ``stamp``) has arrived:
         loss, cut, delay and jitter of the link decide when, if ever, it becomes usable (SPEC §7)."""
+        net = self.scn.network
+        if net is not None and stamp < net.down.shape[1] and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
+            return  # sent while this robot's agent is (scheduled to be) gone: the plant counts it as dropped
         _send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, self.link_delay, self.link_jitter,
               self.link_loss, self.link_burst, self.link_has_burst, self.ge_bad, self.link_blocked, self.link_uni,
               self.link_dst, self.up, self.up, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,

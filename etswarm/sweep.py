@@ -168,6 +168,9 @@ def run_packed(a: dict) -> dict:
     n_points, n_robots = a["x0"].shape[0], a["x0"].shape[1]
     out = {"counts": np.zeros((n_points, n_robots), dtype=np.int64), "agg": np.zeros((n_points, n_robots + N_AGG)),
            "final_est": np.zeros((n_points, n_robots)), "final_c": np.zeros(n_points), "final_f": np.zeros(n_points)}
+    # arrays that came through a Ray object store are read-only: the kernel wants its own writable copies
+    a = {k: (np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v) for k, v in a.items()}
+    a["net"] = tuple(np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v for v in a["net"])
     t0 = time.perf_counter()
     if a.get("scenarios"):
         for p, (scn, dsg) in enumerate(a["scenarios"]):

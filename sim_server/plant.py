@@ -103,6 +103,8 @@ class Plant:
         self.restarting = None  # robot being restarted (the main thread does it)
         self.restart_queue = []
         self.wake = threading.Event()
+        self.spawn_queue = []  # robots whose fresh agent should be started now (main thread)
+        self.standby = {}  # robot -> the fresh agent process, started ahead of its restart
         self.resume = threading.Event()
         self.children = []  # agent processes this plant started (restarts)
         self.commands = json.loads(args.agent_commands) if args.agent_commands else {}
@@ -122,6 +124,9 @@ class Plant:
                 self.alive.discard(r)
                 if self._scheduled_down(r):
                     self.crash_seen.setdefault(r, self.step)
+                    if self.restart_at[r - 1, self.step:].any() and r not in self.standby:
+                        self.spawn_queue.append(r)  # start its successor now, so the restart is quick
+                        self.wake.set()
                 elif self.phase in ("init", "input"):
                     self._fail(f"agent {who} died (its liveliness token vanished)", [r])
 
@@ -245,6 +250,13 @@ class Plant:
             self.bye_deadline = time.monotonic() + 5.0
         self._record(k)
 
+    def _spawn(self, robot):
+        """Start the fresh agent of ``robot``: it gets ready, and waits for the plant's init to join."""
+        cmd = self.commands.get(str(robot))
+        if cmd is not None and robot not in self.standby:
+            self.standby[robot] = subprocess.Popen(cmd, start_new_session=True)
+            self.children.append(self.standby[robot])
+
     def restart_agents(self):
         """Start a fresh agent for each robot due back at this step; simulated time waits (main thread)."""
         k = self.step
@@ -258,7 +270,8 @@ class Plant:
                 self.restarting = robot
                 self.resume.clear()
             t_spawn = time.monotonic()
-            self.children.append(subprocess.Popen(cmd, start_new_session=True))
+            if robot not in self.standby:
+                self._spawn(robot)
             deadline = time.monotonic() + self.args.startup_timeout
             # its in-neighbours say hello until the fresh agent has heard each of them (per-link confirmation)
             while True:
@@ -279,7 +292,8 @@ class Plant:
                 self._fail(f"the fresh agent of robot {robot} did not report", [robot])
                 return
             self.rejoined[robot] = k
-            self.rejoin_s[robot] = time.monotonic() - t_spawn
+            self.rejoin_s[robot] = time.monotonic() - t_spawn  # how long simulated time stood still
+            self.standby.pop(robot, None)
         with self.lock:
             self.restarting = None
             self.restart_queue = []
@@ -344,6 +358,10 @@ class Plant:
             self.wake.wait(0.2)
             if self.wake.is_set():
                 self.wake.clear()
+                with self.lock:
+                    spawn, self.spawn_queue = self.spawn_queue, []
+                for robot in spawn:
+                    self._spawn(robot)
                 if self.phase == "restart":
                     self.restart_agents()
                     continue
