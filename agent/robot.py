@@ -103,8 +103,6 @@ class Robot:
             if msg.kind == "hello":
                 self.heard.add(msg.sender)
                 return
-            if not self.started.is_set():
-                return  # a fresh agent waiting to rejoin: what was sent before it joined is not its own
             self.received[msg.sender] += 1
             self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
             if self.state is not None:
