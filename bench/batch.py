@@ -38,6 +38,13 @@ def main():
             times.append(res.wall_time_s)
         print(f"  {kind:17s} {1e3 * statistics.median(times):8.2f} ms   broadcasts {int(res.broadcasts.sum())}")
 
+    base = scenario.load(THESIS)
+    faulty = scenario.load(THESIS, overrides=["network.loss=0.3", "network.delay_steps=5"])
+    t_base = statistics.median(batch.simulate(base).wall_time_s for _ in range(args.repeat))
+    t_net = statistics.median(batch.simulate(faulty).wall_time_s for _ in range(args.repeat))
+    print(f"\nnetwork model: loss 0.3 + delay 5 steps {1e3 * t_net:.2f} ms against {1e3 * t_base:.2f} ms "
+          f"fault-free ({t_net / t_base:.2f}x)")
+
     print("\nring of N robots, 12 s at 1 ms (estimation_error trigger):")
     for n in (int(s) for s in args.sizes.split(",")):
         scn = scenario.load(THESIS, overrides=ring_team_overrides(n))
