@@ -189,7 +189,7 @@ class Robot:
             k_next = step + 1 if kind == "input" else step
             self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
         self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
-                                    count=lo.broadcasts, fired=fired,
+                                    count=lo.broadcasts, fired=fired, missed=lo.missed(),
                                     delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))
         self.seq_input += 1
 

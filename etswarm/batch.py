@@ -381,7 +381,8 @@ class BatchEngine:
             steps_done=n, wall_time_s=self.wall_time_s, complete=complete and n == self.n_steps + 1,
             aggregates=self.agg.copy(), counts=self.counts.copy(),
             network=self.network_summary(),
-            missed=self.missed_hist[:n].copy() if self.net[0] and self.keep_history else None,
+            missed=self.missed_hist[:n].copy() if self.scn.network is not None and self.scn.network.active
+            and self.keep_history else None,
         )
 
 

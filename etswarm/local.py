@@ -117,6 +117,11 @@ class LocalAgent:
         _deliver(k, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,
                  self.link_counters, self.delay_sum, self.delay_max)
 
+    def missed(self) -> int:
+        """Messages on this agent's in-links that did not get through so far: lost, cut or dropped."""
+        c = self.link_counters
+        return int(c[:, 2].sum() + c[:, 3].sum() + c[:, 5].sum())
+
     def link_report(self, *, in_flight: str | None = None) -> dict:
         """Per in-link accounting, ``"j->i"`` (robots 1..N), as the batch engine's ``network.links``.
 

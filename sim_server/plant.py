@@ -90,6 +90,9 @@ class Plant:
         self.buf_fired = np.zeros(self.n, dtype=np.bool_)
         self.buf_dn = np.zeros(self.n)
         self.buf_thr = np.zeros(self.n)
+        self.buf_missed = np.zeros(self.n, dtype=np.int64)  # per agent, as it last reported
+        self.missed_base = np.zeros(self.n, dtype=np.int64)  # what crashed predecessors had counted
+        self.nobody = 0  # broadcasts sent to an agent that was gone, so far
         self.startup_s = None
         self.loop_s = None
         self.viz = None  # viz.rerun_log.RunLogger when the plant logs to rerun
@@ -149,6 +152,7 @@ class Plant:
             if msg.kind == "bye":
                 if msg.meta.get("crash"):
                     self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
+                    self.missed_base[msg.sender - 1] = self.buf_missed[msg.sender - 1]
                     return
                 self.byes[msg.sender] = msg.meta
                 if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
@@ -182,6 +186,7 @@ class Plant:
         self.buf_dn[i] = meta.get("delta_norm", 0.0)
         self.buf_thr[i] = meta.get("threshold", 0.0)
         self.counts[i] = meta.get("count", 0)
+        self.buf_missed[i] = self.missed_base[i] + int(meta.get("missed", 0))
         self.msg["input_published"] += 1
 
     def _scheduled_down(self, robot, k=None) -> bool:
@@ -309,6 +314,12 @@ class Plant:
                     e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err, e.fired_hist, e.last_hist,
                     e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
         e.counts[:] = self.counts
+        if self.scn.network.active:  # messages lost per step, for the plot (receivers count on receipt)
+            net = self.scn.network
+            for q, (j, i) in enumerate(e.links):
+                if (net.down[i, k] or net.restart[i, k]) and e.fired_hist[k, j]:
+                    self.nobody += 1
+            e.missed_hist[k] = int(self.buf_missed.sum()) + self.nobody
         e.k = k + 1
         if self.viz is not None and k % self.viz.every == 0:
             total = int(self.counts.sum())
