@@ -140,17 +140,27 @@ def cmd_launch(args) -> int:
         if not rerun_log.viewer_reachable(rerun_log.DEFAULT_URL if url == "default" else url, wait_s=15.0):
             print("etswarm: the rerun viewer did not start; the run goes on without it", file=sys.stderr)
             url = None
-    plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
-                            out=args.out, run_id=args.run, port=args.port, plant_args=plant_args,
-                            connect=args.connect, rerun_url=None if url is None else
-                            (rerun_log.DEFAULT_URL if url == "default" else url),
-                            rerun_serve=args.serve, rerun_save=args.save, rerun_every=every, rerun_off=args.no_rerun)
-    if args.print_plan:
-        print(launch.shell_plan(plan))
-        return 0
-    print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents", file=sys.stderr)
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    return launch.run(plan)
+    out, start = args.out, None
+    for _attempt in range(3):
+        plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
+                                out=out, run_id=args.run, port=args.port, port_start=start, plant_args=plant_args,
+                                connect=args.connect, rerun_url=None if url is None else
+                                (rerun_log.DEFAULT_URL if url == "default" else url),
+                                rerun_serve=args.serve, rerun_save=args.save, rerun_every=every,
+                                rerun_off=args.no_rerun)
+        if args.print_plan:
+            print(launch.shell_plan(plan))
+            return 0
+        print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents",
+              file=sys.stderr)
+        status = launch.run(plan)
+        if status != launch.EXIT_PORT_TAKEN or args.port is not None:
+            return status
+        # another run took the port between our check and the plant's bind: take the next block
+        out, start = plan.out, plan.port + launch.PORT_STEP
+        print(f"etswarm: port {plan.port} was taken meanwhile; trying {start}", file=sys.stderr)
+    return status
 
 
 def _raise_interrupt(*_):

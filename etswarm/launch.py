@@ -132,14 +132,17 @@ class Plan:
         return cmd
 
 
-def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None,
+EXIT_PORT_TAKEN = 98  # sim_server's status when its listen port was taken after the plan chose it
+
+
+def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, port_start=None,
               plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
               rerun_every=None, rerun_off=False) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
     dsg = design(scn)
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
-    base = pick_ports(port or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
+    base = pick_ports(port or port_start or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
     if out is None:
         out = str(runfolder.new_run_dir("runs", f"{scn.name}-lockstep"))
     sargs = []

@@ -32,6 +32,7 @@ from etswarm.progress import Progress
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
+EXIT_PORT_TAKEN = 98  # another process took the listen port after it was chosen: the launcher may retry
 
 
 class RunAborted(Exception):
@@ -433,7 +434,7 @@ def main(argv=None) -> int:
         session = wire.open_session(args.zenoh_config, listen=listen, connect=args.connect)
     except Exception as exc:
         print(f"sim_server: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
-        return 2
+        return EXIT_PORT_TAKEN if "already in use" in str(exc) else 2
     eng = batch.BatchEngine(scn, dsg=dsg)
     bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
     plant = Plant(args, scn, eng, bar)
