@@ -233,12 +233,16 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
     e2e.assert_no_process_left(run_id)
 
     rid2 = run_id + "x"
+    obs = e2e.Observer(e2e.free_port(1))
     proc = subprocess.Popen([script, str(e2e.THESIS), "--set", "duration=60.0", "--out", str(tmp_path / "stopped"),
-                             "--run", rid2, "--port", str(e2e.free_port()), "--quiet", "--no-plots"],
+                             "--run", rid2, "--port", str(e2e.free_port()), "--quiet", "--no-plots",
+                             "--connect", obs.endpoint],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        time.sleep(8.0)
-        assert proc.poll() is None
+        deadline = time.monotonic() + 90
+        while obs.count("plant", None, "state", "state") < 300:  # ticking: there is something to keep
+            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
+            time.sleep(0.05)
         os.kill(proc.pid, signal.SIGTERM)
         proc.communicate(timeout=60)
         assert proc.returncode == 130
@@ -248,6 +252,7 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
     finally:
         e2e.terminate(proc, signal.SIGKILL)
         e2e.kill_tagged(rid2)
+        obs.close()
     e2e.assert_no_process_left(rid2)
 
 
