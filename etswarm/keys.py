@@ -38,10 +38,6 @@ def input_(run: str, robot: int) -> str:
     return f"{PREFIX}/{run}/agent/{robot}/input"
 
 
-def all_inputs(run: str) -> str:
-    return f"{PREFIX}/{run}/agent/*/input"
-
-
 def control(run: str) -> str:
     """Plant -> everyone: stop/abort."""
     return f"{PREFIX}/{run}/control"
@@ -54,14 +50,3 @@ def alive(run: str, who: str | int) -> str:
 
 def all_alive(run: str) -> str:
     return f"{PREFIX}/{run}/alive/*"
-
-
-def robot_of(key: str) -> int | None:
-    """The robot number in ``.../agent/<i>/...``, ``.../plant/<i>/...`` or ``.../alive/<i>``; None otherwise."""
-    parts = str(key).split("/")
-    for tag in ("agent", "plant", "alive"):
-        if tag in parts:
-            idx = parts.index(tag) + 1
-            if idx < len(parts) and parts[idx].isdigit():
-                return int(parts[idx])
-    return None

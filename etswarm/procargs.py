@@ -36,10 +36,3 @@ def rerun_stream(args, run_id: str, n_robots: int):
         return None
     return rerun_log.open_stream(run_id, n_robots=n_robots, save=save, connect=args.rerun_connect,
                                  spawn=args.spawn, serve=args.serve, headless=args.headless)
-
-
-def endpoint_port(endpoint: str) -> int | None:
-    try:
-        return int(endpoint.rsplit(":", 1)[1])
-    except (IndexError, ValueError):
-        return None
