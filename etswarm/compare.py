@@ -17,8 +17,6 @@ def row(run_dir: Path, summary: dict, ts: dict) -> dict:
     net = (summary.get("network") or {}).get("totals")
     msgs = summary.get("messages") or {}
     delivered = net["delivered"] if net else sum((msgs.get("estimate_delivered") or {}).values()) or None
-    if delivered is None and summary.get("mode") == "batch":
-        delivered = None
     lost = (net["lost"] + net["cut"] + net["dropped"]) if net else 0
     worst = ts["estimation_error"].max(axis=1)
     tol = summary.get("tolerance", 1e-2)

@@ -109,6 +109,7 @@ class Plant:
         self.wake = threading.Event()
         self.spawn_queue = []  # robots whose fresh agent should be started now (main thread)
         self.standby = {}  # robot -> the fresh agent process, started ahead of its restart
+        self.links_to_crashing = [(int(j), int(i)) for j, i in eng.links if net.down[i].any()]
         self.resume = threading.Event()
         self.children = []  # agent processes this plant started (restarts)
         self.commands = json.loads(args.agent_commands) if args.agent_commands else {}
@@ -203,9 +204,8 @@ class Plant:
     def _send(self, kind, step, x, only=None):
         nxt = min(step + 1, self.scn.steps)
         for i in range(self.n):
-            if (only is not None and i + 1 != only) or (kind != "stop" and self.down[i, step]) or \
-                    (kind == "stop" and self.down[i, step]):
-                continue
+            if (only is not None and i + 1 != only) or self.down[i, step]:
+                continue  # a crashed robot's agent is gone: nothing is sent to it
             meta = {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
             if kind == "state" and self.down[i, nxt] and not self.down[i, step]:
                 meta["final"] = True  # its agent dies before step k+1: no trigger for k+1, then exit
@@ -317,7 +317,7 @@ class Plant:
         e.counts[:] = self.counts
         if self.scn.network.active:  # messages lost per step, for the plot (receivers count on receipt)
             net = self.scn.network
-            for q, (j, i) in enumerate(e.links):
+            for j, i in self.links_to_crashing:  # only links whose receiver ever goes down
                 if (net.down[i, k] or net.restart[i, k]) and e.fired_hist[k, j]:
                     self.nobody += 1
             e.missed_hist[k] = int(self.buf_missed.sum()) + self.nobody
