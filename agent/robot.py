@@ -13,6 +13,7 @@ announce), under one lock, so no thread hand-off sits in the loop.
 from __future__ import annotations
 
 import argparse
+import array
 import logging
 import signal
 import sys
@@ -73,6 +74,12 @@ class Robot:
         self.waiting = False
         self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
         self.wait_s = 0.0
+        # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
+        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+        self.latency_ms = {j: array.array("d") for j in self.in_nb}
+        self.age_ms = array.array("d")
+        self.sent_t = np.zeros((len(self.in_nb), scn.steps + 2))  # per in-link: the send time of each stamp [s]
+        self.slot = {j: s for s, j in enumerate(self.in_nb)}
 
     # ------------------------------------------------------------------ callbacks
     def _on_state(self, sample):
@@ -93,6 +100,7 @@ class Robot:
             self._advance()
 
     def _on_estimate(self, sender, sample):
+        t_recv = time.time()
         payload = sample.payload.to_bytes()
         with self.lock:
             try:
@@ -104,6 +112,11 @@ class Robot:
                 self.heard.add(msg.sender)
                 return
             self.received[msg.sender] += 1
+            if self.realtime:
+                t_sent = msg.meta.get("t")
+                if t_sent.__class__ is float and 0 <= msg.step < self.sent_t.shape[1]:
+                    self.latency_ms[msg.sender].append((t_recv - t_sent) * 1e3)
+                    self.sent_t[self.slot[msg.sender], msg.step] = t_sent
             self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
             if self.state is not None:
                 self._advance()
@@ -141,7 +154,7 @@ class Robot:
         """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held)."""
         msg = self.state
         counts = msg.meta.get("counts", ())
-        if msg.kind != "init" and not self._ready(counts):
+        if msg.kind != "init" and not self.realtime and not self._ready(counts):
             if not self.waiting:
                 self.waiting = True
                 self.waited_ticks += 1
@@ -169,12 +182,14 @@ class Robot:
             u = self.local.step(k, msg.arrays["x"])
             self.local.dnorm[0] = self.local.thr[0] = 0.0
             self._report("input", k, u, False)
-            self.pub_in.put(wire.encode("bye", self.rid, k, self.seq_input, crash=True,
+            self.pub_in.put(wire.encode("bye", self.rid, k, self.seq_input, self._samples(), crash=True,
                                         links=self.local.link_report(in_flight="dropped")))
             if self.viz is not None:
                 self.viz.close()
             self._end(0, None)
         elif msg.kind == "state":
+            if self.realtime:
+                self._ages()
             u, fired = self.local.tick(k, msg.arrays["x"])
             self._report("input", k, u, fired)
             self._visualise(k + 1, fired)
@@ -187,11 +202,33 @@ class Robot:
         lo = self.local
         if fired:
             k_next = step + 1 if kind == "input" else step
-            self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
+            if self.realtime:  # its send time, for the receivers' latency and information age
+                self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]},
+                                             t=time.time()))
+            else:
+                self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
         self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
                                     count=lo.broadcasts, fired=fired, missed=lo.missed(),
                                     delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))
         self.seq_input += 1
+
+    def _ages(self):
+        """Realtime: the age of each in-neighbour value this step uses (since its sender sent it) [ms]."""
+        now = time.time()
+        for s, stamp in enumerate(self.local.held_stamp):
+            if stamp >= 0:
+                t = self.sent_t[s, stamp]
+                if t > 0.0:
+                    self.age_ms.append((now - t) * 1e3)
+
+    def _samples(self) -> dict | None:
+        """Realtime: the latency and age samples for the plant's figures (arrays of the final report)."""
+        if not self.realtime:
+            return None
+        out = {f"latency_ms {j}->{self.rid}": np.frombuffer(a, dtype=np.float64) if len(a) else np.zeros(0)
+               for j, a in self.latency_ms.items()}
+        out["age_ms"] = np.frombuffer(self.age_ms, dtype=np.float64) if len(self.age_ms) else np.zeros(0)
+        return out
 
     def _visualise(self, k, fired):
         """This agent's part of the recording at step k: its view of the team, and its broadcasts."""
@@ -205,7 +242,7 @@ class Robot:
         delivered = {f"{j}->{self.rid}": int(self.received[j]) for j in self.in_nb}
         if self.viz is not None:
             self.viz.close()
-        self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, delivered=delivered,
+        self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, self._samples(), delivered=delivered,
                                     links=self.local.link_report(),
                                     rejected=dict(self.rejected), startup_s=self.startup_s,
                                     estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,

@@ -87,13 +87,16 @@ def _send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad,
 @njit(cache=True, error_model="numpy", inline="always")
 def _deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """Sub-step 2 with a network model: of the messages usable at step k on a link, the newest stamp is held
-    (if newer than what is held); the others are stale."""
+    (if newer than what is held); the others are stale.
+
+    "Usable at k" is ``usable <= k``: in the batch and lockstep engines a message is always pending by its
+    usable step, so this is ``== k`` there; in the realtime mode one may arrive after it, and is used at once."""
     n_links, n_slots = pend_stamp.shape
     n_robots, dims = held.shape[1], held.shape[2]
     for e in range(n_links):
         best = -1
         for q in range(n_slots):
-            if pend_stamp[e, q] >= 0 and pend_usable[e, q] == k:
+            if pend_stamp[e, q] >= 0 and pend_usable[e, q] <= k:
                 if best < 0 or pend_stamp[e, q] > pend_stamp[e, best]:
                     if best >= 0:
                         counters[e, 4] += 1

@@ -148,7 +148,7 @@ def cmd_launch(args) -> int:
                                 connect=args.connect, rerun_url=None if url is None else
                                 (rerun_log.DEFAULT_URL if url == "default" else url),
                                 rerun_serve=args.serve, rerun_save=args.save, rerun_every=every,
-                                rerun_off=args.no_rerun)
+                                rerun_off=args.no_rerun, mode=args.mode)
         if args.print_plan:
             print(launch.shell_plan(plan))
             return 0
@@ -246,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     la.add_argument("--run", help="run id (default: fresh); namespaces every Zenoh key")
     la.add_argument("--port", type=int, help="plant port on 127.0.0.1 (default 7447, or the next free block)")
+    la.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                    help="lockstep: exact, equals simulate; realtime: the plant runs on the wall clock at dt")
     la.add_argument("--agent-timeout", type=float, default=10.0, help="seconds of silence before an agent is declared lost")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")

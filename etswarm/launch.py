@@ -77,6 +77,7 @@ class Plan:
     rerun_every: int | None = None
     rerun_off: bool = False
     restarts: list = field(default_factory=list)  # robots whose agent a crash fault restarts
+    mode: str = "lockstep"  # or "realtime" (SPEC §6)
 
     @property
     def rerun_parts(self) -> dict:
@@ -108,7 +109,8 @@ class Plan:
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
-               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, *self.plant_args, *self._viz_args("plant")]
+               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode, *self.plant_args,
+               *self._viz_args("plant")]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
             cmds = {}
             for r in self.restarts:
@@ -125,7 +127,8 @@ class Plan:
     def agent_cmd(self, robot: int) -> list[str]:
         cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
                "--run", self.run_id, "--listen", f"tcp/127.0.0.1:{self.port + robot}",
-               "--connect", f"tcp/127.0.0.1:{self.port}", "--lambda-m", repr(self.lambda_m), *self.agent_args,
+               "--connect", f"tcp/127.0.0.1:{self.port}", "--mode", self.mode, "--lambda-m", repr(self.lambda_m),
+               *self.agent_args,
                *self._viz_args(robot)]
         if self.mu is not None:
             cmd += ["--mu", repr(self.mu)]
@@ -137,14 +140,14 @@ EXIT_PORT_TAKEN = 98  # sim_server's status when its listen port was taken after
 
 def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, port_start=None,
               plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
-              rerun_every=None, rerun_off=False) -> Plan:
+              rerun_every=None, rerun_off=False, mode="lockstep") -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
     dsg = design(scn)
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
     base = pick_ports(port or port_start or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
     if out is None:
-        out = str(runfolder.new_run_dir("runs", f"{scn.name}-lockstep"))
+        out = str(runfolder.new_run_dir("runs", f"{scn.name}-{mode}"))
     sargs = []
     if trigger:
         sargs += ["--trigger", trigger]
@@ -157,7 +160,7 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
                 agent_args=list(agent_args), connect=list(connect), rerun_url=rerun_url, rerun_serve=rerun_serve,
                 rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
                 rerun_every=rerun_every, rerun_off=rerun_off,
-                restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()])
+                restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()], mode=mode)
 
 
 def shell_plan(plan: Plan) -> str:

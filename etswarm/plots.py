@@ -174,6 +174,31 @@ def broadcasts(ts, summary, path):
     return _save(fig, path)
 
 
+def latency(ts, summary, path):
+    """Histogram of the one-way transport latency of estimate messages, per link (realtime runs)."""
+    lat, link = ts["latency_ms"], ts["latency_link"]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    pairs = sorted({(int(j), int(i)) for j, i in link}, key=lambda p: (p[1], p[0]))
+    if lat.size:
+        hi = max(float(np.percentile(lat, 99.9)), 1e-3)
+        bins = np.linspace(0.0, hi * 1.05, 60)
+        many = len(pairs) > 8
+        if many:
+            ax.hist(np.clip(lat, 0, bins[-1]), bins=bins, color="tab:blue", alpha=0.8, label="every link")
+        else:
+            for (j, i), c in zip(pairs, _colours(len(pairs))):
+                sel = (link[:, 0] == j) & (link[:, 1] == i)
+                ax.hist(np.clip(lat[sel], 0, bins[-1]), bins=bins, histtype="step", color=c, lw=1.2, label=f"{j}→{i}")
+        med = float(np.median(lat))
+        ax.axvline(med, color="k", ls=":", lw=1, label=f"median {med:.3f} ms")
+        _legend(ax, (1 if many else len(pairs)) + 1)
+    ax.set_xlabel("one-way latency of an estimate message [ms]")
+    ax.set_ylabel("messages")
+    ax.set_title(_title(summary, "Transport latency"))
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 FIGURES = {
     "estimation_errors.png": estimation_errors,
     "tracking_errors.png": tracking_errors,
@@ -190,4 +215,6 @@ def draw_all(ts: dict, summary: dict, out_dir: str | Path) -> list[Path]:
     written = [fn(ts, summary, out / name) for name, fn in FIGURES.items()]
     if "missed_messages" in ts:
         written.append(messages_lost(ts, summary, out / "messages_lost.png"))
+    if "latency_ms" in ts:
+        written.append(latency(ts, summary, out / "latency.png"))
     return written

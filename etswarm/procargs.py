@@ -19,6 +19,8 @@ def add_scenario(p: argparse.ArgumentParser) -> None:
 def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
     p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
     p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
     from viz import rerun_log  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...

@@ -190,8 +190,11 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True) -> dict:
+def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True,
+          extra_series: dict | None = None) -> dict:
     """Write a complete run folder for ``res``; returns the summary.
+
+    ``extra_series``: more arrays for ``timeseries.npz`` (a realtime run's latency samples).
 
     Data first (config, time series, events, summary), plots last, so a run
     interrupted while drawing still leaves a readable folder.
@@ -201,7 +204,7 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     (out / "config.toml").write_text(
         f"# resolved scenario (from {res.scenario.source})\n" + tomli_w.dumps(res.scenario.to_dict())
     )
-    ts = timeseries(res)
+    ts = {**timeseries(res), **(extra_series or {})}
     np.savez_compressed(out / "timeseries.npz", **ts)
     write_events(out / "events.csv", res)
     summary = summarize(res, extra=extra_summary)

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Start an etswarm run from a shell: the plant server and one agent process per robot.
 #
-#   scripts/launch_swarm.sh CONFIG [--trigger KIND] [--tasks T] [--set KEY=VALUE ...] [--out DIR] [--port P]
+#   scripts/launch_swarm.sh CONFIG [--mode lockstep|realtime] [--trigger KIND] [--tasks T] [--set KEY=VALUE ...]
+#                              [--out DIR] [--port P]
 #
 # Waits for the processes, exits with the plant's status. Ctrl-C (or SIGTERM)
 # stops every process it started; the plant still writes its run folder.
 set -u
 if [ $# -lt 1 ] || [ "$1" = "-h" ] || [ "$1" = "--help" ]; then
-  sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'
+  sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'
   exit 2
 fi
 here="$(cd "$(dirname "$0")/.." && pwd)"

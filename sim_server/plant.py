@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etswarm import batch, graph as graphs, keys, procargs, runfolder, scenario, wire
+from etswarm import batch, graph as graphs, keys, procargs, realtime, runfolder, scenario, wire
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.metrics import record_step
@@ -73,6 +73,8 @@ class Plant:
         self.counts = np.zeros(self.n, dtype=np.int64)
         self.msg = Counter()
         self.byes = {}
+        self.bye_arrays = {}  # robot -> the arrays of its final report (realtime: latency and age samples)
+        self.crash_arrays = {}
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
         self.phase = "startup"  # startup -> init -> input -> bye -> done
@@ -109,10 +111,19 @@ class Plant:
         self.wake = threading.Event()
         self.spawn_queue = []  # robots whose fresh agent should be started now (main thread)
         self.standby = {}  # robot -> the fresh agent process, started ahead of its restart
+        self.standby_t = {}  # robot -> monotonic time its fresh agent was started
         self.links_to_crashing = [(int(j), int(i)) for j, i in eng.links if net.down[i].any()]
         self.resume = threading.Event()
         self.children = []  # agent processes this plant started (restarts)
         self.commands = json.loads(args.agent_commands) if args.agent_commands else {}
+        # realtime mode (SPEC §6): the wall clock drives the steps, inputs are applied as they are
+        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+        self.clock = None  # realtime.DeadlineClock
+        self.late = np.zeros(self.n, dtype=np.int64)  # inputs that arrived after their step was integrated
+        self.last_input = np.zeros(self.n)  # monotonic time of each agent's latest input
+        self.awaiting = set()  # robots due back whose fresh agent has not joined yet (absent meanwhile)
+        self.joining = {}  # robot -> monotonic time its fresh agent was sent init
+        self.ready = threading.Event()  # every init report is in (realtime start)
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample):
@@ -132,7 +143,7 @@ class Plant:
                     if self.restart_at[r - 1, self.step:].any() and r not in self.standby:
                         self.spawn_queue.append(r)  # start its successor now, so the restart is quick
                         self.wake.set()
-                elif self.phase in ("init", "input"):
+                elif self.phase in ("init", "input", "running"):
                     self._fail(f"agent {who} died (its liveliness token vanished)", [r])
 
     def _on_input(self, who, sample):
@@ -154,12 +165,17 @@ class Plant:
             if msg.kind == "bye":
                 if msg.meta.get("crash"):
                     self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
+                    self.crash_arrays.setdefault(msg.sender, []).append(dict(msg.arrays))
                     self.missed_base[msg.sender - 1] = self.buf_missed[msg.sender - 1]
                     return
                 self.byes[msg.sender] = msg.meta
+                self.bye_arrays[msg.sender] = dict(msg.arrays)
                 if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
                     self.phase = "done"
                     self.done.set()
+                return
+            if self.realtime:
+                self._on_input_realtime(msg)
                 return
             if self.phase == "restart" and msg.kind == "init" and msg.sender == self.restarting:
                 self._take(msg)
@@ -177,14 +193,37 @@ class Plant:
             if len(self.got) == len(self._expected(self.step)):
                 self._tick()
 
-    def _take(self, msg):
-        """Keep an agent's report of this tick (lock held)."""
+    def _on_input_realtime(self, msg):
+        """Realtime: the newest input of each agent is what the plant applies when the next step is due."""
+        i = msg.sender - 1
+        if msg.kind == "init":
+            if self.phase == "init" and msg.step == 0:
+                self._take(msg)
+                if len(self.got) == self.n:
+                    self.ready.set()
+            elif msg.sender in self.joining:  # a fresh agent of a crash fault has joined
+                self._take(msg, accumulate=True)
+                t_sent = self.joining.pop(msg.sender)
+                self.rejoined[msg.sender] = self.step
+                self.rejoin_s[msg.sender] = time.monotonic() - self.standby_t.pop(msg.sender, t_sent)
+                self.standby.pop(msg.sender, None)
+            return
+        if self.phase not in ("running", "bye") or msg.sender in self.awaiting or msg.sender in self.joining:
+            return
+        if realtime.is_late(msg.step, self.step):
+            self.late[i] += 1
+        self._take(msg, accumulate=True)
+
+    def _take(self, msg, accumulate=False):
+        """Keep an agent's report of this tick (lock held); ``accumulate``: broadcasts since the last record add up."""
         i = msg.sender - 1
         self.got[msg.sender] = True
         self.buf_u[i] = msg.arrays["u"]
         self.buf_xhat[i] = msg.arrays["xhat"]
         meta = msg.meta
-        self.buf_fired[i] = bool(meta.get("fired"))
+        fired = bool(meta.get("fired"))
+        self.buf_fired[i] = (self.buf_fired[i] or fired) if accumulate else fired
+        self.last_input[i] = time.monotonic()
         self.buf_dn[i] = meta.get("delta_norm", 0.0)
         self.buf_thr[i] = meta.get("threshold", 0.0)
         self.counts[i] = meta.get("count", 0)
@@ -200,11 +239,15 @@ class Plant:
         """Robots whose agent reports at step k (not crashed then)."""
         return [i for i in range(1, self.n + 1) if not self.down[i - 1, k]]
 
+    def _absent(self, i, step) -> bool:
+        """Whether 0-based robot ``i`` has no agent at ``step``: crashed, or (realtime) not rejoined yet."""
+        return bool(self.down[i, step]) or (i + 1) in self.awaiting
+
     # ------------------------------------------------------------------ the clock (lock held)
     def _send(self, kind, step, x, only=None):
         nxt = min(step + 1, self.scn.steps)
         for i in range(self.n):
-            if (only is not None and i + 1 != only) or self.down[i, step]:
+            if (only is not None and i + 1 != only) or (only is None and self._absent(i, step)):
                 continue  # a crashed robot's agent is gone: nothing is sent to it
             meta = {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
             if kind == "state" and self.down[i, nxt] and not self.down[i, step]:
@@ -261,6 +304,7 @@ class Plant:
         cmd = self.commands.get(str(robot))
         if cmd is not None and robot not in self.standby:
             self.standby[robot] = subprocess.Popen(cmd, start_new_session=True)
+            self.standby_t[robot] = time.monotonic()
             self.children.append(self.standby[robot])
 
     def restart_agents(self):
@@ -390,11 +434,144 @@ class Plant:
         if self.error:
             raise RunAborted(self.error, self.missing)
 
+    # ------------------------------------------------------------------ the realtime clock (SPEC §6)
+    def run_realtime(self):
+        """Integrate on the wall clock: step k is due at t0 + k dt; the newest input of each agent is applied.
+
+        Runs in the main thread after :meth:`start`; the callbacks only keep the newest reports.
+        """
+        scn, dt = self.scn, self.scn.dt
+        deadline = time.monotonic() + self.args.agent_timeout
+        while not self.ready.wait(0.05):  # every agent's step-0 report (its trigger at t = 0)
+            if self.done.is_set():
+                raise RunAborted(self.error, self.missing)
+            if time.monotonic() > deadline:
+                with self.lock:
+                    missing = sorted(set(range(1, self.n + 1)) - set(self.got))
+                raise RunAborted(f"agents {missing} never reported step 0", missing)
+        self.clock = clk = realtime.DeadlineClock(dt)
+        with self.lock:
+            self.got = {}
+            self._record(0)  # before the clock starts: the first call loads the compiled recorder (slow)
+            self.buf_fired[:] = False
+            self.phase = "running"
+            self.t_loop = clk.start()
+            self.last_input[:] = self.t_loop
+            self.cpu0 = time.process_time()
+            self._send("state", 0, self.x)
+        clk.done(0)
+        next_house = 0.0
+        for k in range(1, scn.steps + 1):
+            clk.wait(k)
+            with self.lock:
+                if self.phase != "running":
+                    break
+                u = self.buf_u.copy()
+                for i in range(self.n):
+                    if self._absent(i, k - 1) or (i + 1) in self.joining:  # crashed: hold still, or keep the last u
+                        if not self.hold_last[i]:
+                            u[i] = 0.0
+                        self.buf_fired[i] = False
+                        self.buf_dn[i] = self.buf_thr[i] = 0.0
+                self.x += dt * u
+                self.step = k
+                self.awaiting.update(i + 1 for i in range(self.n) if self.restart_at[i, k])
+                if k < scn.steps:
+                    self._send("state", k, self.x)
+                else:
+                    self.loop_s = time.monotonic() - self.t_loop
+                    self.loop_cpu_s = time.process_time() - self.cpu0
+                    self.phase = "bye"
+                    self._send("stop", k, np.zeros((self.n, scn.dims)))
+                    self.bye_deadline = time.monotonic() + 5.0
+                self._record(k)
+                self.buf_fired[:] = False
+            clk.done(k)
+            if self.bar is not None and k % 256 == 0:
+                self.bar(k + 1, scn.steps + 1)
+            now = time.monotonic()
+            if now >= next_house:  # supervision, a few times a second at most: off the step's critical path
+                next_house = now + 0.02
+                self._realtime_house(k, now)
+        self.supervise()  # the final reports
+
+    def _realtime_house(self, k, now):
+        """Realtime supervision: silent agents end the run; fresh agents of crash faults join when ready."""
+        with self.lock:
+            spawn, self.spawn_queue = self.spawn_queue, []
+            spawn += [r for r in self.awaiting if r not in self.standby]
+        for robot in spawn:  # outside the lock: starting a process takes a while
+            self._spawn(robot)
+        with self.lock:
+            if self.phase != "running":
+                return
+            for i in range(self.n):
+                r = i + 1
+                if self._absent(i, k) or r in self.joining or self.down[i, min(k + 1, self.scn.steps)]:
+                    continue
+                if now - self.last_input[i] > self.args.agent_timeout:
+                    self._fail(f"agent {r} stopped answering at step {k} (no input for {self.args.agent_timeout} s)",
+                               [r])
+                    return
+            for r in sorted(self.awaiting | (set(self.standby) - set(self.joining))):
+                if r in self.awaiting and str(r) not in self.commands:
+                    self._fail(f"robot {r} is due back at step {k} but the plant has no command to start it "
+                               "(launch it with etswarm launch)", [r])
+                    return
+                if r in self.alive and wire.has_subscriber(self.pubs[r - 1]):
+                    if r in self.awaiting:  # ready, and due: it joins at this step
+                        self.awaiting.discard(r)
+                        self.joining[r] = now
+                        self._send("init", k, self.x, only=r)
+                else:  # its in-neighbours say hello until the fresh agent has heard each of them
+                    for j in self.in_nb[r - 1]:
+                        if not self._absent(j, k):
+                            self.pubs[j].put(wire.encode("hello", 0, k, k))
+            for r, t in list(self.joining.items()):
+                if now - t > self.args.startup_timeout:
+                    self._fail(f"the fresh agent of robot {r} never reported", [r])
+                    return
+
     def abort(self, reason):
         try:
             self.pub_ctl.put(wire.encode("stop", 0, 0, 0, reason=reason))
         except Exception:  # the session may already be closing
             pass
+
+    def realtime_figures(self):
+        """summary.json fields of a realtime run, and the latency samples for ``timeseries.npz``."""
+        per_link, ages = {}, []
+        for meta_arrays in self.rt_reports():
+            for name, a in meta_arrays.items():
+                if name == "age_ms":
+                    ages.append(np.asarray(a))
+                elif name.startswith("latency_ms "):  # a crashed agent and its successor share a link
+                    per_link.setdefault(name.split(" ", 1)[1], []).append(np.asarray(a))
+        per_link = {k: np.concatenate(v) for k, v in per_link.items()}
+        lat = realtime.latency_report(per_link)
+        age = realtime.age_report(np.concatenate(ages) if ages else np.zeros(0))
+        clock = self.clock.report() if self.clock is not None else {"count": 0, "steps": 0, "worst_late_ms": 0.0}
+        names = sorted(per_link, key=realtime.link_order)
+        series = {}
+        if names:
+            series["latency_ms"] = np.concatenate([per_link[n] for n in names])
+            series["latency_link"] = np.concatenate(
+                [np.tile([int(x) for x in n.split("->")], (per_link[n].size, 1)) for n in names]).astype(np.int64)
+        fields = {
+            "deadline_misses": clock,
+            "latency_ms": lat,
+            "information_age_ms": age,
+            "late_inputs": int(self.late.sum()),
+            "late_inputs_per_agent": {str(i + 1): int(c) for i, c in enumerate(self.late)},
+            "dt": self.scn.dt,
+        }
+        return fields, series
+
+    def rt_reports(self):
+        """The arrays of every final report (latency and age samples)."""
+        out = [a for a in self.bye_arrays.values()]
+        out += [a for ms in self.crash_arrays.values() for a in ms]
+        return out
 
     def messages(self):
         delivered, rejected, est_pub = {}, Counter(self.rejected), 0
@@ -426,7 +603,7 @@ def main(argv=None) -> int:
             args.run = keys.new_run_id()
         keys.check_run_id(args.run)
         listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
-        out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-lockstep")
+        out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
     except (EtswarmError, ValueError) as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
@@ -450,7 +627,10 @@ def main(argv=None) -> int:
         plant.open(session)
         logger.info("run %s waiting for %d agents on %s", args.run, scn.n_robots, listen)
         plant.start()
-        plant.supervise()
+        if plant.realtime:
+            plant.run_realtime()
+        else:
+            plant.supervise()
     except RunAborted as exc:
         status, error, missing = EXIT_FAILED, str(exc), exc.missing
         plant.abort(error)
@@ -488,11 +668,15 @@ def main(argv=None) -> int:
         cpu = {"plant": getattr(plant, "loop_cpu_s", None)}
         cpu.update({str(i): m.get("cpu_s") for i, m in sorted(plant.byes.items())})
         extra = {
-            "engine": "lockstep", "mode": "lockstep", "run_id": args.run, "messages": messages, "rejected": rejected,
+            "engine": args.mode, "mode": args.mode, "run_id": args.run, "messages": messages, "rejected": rejected,
             "ticks_per_s": (scn.steps / loop_s) if loop_s else None, "startup_s": startup,
             "waited_for_neighbours": waits,
             "cpu_s": cpu,
         }
+        series = {}
+        if plant.realtime:
+            rt, series = plant.realtime_figures()
+            extra.update(rt)
         if error:
             extra["error"] = error
             extra["missing_agents"] = missing
@@ -502,7 +686,8 @@ def main(argv=None) -> int:
             except subprocess.TimeoutExpired:
                 child.kill()
         try:
-            summary = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1)
+            summary = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1,
+                                      extra_series=series)
             from etswarm.cli import headline
 
             print(headline(out, summary))

@@ -1,0 +1,79 @@
+"""Realtime-mode figures (SPEC §6): deadline misses, transport latency, information age and the final errors
+against the batch engine at the same step, for the thesis scenario with N = 4, 8, 16 robots (ring).
+
+    python bench/realtime.py [--sizes 4,8,16] [--dts 0.002] [--duration 12] [--repeat 1]
+
+Each run is a real `etswarm launch --mode realtime` (plant + N agent processes over Zenoh on loopback).
+Prints figures; asserts nothing. The machine is shared and noisy: run it on a quiet machine.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import ROOT, ring_team_overrides  # noqa: E402
+
+from etswarm import batch, launch, scenario  # noqa: E402
+
+REALTIME = ROOT / "config" / "thesis-realtime.toml"
+
+
+def free_base(start, count):
+    b = start
+    while not all(launch.port_free(b + i) for i in range(count)):
+        b += 100
+    return b
+
+
+def one(n, dt, duration):
+    sets = [f"duration={duration}", f"dt={dt}"] + (ring_team_overrides(n) if n != 4 else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(REALTIME), "--mode", "realtime", "--out", str(out),
+               "--quiet", "--no-plots", "--no-rerun", "--port", str(free_base(9000, n + 1)),
+               *[a for s in sets for a in ("--set", s)]]
+        subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
+        s = json.loads((out / "summary.json").read_text())
+    ref = batch.simulate(scenario.load(REALTIME, overrides=sets))
+    return s, ref
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="4,8,16")
+    ap.add_argument("--dts", default="0.002", help="steps [s] to try, e.g. 0.001,0.002,0.005")
+    ap.add_argument("--duration", type=float, default=12.0, help="simulated = wall seconds per run")
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    print(f"machine: {os.cpu_count()} cores; {args.duration:g} s runs of the thesis scenario (ring, both tasks, "
+          "estimation_error trigger)")
+    print(f"{'N':>3} {'dt ms':>5} {'misses':>8} {'worst ms':>8} {'lat med':>7} {'p99':>6} {'max':>6} "
+          f"{'age med':>7} {'p99':>6} {'late in':>7} {'final est rt/batch':>18} {'centroid':>8} {'formation':>9}")
+    for n in (int(v) for v in args.sizes.split(",")):
+        for dt in (float(v) for v in args.dts.split(",")):
+            for _ in range(args.repeat):
+                s, ref = one(n, dt, args.duration)
+                dm, lat, age = s["deadline_misses"], s["latency_ms"], s["information_age_ms"]
+                fin = s["final"]
+                ratios = (max(fin["estimation_error"]) / float(ref.estimation_error[-1].max()),
+                          fin["centroid_error"] / float(ref.centroid_error[-1]),
+                          fin["formation_error"] / float(ref.formation_error[-1]))
+                late = s["late_inputs"] / (n * ref.scenario.steps)
+                print(f"{n:3d} {dt * 1e3:5.1f} {100 * dm['fraction']:7.2f}% {dm['worst_late_ms']:8.2f} "
+                      f"{lat['median']:7.3f} {lat['p99']:6.2f} {lat['max']:6.1f} {age['median']:7.2f} {age['p99']:6.1f} "
+                      f"{100 * late:6.2f}% {ratios[0]:18.2f} {ratios[1]:8.2f} {ratios[2]:9.2f}")
+    print("misses: steps whose work ended after the next step was due; lat: one-way estimate latency [ms]; "
+          "age: age of the neighbour values used [ms]; late in: inputs that missed their step; "
+          "final errors as realtime / batch at the same dt")
+
+
+if __name__ == "__main__":
+    main()

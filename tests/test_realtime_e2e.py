@@ -1,0 +1,127 @@
+"""End to end, realtime mode (SPEC §6): the plant on the wall clock, agents acting on what has arrived.
+
+Real plant and agent processes over real Zenoh on loopback. The realtime run is
+not bit-exact; it is compared with the batch engine at the same step with a
+tolerance (see :func:`test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing`).
+"""
+
+import os
+import subprocess
+import time
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from etswarm import batch, scenario
+
+import e2e
+
+REALTIME = e2e.ROOT / "config" / "thesis-realtime.toml"
+
+
+@pytest.fixture
+def run_id(request):
+    rid = f"t{os.getpid()}-{abs(hash(request.node.name)) % 10**8}"
+    yield rid
+    e2e.kill_tagged(rid)
+
+
+def _launch(config, out, run_id, *extra, plots=False, timeout=180):
+    cmd = e2e.ETSWARM.split() + ["launch", str(config), "--mode", "realtime", "--out", str(out), "--run", run_id,
+                                 "--port", str(e2e.free_port()), "--quiet", "--no-rerun", *map(str, extra)]
+    if not plots:
+        cmd.append("--no-plots")
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, start_new_session=True)
+
+
+def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, run_id):
+    """3 s of the thesis scenario at the realtime step (2 ms).
+
+    Tolerance: in the realtime mode a broadcast that arrives after the
+    receiver's next state is used one step (2 ms) later than §3 says, and an
+    input that misses its step moves the robot one step late. Both perturb
+    the trajectory by O(dt) per occurrence; measured on this machine the
+    errors stay within 3 % of the batch run's peak error. The test allows
+    15 % of the peak (a loaded CI machine has more late messages) and checks
+    that the run still ends where the batch run ends.
+    """
+    duration = 3.0
+    obs = e2e.Observer(e2e.free_port(1))
+    try:
+        proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", f"duration={duration}",
+                       "--connect", obs.endpoint, plots=True)
+        time.sleep(0.3)
+        assert proc.returncode == 0, proc.stderr
+        summary, ts = e2e.load_run(tmp_path / "run")
+        assert summary["mode"] == "realtime" and summary["complete"] is True and summary["dt"] == 0.002
+        res = batch.simulate(scenario.load(REALTIME, overrides=[f"duration={duration}"]))
+        assert ts["x"].shape == res.x.shape
+        for name, ref in (("estimation_error", res.estimation_error), ("centroid_error", res.centroid_error),
+                          ("formation_error", res.formation_error)):
+            peak = np.abs(ref).max()
+            assert np.abs(ts[name] - ref).max() < 0.15 * peak, name
+            assert np.max(ts[name][-1]) == pytest.approx(np.max(ref[-1]), rel=0.25), name
+        assert np.abs(ts["x"] - res.x).max() < 0.1  # m, on paths ~3 m long
+        # the trigger fires about as often as in the batch run
+        assert abs(sum(summary["broadcasts"]) - int(res.broadcasts.sum())) < 0.1 * res.broadcasts.sum()
+
+        steps = res.scenario.steps
+        run_ms = duration * 1e3
+        lat = summary["latency_ms"]
+        assert 0 < lat["median"] <= lat["p99"] <= lat["max"] < run_ms
+        # one sample per delivered estimate (a ring: one receiver per broadcast), and the observer saw them all
+        assert lat["count"] == sum(summary["broadcasts"]) == obs.count("agent", None, "estimate", "estimate")
+        assert set(lat["per_link"]) == {"4->1", "1->2", "2->3", "3->4"}
+        for j in range(1, 5):
+            link = lat["per_link"][f"{j}->{j % 4 + 1}"]
+            assert link["count"] == summary["broadcasts"][j - 1]
+            assert 0 < link["median"] <= link["p99"] <= link["max"] <= lat["max"]
+        assert ts["latency_ms"].size == lat["count"] and ts["latency_link"].shape == (lat["count"], 2)
+        assert np.median(ts["latency_ms"]) == pytest.approx(lat["median"])
+        age = summary["information_age_ms"]
+        # the newest neighbour value is at least as old as its transport, and younger than the run
+        assert lat["median"] <= age["median"] <= age["p99"] < run_ms
+        dm = summary["deadline_misses"]
+        assert dm["steps"] == steps + 1 and 0 <= dm["count"] <= dm["steps"] and dm["worst_late_ms"] >= 0
+        assert 0 <= summary["late_inputs"] <= 4 * steps
+        assert sum(summary["late_inputs_per_agent"].values()) == summary["late_inputs"]
+        # the plant published every step's state to every agent: realtime never skips a step
+        assert obs.count("plant", None, "state", "state") == 4 * steps
+        img = mpimg.imread(tmp_path / "run" / "plots" / "latency.png")
+        assert img[..., :3].std() > 0.02
+    finally:
+        obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
+    """Loss, a cut and a crash with restart work in the realtime mode as in lockstep (SPEC §7)."""
+    cfg = tmp_path / "faults.toml"
+    cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 4.5\n'
+                   "[network]\nloss = 0.3\n"
+                   '[[faults]]\nkind = "cut"\nfrom = 1\nto = 2\nstart = 0.2\nend = 0.6\n'
+                   '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 2.0\npolicy = "hold"\n')
+    proc = _launch(cfg, tmp_path / "run", run_id)
+    assert proc.returncode == 0, proc.stderr
+    summary, ts = e2e.load_run(tmp_path / "run")
+    assert summary["complete"] is True and summary["mode"] == "realtime"
+    net = summary["network"]
+    tot = net["totals"]
+    assert 0.2 < tot["lost"] / max(tot["sent"] - tot["cut"] - tot["dropped"], 1) < 0.4
+    assert net["links"]["1->2"]["cut"] > 0
+    crash = next(f for f in net["faults"] if f["kind"] == "crash")
+    dt = summary["dt"]
+    k_crash, k_back = round(1.0 / dt), round(2.0 / dt)
+    assert k_crash <= crash["crash_detected_step"] < k_back
+    # time does not stop in the realtime mode: the fresh agent joins once its process is up (it is started when
+    # the crash is seen; on a busy 2-core machine a fresh Python process with its imports takes 1-2 s)
+    assert k_back <= crash["rejoined_step"] < round(3.5 / dt)
+    # hold: robot 3 stands still from its crash until its fresh agent has joined
+    x3 = ts["x"][:, 2]
+    k_join = crash["rejoined_step"]
+    np.testing.assert_array_equal(x3[k_crash + 1:k_join], np.broadcast_to(x3[k_crash + 1], x3[k_crash + 1:k_join].shape))
+    assert np.abs(x3[-1] - x3[k_join]).max() > 0.01  # and moves again afterwards
+    # it broadcasts again after it rejoined, never while it was down
+    assert ts["fired"][k_join:, 2].any() and not ts["fired"][k_crash + 1:k_join, 2].any()
+    e2e.assert_no_process_left(run_id)
