@@ -32,6 +32,7 @@ logger = logging.getLogger("agent")
 
 HELLO_EVERY_S = 0.02
 EXIT_PLANT_GONE = 3
+STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
 
 
 def parse_args(argv=None):
@@ -193,9 +194,16 @@ class Robot:
             u, fired = self.local.tick(k, msg.arrays["x"])
             self._report("input", k, u, fired)
             self._visualise(k + 1, fired)
+        elif self.realtime:  # stop: neighbours' last broadcasts may still be in flight; take them, then leave
+            threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
         else:  # stop: every broadcast up to the last step is in; report and leave
             self._bye(k)
             self._end(0, None)
+
+    def _bye_later(self, k):
+        with self.lock:
+            self._bye(k)
+        self._end(0, None)
 
     def _report(self, kind, step, u, fired):
         """Broadcast if the trigger of the next step fired, then report to the plant."""
@@ -298,10 +306,13 @@ def main(argv=None) -> int:
         scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
         if not 1 <= args.id <= scn.n_robots:
             raise EtswarmError(f"--id {args.id}: robots are numbered 1..{scn.n_robots}")
-        dsg = design(scn)
-        if args.lambda_m is not None:
-            dsg = Design(lambda_M=args.lambda_m, mu=args.mu if args.mu is not None else dsg.mu,
-                         mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
+        if args.lambda_m is not None and (args.mu is not None or scn.trigger.kind != "lyapunov"):
+            # handed the design quantities by the launcher: no eigen-solve here (a fresh agent starts faster)
+            dsg = Design(lambda_M=args.lambda_m, mu=args.mu, mu_theory=None, lyapunov=None)
+        else:
+            dsg = design(scn)
+            if args.lambda_m is not None:
+                dsg = Design(lambda_M=args.lambda_m, mu=dsg.mu, mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
         robot = Robot(args, scn, dsg)
         robot.local.warm_up()
         from viz import rerun_log

@@ -102,6 +102,8 @@ class Plant:
         self.viz_count = 0
         net = scn.network
         self.down, self.restart_at, self.hold_last = net.down, net.restart, net.hold_last
+        self.any_down = bool(net.down.any())  # no crash fault: the per-step checks are skipped
+        self.restart_steps = set(np.flatnonzero(net.restart.any(axis=0)).tolist())
         self.crash_reports = {}  # robot -> the link report its agent sent before it died
         self.crash_seen = {}  # robot -> step at which its liveliness token vanished
         self.rejoined = {}  # robot -> step at which a fresh agent rejoined
@@ -213,6 +215,11 @@ class Plant:
         if realtime.is_late(msg.step, self.step):
             self.late[i] += 1
         self._take(msg, accumulate=True)
+        if self.phase == "bye":  # the last step is recorded already; a broadcast reported after it still counts
+            e = self.eng
+            if self.buf_fired[i]:
+                e.fired_hist[self.scn.steps, i] = True
+            e.counts[i] = self.counts[i]
 
     def _take(self, msg, accumulate=False):
         """Keep an agent's report of this tick (lock held); ``accumulate``: broadcasts since the last record add up."""
@@ -246,11 +253,16 @@ class Plant:
     # ------------------------------------------------------------------ the clock (lock held)
     def _send(self, kind, step, x, only=None):
         nxt = min(step + 1, self.scn.steps)
+        faults = self.any_down
+        lean = self.realtime and kind == "state"  # realtime agents wait for nobody: no counts needed
         for i in range(self.n):
-            if (only is not None and i + 1 != only) or (only is None and self._absent(i, step)):
+            if only is not None:
+                if i + 1 != only:
+                    continue
+            elif faults and self._absent(i, step):
                 continue  # a crashed robot's agent is gone: nothing is sent to it
-            meta = {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
-            if kind == "state" and self.down[i, nxt] and not self.down[i, step]:
+            meta = {} if lean else {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
+            if faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]:
                 meta["final"] = True  # its agent dies before step k+1: no trigger for k+1, then exit
             if only is not None:
                 meta["count"] = int(self.counts[i])  # a fresh agent goes on numbering its broadcasts
@@ -467,15 +479,17 @@ class Plant:
                 if self.phase != "running":
                     break
                 u = self.buf_u.copy()
-                for i in range(self.n):
-                    if self._absent(i, k - 1) or (i + 1) in self.joining:  # crashed: hold still, or keep the last u
-                        if not self.hold_last[i]:
-                            u[i] = 0.0
-                        self.buf_fired[i] = False
-                        self.buf_dn[i] = self.buf_thr[i] = 0.0
+                if self.any_down:
+                    for i in range(self.n):
+                        if self._absent(i, k - 1) or (i + 1) in self.joining:  # crashed: hold still, or keep u
+                            if not self.hold_last[i]:
+                                u[i] = 0.0
+                            self.buf_fired[i] = False
+                            self.buf_dn[i] = self.buf_thr[i] = 0.0
                 self.x += dt * u
                 self.step = k
-                self.awaiting.update(i + 1 for i in range(self.n) if self.restart_at[i, k])
+                if k in self.restart_steps:
+                    self.awaiting.update(i + 1 for i in range(self.n) if self.restart_at[i, k])
                 if k < scn.steps:
                     self._send("state", k, self.x)
                 else:

@@ -16,6 +16,7 @@ import pytest
 from etswarm import batch, scenario
 
 import e2e
+from test_rerun import _check as check_recording
 
 REALTIME = e2e.ROOT / "config" / "thesis-realtime.toml"
 
@@ -27,11 +28,13 @@ def run_id(request):
     e2e.kill_tagged(rid)
 
 
-def _launch(config, out, run_id, *extra, plots=False, timeout=180):
+def _launch(config, out, run_id, *extra, plots=False, rerun=False, timeout=180):
     cmd = e2e.ETSWARM.split() + ["launch", str(config), "--mode", "realtime", "--out", str(out), "--run", run_id,
-                                 "--port", str(e2e.free_port()), "--quiet", "--no-rerun", *map(str, extra)]
+                                 "--port", str(e2e.free_port()), "--quiet", *map(str, extra)]
     if not plots:
         cmd.append("--no-plots")
+    if not rerun:
+        cmd.append("--no-rerun")
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, start_new_session=True)
 
 
@@ -50,7 +53,7 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
     obs = e2e.Observer(e2e.free_port(1))
     try:
         proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", f"duration={duration}",
-                       "--connect", obs.endpoint, plots=True)
+                       "--connect", obs.endpoint, "--rerun-every", 50, plots=True, rerun=True)
         time.sleep(0.3)
         assert proc.returncode == 0, proc.stderr
         summary, ts = e2e.load_run(tmp_path / "run")
@@ -70,12 +73,17 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
         run_ms = duration * 1e3
         lat = summary["latency_ms"]
         assert 0 < lat["median"] <= lat["p99"] <= lat["max"] < run_ms
-        # one sample per delivered estimate (a ring: one receiver per broadcast), and the observer saw them all
-        assert lat["count"] == sum(summary["broadcasts"]) == obs.count("agent", None, "estimate", "estimate")
+        # the observer saw every broadcast; each receiver took one latency sample per estimate it received. (A
+        # broadcast of the last step may still be in flight when its receiver stops: at most one per link.)
+        total = sum(summary["broadcasts"])
+        assert obs.count("agent", None, "estimate", "estimate") == total
+        delivered = summary["messages"]["estimate_delivered"]
+        assert lat["count"] == sum(delivered.values()) and total - 4 <= lat["count"] <= total
         assert set(lat["per_link"]) == {"4->1", "1->2", "2->3", "3->4"}
         for j in range(1, 5):
-            link = lat["per_link"][f"{j}->{j % 4 + 1}"]
-            assert link["count"] == summary["broadcasts"][j - 1]
+            name = f"{j}->{j % 4 + 1}"
+            link = lat["per_link"][name]
+            assert link["count"] == delivered[name] and summary["broadcasts"][j - 1] - 1 <= link["count"]
             assert 0 < link["median"] <= link["p99"] <= link["max"] <= lat["max"]
         assert ts["latency_ms"].size == lat["count"] and ts["latency_link"].shape == (lat["count"], 2)
         assert np.median(ts["latency_ms"]) == pytest.approx(lat["median"])
@@ -90,6 +98,8 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
         assert obs.count("plant", None, "state", "state") == 4 * steps
         img = mpimg.imread(tmp_path / "run" / "plots" / "latency.png")
         assert img[..., :3].std() > 0.02
+        # the same rerun entities as a lockstep run, every frame, both timelines
+        check_recording(tmp_path / "run" / "recording.rrd", steps, 50, summary["broadcasts"], run_id)
     finally:
         obs.close()
     e2e.assert_no_process_left(run_id)
@@ -98,10 +108,10 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
 def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     """Loss, a cut and a crash with restart work in the realtime mode as in lockstep (SPEC §7)."""
     cfg = tmp_path / "faults.toml"
-    cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 4.5\n'
+    cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 5.0\n'
                    "[network]\nloss = 0.3\n"
                    '[[faults]]\nkind = "cut"\nfrom = 1\nto = 2\nstart = 0.2\nend = 0.6\n'
-                   '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 2.0\npolicy = "hold"\n')
+                   '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 1.5\npolicy = "hold"\n')
     proc = _launch(cfg, tmp_path / "run", run_id)
     assert proc.returncode == 0, proc.stderr
     summary, ts = e2e.load_run(tmp_path / "run")
@@ -112,11 +122,11 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     assert net["links"]["1->2"]["cut"] > 0
     crash = next(f for f in net["faults"] if f["kind"] == "crash")
     dt = summary["dt"]
-    k_crash, k_back = round(1.0 / dt), round(2.0 / dt)
+    k_crash, k_back = round(1.0 / dt), round(1.5 / dt)
     assert k_crash <= crash["crash_detected_step"] < k_back
     # time does not stop in the realtime mode: the fresh agent joins once its process is up (it is started when
-    # the crash is seen; on a busy 2-core machine a fresh Python process with its imports takes 1-2 s)
-    assert k_back <= crash["rejoined_step"] < round(3.5 / dt)
+    # the crash is seen; on a busy 2-core machine a fresh Python process with its imports takes 1-3 s)
+    assert k_back <= crash["rejoined_step"] < round(4.5 / dt)
     # hold: robot 3 stands still from its crash until its fresh agent has joined
     x3 = ts["x"][:, 2]
     k_join = crash["rejoined_step"]
