@@ -28,7 +28,7 @@ from numba import njit
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
-from etswarm.metrics import new_aggregates, record_step
+from etswarm.metrics import aggregate_step, finish_aggregates, new_aggregates, record_step
 from etswarm.observer import advance
 
 logger = logging.getLogger(__name__)
@@ -129,12 +129,15 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 rec_every, xhat_rec, keep_history, agg,
                 net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni,
                 link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last, xhat0,
-                missed_hist):
+                missed_hist, agg_sq):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
 
     With ``net_on`` every broadcast goes through the link model and the fault
     schedule of :mod:`etswarm.network` (SPEC §7); without, the network is perfect.
+    Without history (sweeps) the metrics are only aggregated (:func:`aggregate_step`,
+    the same numbers) and row 0 of the error records holds the last step of the range.
     """
+    lean = not keep_history and rec_every == 0
     n_agents, n_robots, dims = xhat.shape
     frozen = np.empty_like(xhat)  # the estimates of crashed agents, which do not move
     for k in range(k_begin, k_end):
@@ -181,8 +184,13 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
             for e in range(counters.shape[0]):
                 missed += counters[e, 2] + counters[e, 3] + counters[e, 5]
             missed_hist[h] = missed
-        record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err, form_err,
-                    fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
+        if lean:
+            aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, agg_sq, agg)
+            if k == k_end - 1 or k == n_steps:
+                finish_aggregates(k, x, xhat, s1d, offsets, agg_sq, agg, est_err, cen_err, form_err)
+        else:
+            record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err,
+                        form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
         if k == n_steps:
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates, then the plant
@@ -303,6 +311,7 @@ class BatchEngine:
         self.keep_history = keep_history
         shape_k = n_steps + 1 if keep_history else 1
         self.agg = new_aggregates(n_robots)
+        self.agg_sq = np.zeros_like(self.agg)  # squared maxima, without history (see metrics.aggregate_step)
         self.x_hist = np.zeros((shape_k, n_robots, dims))
         self.est_err = np.zeros((shape_k, n_robots))
         self.cen_err = np.zeros(shape_k)
@@ -343,7 +352,7 @@ class BatchEngine:
                     self.counts, self.last_time, self.u_app, self.fired, self.dnorm, self.thr,
                     self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist, self.last_hist,
                     self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.keep_history, self.agg,
-                    *self.net, scn.xhat0, self.missed_hist)
+                    *self.net, scn.xhat0, self.missed_hist, self.agg_sq)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_end - self.k
         self.k = k_end
@@ -517,7 +526,7 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
                     x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, 0, xhat_rec,
                     False, agg, False, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart,
                     hold_last, uni, link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max,
-                    u_last, xhat0[p], np.zeros(1, dtype=np.int64))
+                    u_last, xhat0[p], np.zeros(1, dtype=np.int64), np.zeros(out_agg.shape[1]))
         out_counts[p] = counts
         out_agg[p] = agg
         out_final_est[p] = est_err[0]

@@ -184,7 +184,7 @@ def cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{points[0].scn.name}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
-    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
+    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar, prefetch_plotting=True)
     bar.close()
     sweep.write_csv(out / "sweep.csv", rows, keys_)
     best = sweep.best_point(rows)
@@ -295,5 +295,19 @@ def main(argv=None) -> int:
         return EXIT_INTERRUPTED
 
 
+FAST_EXIT = {"sweep"}  # commands whose work is all written when main returns
+
+
+def entry() -> None:
+    """The console script: :func:`main`, then, for :data:`FAST_EXIT` commands, exit without the interpreter's
+    teardown (unloading numba's compiled code and matplotlib takes ~0.4 s; every file is closed by then)."""
+    code = main()
+    if len(sys.argv) > 1 and sys.argv[1] in FAST_EXIT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -6,7 +6,6 @@ arrays of a :class:`Scenario` are 0-based.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import tomllib
@@ -249,13 +248,22 @@ def apply_override(data: dict, assignment: str) -> None:
     node[parts[-1]] = parse_value(value.strip())
 
 
+def copy_tree(v):
+    """A deep copy of parsed TOML (dicts, lists, scalars), several times faster than ``copy.deepcopy``."""
+    if isinstance(v, dict):
+        return {k: copy_tree(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [copy_tree(x) for x in v]
+    return v  # str, int, float, bool, datetime: immutable
+
+
 def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
+    out = copy_tree(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = _merge(out[k], v)
         else:
-            out[k] = copy.deepcopy(v)
+            out[k] = copy_tree(v)
     return out
 
 
@@ -312,7 +320,7 @@ def load(path: str | Path | None = None, *, data: dict | None = None, overrides=
     ScenarioError with a one-line message naming the offending key.
     """
     source = str(path) if path is not None else "<data>"
-    raw = read_toml(path) if path is not None else copy.deepcopy(data or {})
+    raw = read_toml(path) if path is not None else copy_tree(data or {})
     for o in overrides:
         apply_override(raw, o)
     if trigger is not None:

@@ -10,12 +10,12 @@ as the ``summary.json`` of ``etswarm simulate`` for that point alone.
 
 from __future__ import annotations
 
-import copy
 import itertools
 import json
 import logging
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,7 +107,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
         values = dict(zip(keys_, combo))
         sets = list(overrides) + [f"{k}={toml_value(v)}" for k, v in values.items()]
         try:
-            scn = scenario.load(data=copy.deepcopy(raw), overrides=sets, trigger=trigger, tasks=tasks)
+            scn = scenario.load(data=raw, overrides=sets, trigger=trigger, tasks=tasks)
         except ScenarioError as exc:
             at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             raise ScenarioError(f"sweep point {at}: {str(exc).removeprefix('<data>: ')}") from None
@@ -233,8 +233,12 @@ def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
     return out
 
 
-def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None) -> list[dict]:
-    """Run every point; rows come back in grid order."""
+def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None,
+        prefetch_plotting: bool = False) -> list[dict]:
+    """Run every point; rows come back in grid order.
+
+    ``prefetch_plotting``: import matplotlib (over half a second) in a thread while worker processes run.
+    """
     parts = chunks(points, size=max(1, min(CHUNK, math.ceil(len(points) / (2 * max(jobs, 1))))))
     packed = [pack(c) for c in parts]
     rows: dict[int, dict] = {}
@@ -266,12 +270,32 @@ def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=
         prime(packed[0])  # load the compiled kernel once, before the workers are forked
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(min(jobs, len(parts))) as pool:
+            if prefetch_plotting:  # the workers are forked already: import matplotlib while they run
+                _prefetch_matplotlib()
             for i, out in pool.imap_unordered(_indexed_run, list(enumerate(packed))):
                 collect(parts[i], out)
     else:
         for c, a in zip(parts, packed):
             collect(c, run_packed(a))
     return [rows[i] for i in range(len(points))]
+
+
+_PREFETCH: list = []  # the thread importing matplotlib, joined before any plot
+
+
+def _prefetch_matplotlib():
+    def load():
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+        except Exception:  # the plot itself will import it again and report
+            pass
+
+    th = threading.Thread(target=load, daemon=True)
+    _PREFETCH.append(th)
+    th.start()
 
 
 def _indexed_run(item):
@@ -321,6 +345,8 @@ def write_best(path: Path, point: Point) -> None:
 
 
 def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str) -> None:
+    while _PREFETCH:  # two threads must not import matplotlib at once
+        _PREFETCH.pop().join()
     import matplotlib
 
     matplotlib.use("Agg")

@@ -114,3 +114,28 @@ def test_interrupted_run_is_marked_incomplete():
     assert not res.complete
     assert 0 < res.steps_done < scn.steps + 1
     assert res.x.shape[0] == res.steps_done
+
+
+@pytest.mark.parametrize("kind", ["estimation_error", "lyapunov"])
+@pytest.mark.parametrize("chunk", [None, 97])
+def test_aggregates_without_history_equal_the_recorded_run_bit_for_bit(kind, chunk):
+    """Sweeps keep no history: their lean aggregation (squared maxima, one root per step) must give the
+    recorder's numbers exactly, also when the run is stepped in pieces."""
+    scn = short_thesis(duration=1.0, trigger=kind)
+    full = batch.BatchEngine(scn, keep_history=True).run()
+    eng = batch.BatchEngine(scn, keep_history=False)
+    if chunk is None:
+        lean = eng.run()
+    else:
+        while not eng.done:
+            eng.advance(chunk)
+        lean = eng.result()
+    np.testing.assert_array_equal(lean.aggregates, full.aggregates)
+    np.testing.assert_array_equal(lean.counts, full.counts)
+    np.testing.assert_array_equal(lean.estimation_error[-1], full.estimation_error[-1])
+    assert lean.centroid_error[-1] == full.centroid_error[-1]
+    assert lean.formation_error[-1] == full.formation_error[-1]
+    # and the aggregates are the recorded series' own maxima and sum
+    n = scn.n_robots
+    np.testing.assert_array_equal(lean.aggregates[:n], full.estimation_error.max(axis=0))
+    assert lean.aggregates[n] == full.centroid_error.max() and lean.aggregates[n + 1] == full.formation_error.max()
