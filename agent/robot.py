@@ -43,6 +43,8 @@ def parse_args(argv=None):
     p.add_argument("--lambda-m", type=float, default=None, help="design-time lambda_M (computed if absent)")
     p.add_argument("--mu", type=float, default=None, help="design-time mu of the Lyapunov trigger (computed if absent)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds without a message from the plant before exiting")
+    p.add_argument("--standby", action="store_true",
+                   help="get ready, then wait for 'go' on stdin before joining (the plant's fresh agent of a crash)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p.parse_args(argv)
 
@@ -317,6 +319,10 @@ def main(argv=None) -> int:
         robot.local.warm_up()
         from viz import rerun_log
 
+        if args.standby:  # ready: sleep until the plant needs this agent (its robot's crash)
+            if sys.stdin.readline().strip() != "go":
+                return EXIT_PLANT_GONE  # the plant ended without needing it
+            robot.t_start = time.monotonic()
         rec = procargs.rerun_stream(args, args.run, scn.n_robots)
         if rec is not None:
             robot.viz = rerun_log.RunLogger(rec, scn, every=rerun_log.rerun_every(args, scn.dt))

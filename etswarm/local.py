@@ -140,6 +140,9 @@ class LocalAgent:
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])
+        if len(self.in_neighbours):  # the link model too: compiling it mid-run would stall a realtime agent
+            probe.receive(int(self.in_neighbours[0]), 0, 0, probe.xhat[0])
+            probe.deliver(0)
 
     def trigger(self, k: int, x_own) -> bool:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""

@@ -114,6 +114,7 @@ class Plant:
         self.spawn_queue = []  # robots whose fresh agent should be started now (main thread)
         self.standby = {}  # robot -> the fresh agent process, started ahead of its restart
         self.standby_t = {}  # robot -> monotonic time its fresh agent was started
+        self.sleeping = {}  # robot -> an agent started ahead of its crash, waiting on stdin to be woken
         self.links_to_crashing = [(int(j), int(i)) for j, i in eng.links if net.down[i].any()]
         self.resume = threading.Event()
         self.children = []  # agent processes this plant started (restarts)
@@ -311,13 +312,35 @@ class Plant:
             self.bye_deadline = time.monotonic() + 5.0
         self._record(k)
 
+    def prepare_standbys(self):
+        """Start, ahead of time, a sleeping agent for every robot a crash fault restarts: it imports, loads
+        the scenario and the compiled kernels, then waits on its stdin, so waking it costs only the join."""
+        for i in range(self.n):
+            cmd = self.commands.get(str(i + 1))
+            if cmd is not None and self.restart_at[i].any():
+                proc = subprocess.Popen([*cmd, "--standby"], stdin=subprocess.PIPE, start_new_session=True)
+                self.sleeping[i + 1] = proc
+                self.children.append(proc)
+
     def _spawn(self, robot):
-        """Start the fresh agent of ``robot``: it gets ready, and waits for the plant's init to join."""
+        """Start the fresh agent of ``robot`` (wake its sleeping one): it joins when the plant sends init."""
         cmd = self.commands.get(str(robot))
-        if cmd is not None and robot not in self.standby:
-            self.standby[robot] = subprocess.Popen(cmd, start_new_session=True)
-            self.standby_t[robot] = time.monotonic()
-            self.children.append(self.standby[robot])
+        if cmd is None or robot in self.standby:
+            return
+        proc = self.sleeping.pop(robot, None)
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.stdin.write(b"go\n")
+                proc.stdin.close()
+            except OSError:
+                proc = None
+        else:
+            proc = None
+        if proc is None:  # none sleeping (or it died): a fresh process, which takes longer
+            proc = subprocess.Popen(cmd, start_new_session=True)
+            self.children.append(proc)
+        self.standby[robot] = proc
+        self.standby_t[robot] = time.monotonic()
 
     def restart_agents(self):
         """Start a fresh agent for each robot due back at this step; simulated time waits (main thread)."""
@@ -639,6 +662,7 @@ def main(argv=None) -> int:
     t_start = time.monotonic()
     try:
         plant.open(session)
+        plant.prepare_standbys()
         logger.info("run %s waiting for %d agents on %s", args.run, scn.n_robots, listen)
         plant.start()
         if plant.realtime:
@@ -694,6 +718,11 @@ def main(argv=None) -> int:
         if error:
             extra["error"] = error
             extra["missing_agents"] = missing
+        for proc in plant.sleeping.values():  # never woken: end of input tells them to leave
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
         for child in plant.children:  # fresh agents this plant started
             try:
                 child.wait(5)

@@ -6,6 +6,7 @@ tolerance (see :func:`test_a_realtime_run_tracks_the_batch_run_and_reports_its_t
 """
 
 import os
+import signal
 import subprocess
 import time
 
@@ -53,7 +54,7 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
     obs = e2e.Observer(e2e.free_port(1))
     try:
         proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", f"duration={duration}",
-                       "--connect", obs.endpoint, "--rerun-every", 50, plots=True, rerun=True)
+                       "--connect", obs.endpoint, plots=True)
         time.sleep(0.3)
         assert proc.returncode == 0, proc.stderr
         summary, ts = e2e.load_run(tmp_path / "run")
@@ -98,18 +99,28 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
         assert obs.count("plant", None, "state", "state") == 4 * steps
         img = mpimg.imread(tmp_path / "run" / "plots" / "latency.png")
         assert img[..., :3].std() > 0.02
-        # the same rerun entities as a lockstep run, every frame, both timelines
-        check_recording(tmp_path / "run" / "recording.rrd", steps, 50, summary["broadcasts"], run_id)
     finally:
         obs.close()
     e2e.assert_no_process_left(run_id)
 
 
+def test_a_realtime_run_records_the_same_rerun_entities_as_lockstep(tmp_path, run_id):
+    """Every entity, frame and event of a lockstep recording. (At a 5 ms step: rerun's own cost per log call
+    would eat the 2 ms step's headroom on two cores, see the README.)"""
+    proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", "duration=1.5", "--set", "dt=0.005",
+                   "--rerun-every", 10, rerun=True)
+    assert proc.returncode == 0, proc.stderr
+    summary, _ = e2e.load_run(tmp_path / "run")
+    assert summary["mode"] == "realtime" and summary["steps"] == 300
+    check_recording(tmp_path / "run" / "recording.rrd", 300, 10, summary["broadcasts"], run_id)
+    e2e.assert_no_process_left(run_id)
+
+
 def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
-    """Loss, a cut and a crash with restart work in the realtime mode as in lockstep (SPEC §7)."""
+    """Loss, a delay, a cut and a crash with restart work in the realtime mode as in lockstep (SPEC §7)."""
     cfg = tmp_path / "faults.toml"
     cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 5.0\n'
-                   "[network]\nloss = 0.3\n"
+                   "[network]\nloss = 0.3\ndelay_ms = 20\n"
                    '[[faults]]\nkind = "cut"\nfrom = 1\nto = 2\nstart = 0.2\nend = 0.6\n'
                    '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 1.5\npolicy = "hold"\n')
     proc = _launch(cfg, tmp_path / "run", run_id)
@@ -120,13 +131,17 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     tot = net["totals"]
     assert 0.2 < tot["lost"] / max(tot["sent"] - tot["cut"] - tot["dropped"], 1) < 0.4
     assert net["links"]["1->2"]["cut"] > 0
+    # a 20 ms delay (10 steps of 2 ms) on the wall clock: nothing is used sooner, so the information is older
+    for name, link in net["links"].items():
+        assert link["mean_delay_steps"] >= 10 and link["delivered"] > 0, name
+    assert summary["information_age_ms"]["median"] >= 20.0
     crash = next(f for f in net["faults"] if f["kind"] == "crash")
     dt = summary["dt"]
     k_crash, k_back = round(1.0 / dt), round(1.5 / dt)
     assert k_crash <= crash["crash_detected_step"] < k_back
-    # time does not stop in the realtime mode: the fresh agent joins once its process is up (it is started when
-    # the crash is seen; on a busy 2-core machine a fresh Python process with its imports takes 1-3 s)
-    assert k_back <= crash["rejoined_step"] < round(4.5 / dt)
+    # time does not stop in the realtime mode; the fresh agent was started ahead (asleep, imports done) and is
+    # woken when the crash is seen, so it joins within moments of its restart step
+    assert k_back <= crash["rejoined_step"] < k_back + round(1.0 / dt)
     # hold: robot 3 stands still from its crash until its fresh agent has joined
     x3 = ts["x"][:, 2]
     k_join = crash["rejoined_step"]
@@ -134,4 +149,29 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     assert np.abs(x3[-1] - x3[k_join]).max() > 0.01  # and moves again afterwards
     # it broadcasts again after it rejoined, never while it was down
     assert ts["fired"][k_join:, 2].any() and not ts["fired"][k_crash + 1:k_join, 2].any()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_the_shell_launcher_runs_realtime_and_an_interrupted_run_leaves_its_folder(tmp_path, run_id):
+    obs = e2e.Observer(e2e.free_port(1))
+    script = str(e2e.ROOT / "scripts" / "launch_swarm.sh")
+    proc = subprocess.Popen([script, str(REALTIME), "--mode", "realtime", "--set", "duration=60.0",
+                             "--out", str(tmp_path / "stopped"), "--run", run_id, "--port", str(e2e.free_port()),
+                             "--quiet", "--no-plots", "--no-rerun", "--connect", obs.endpoint],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while obs.count("plant", None, "state", "state") < 4 * 500:  # 1 s of the wall clock
+            assert time.monotonic() < deadline and proc.poll() is None, "the run never started"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.communicate(timeout=60)
+        assert proc.returncode == 130
+        summary, ts = e2e.load_run(tmp_path / "stopped")
+        assert summary["mode"] == "realtime" and summary["complete"] is False
+        assert 500 <= summary["steps_done"] < 30000 and ts["x"].shape[0] == summary["steps_done"]
+        assert summary["deadline_misses"]["steps"] >= 500
+    finally:
+        e2e.terminate(proc, signal.SIGKILL)
+        obs.close()
     e2e.assert_no_process_left(run_id)
