@@ -6,6 +6,8 @@ arrays of a :class:`Scenario` are 0-based.
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import math
 import tomllib
@@ -351,6 +353,16 @@ def _array(value, shape, what) -> np.ndarray:
     return arr
 
 
+_NETWORKS: dict = {}  # resolved networks by their inputs (a Network is immutable: its arrays are only read)
+
+
+@functools.lru_cache(maxsize=64)
+def _unreachable(adjacency_bytes: bytes, n_robots: int, dtype: str):
+    """:func:`etswarm.graph.unreachable_pair`, once per graph (a sweep validates many points of one graph)."""
+    a = np.frombuffer(adjacency_bytes, dtype=dtype).reshape(n_robots, n_robots)
+    return graphs.unreachable_pair(a)
+
+
 def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenario:
     def fail(msg):
         raise ScenarioError(f"{source}: {msg}")
@@ -401,7 +413,7 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
             if e[0] == e[1]:
                 fail(f"graph.edges: self-loop {e}")
         a = graphs.from_edges(n_robots, g.edges)
-    bad = graphs.unreachable_pair(a)
+    bad = _unreachable(a.tobytes(), a.shape[0], a.dtype.str)
     if check_graph and bad is not None:
         fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}")
 
@@ -410,8 +422,14 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
     from etswarm import network as networks
 
+    key = (m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(), n_robots, m.dt,
+           steps, m.seed)
     try:
-        net = networks.resolve(m.network, m.faults, adjacency=a, dt=m.dt, steps=steps, seed=m.seed)
+        net = _NETWORKS.get(key)
+        if net is None:
+            net = networks.resolve(m.network, m.faults, adjacency=a, dt=m.dt, steps=steps, seed=m.seed)
+            if len(_NETWORKS) < 64:  # a sweep's points mostly share one network: resolve it once
+                _NETWORKS[key] = net
     except ScenarioError as exc:
         fail(str(exc))
 
