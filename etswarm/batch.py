@@ -19,6 +19,7 @@ calls with a batch of one (:mod:`etswarm.observer`, :mod:`etswarm.controller`,
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -28,8 +29,10 @@ from numba import njit
 from etswarm import graph as graphs
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
-from etswarm.metrics import aggregate_step, finish_aggregates, new_aggregates, record_step
-from etswarm.observer import advance
+from etswarm.controller import input_component
+from etswarm.metrics import (AGG_MAX_CENTROID, AGG_MAX_FORMATION, AGG_SUM_WORST, aggregate_step, finish_aggregates,
+                             new_aggregates, record_step)
+from etswarm.observer import advance, euler, rate
 
 logger = logging.getLogger(__name__)
 
@@ -479,56 +482,192 @@ def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
     return BatchEngine(scn, dsg=dsg).run(progress=progress)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_dot_u, offsets, x0, xhat0,
-                ids, in_ptr, link_src, out_ptr, out_links, net_template,
-                out_counts, out_agg, out_final_est, out_final_c, out_final_f):
+                ids, in_ptr, link_src, out_ptr, out_links, out_counts, out_agg, out_final_est, out_final_c,
+                out_final_f):
     """Run P points of one structure (same N, n, K, graph, trigger kind and tasks, a perfect network)
-    with no per-step history.
+    together, with no per-step history: sweeps (SPEC §3 without a network model).
 
     The batch dimension is the leading axis of ``params`` (P, 8), ``gains``
     (P, 3: k_o, k1, k2), ``offsets``/``x0`` (P, N, n), ``xhat0`` (P, N, N, n);
     ``path_idx`` picks each point's desired-centroid samples in ``s1d_u``.
-    Each point runs :func:`_step_range`, the engine's own step, start to end.
+
+    This is :func:`_step_range`'s step (trigger, broadcast, record, compute,
+    integrate) with the state laid out points-last, ``(..., P)``, so that each
+    operation runs over all points in one contiguous loop the compiler
+    vectorises. The formulas are the shared ones (``triggers.time_threshold``
+    and ``decide``, ``controller.input_component``, ``observer.rate`` and
+    ``euler``, the recorder's sums), taken in the same order per point, so a
+    point's numbers equal ``etswarm simulate``'s bit for bit (tested).
     """
     n_points = params.shape[0]
     n_robots, dims = x0.shape[1], x0.shape[2]
     n_links = link_src.shape[0]
-    (net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni, link_dst,
-     pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last) = net_template
+    n_agg = out_agg.shape[1]
+    x = np.empty((n_robots, dims, n_points))
+    off = np.empty((n_robots, dims, n_points))
+    xhat = np.empty((n_robots, n_robots, dims, n_points))
+    last = np.empty((n_robots, n_robots, dims, n_points))
+    held = np.empty((n_links, n_robots, dims, n_points))
     for p in range(n_points):
-        x = x0[p].copy()
-        xhat = xhat0[p].copy()
-        last = xhat0[p].copy()
-        held = np.empty((n_links, n_robots, dims))
+        for i in range(n_robots):
+            for d in range(dims):
+                x[i, d, p] = x0[p, i, d]
+                off[i, d, p] = offsets[p, i, d]
+                for j in range(n_robots):
+                    xhat[i, j, d, p] = xhat0[p, i, j, d]
+                    last[i, j, d, p] = xhat0[p, i, j, d]
         for e in range(n_links):
-            held[e] = xhat0[p, link_src[e]]
-        held_stamp = np.full(n_links, -1, dtype=np.int64)
-        counts = np.zeros(n_robots, dtype=np.int64)
-        last_time = np.zeros(n_robots)
-        u_app = np.zeros((n_robots, dims))
-        fired = np.zeros(n_robots, dtype=np.bool_)
-        dnorm = np.zeros(n_robots)
-        thr = np.zeros(n_robots)
-        x_hist = np.zeros((1, n_robots, dims))
-        est_err = np.zeros((1, n_robots))
-        cen_err = np.zeros(1)
-        form_err = np.zeros(1)
-        fired_hist = np.zeros((1, n_robots), dtype=np.bool_)
-        last_hist = np.zeros((1, n_robots))
-        dn_hist = np.zeros((1, n_robots))
-        thr_hist = np.zeros((1, n_robots))
-        xhat_rec = np.zeros((0, n_robots, n_robots, dims))
-        agg = np.zeros(out_agg.shape[1])
-        _step_range(0, n_steps + 1, n_steps, dt, kind, params[p], gains[p, 0], gains[p, 1], gains[p, 2], s1, s2,
-                    s1d_u[path_idx[p]], s1d_dot_u[path_idx[p]], offsets[p], ids, in_ptr, link_src, out_ptr,
-                    out_links, x, xhat, last, held, held_stamp, counts, last_time, u_app, fired, dnorm, thr,
-                    x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, 0, xhat_rec,
-                    False, agg, False, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart,
-                    hold_last, uni, link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max,
-                    u_last, xhat0[p], np.zeros(1, dtype=np.int64), np.zeros(out_agg.shape[1]))
-        out_counts[p] = counts
-        out_agg[p] = agg
-        out_final_est[p] = est_err[0]
-        out_final_c[p] = cen_err[0]
-        out_final_f[p] = form_err[0]
+            for j in range(n_robots):
+                for d in range(dims):
+                    held[e, j, d, p] = xhat0[p, link_src[e], j, d]
+    pr = params.T.copy()  # (8, P)
+    ko, k1, k2 = gains[:, 0].copy(), gains[:, 1].copy(), gains[:, 2].copy()
+    sd = np.empty((dims, n_points))  # this step's desired centroid and its rate, per point
+    sd_dot = np.empty((dims, n_points))
+    thr_t = np.empty(n_points)
+    ssq = np.empty(n_points)
+    e2 = np.zeros(n_points)
+    fired = np.empty((n_robots, n_points), dtype=np.bool_)
+    counts = np.zeros((n_robots, n_points), dtype=np.int64)
+    agg_sq = np.zeros((n_agg, n_points))
+    sum_worst = np.zeros(n_points)
+    worst = np.empty(n_points)
+    acc = np.empty(n_points)
+    mean_x = np.empty(n_points)
+    mean_f = np.empty(n_points)
+    cx = np.empty(n_points)
+    u = np.empty((n_robots, dims, n_points))
+    for k in range(n_steps + 1):
+        t = k * dt
+        for d in range(dims):
+            for p in range(n_points):
+                sd[d, p] = s1d_u[path_idx[p], k, d]
+                sd_dot[d, p] = s1d_dot_u[path_idx[p], k, d]
+        # 1. trigger (triggers.evaluate), and the broadcasts of those that fire
+        for p in range(n_points):
+            thr_t[p] = triggers.time_threshold(kind, pr[triggers.P_SIGMA, p], pr[triggers.P_DELTA_BAR, p],
+                                               pr[triggers.P_LAMBDA_M, p], pr[triggers.P_EPSILON, p],
+                                               pr[triggers.P_OMEGA0, p], pr[triggers.P_OMEGA_RATE, p], t, n_robots)
+        for m in range(ids.shape[0]):
+            i = ids[m]
+            ssq[:] = 0.0
+            for j in range(n_robots):
+                for d in range(dims):
+                    for p in range(n_points):
+                        diff = last[m, j, d, p] - xhat[m, j, d, p]
+                        ssq[p] += diff * diff
+            if kind == triggers.LYAPUNOV:
+                e2[:] = 0.0
+                for d in range(dims):
+                    for p in range(n_points):
+                        e = x[i, d, p] - xhat[m, i, d, p]
+                        e2[p] += e * e
+            for p in range(n_points):
+                f, _ = triggers.decide(kind, k, ssq[p], e2[p], thr_t[p], pr[triggers.P_PERIOD, p], pr[triggers.P_MU, p])
+                fired[m, p] = f
+                counts[m, p] += f
+            for j in range(n_robots):
+                for d in range(dims):
+                    for p in range(n_points):
+                        if fired[m, p]:
+                            last[m, j, d, p] = xhat[m, j, d, p]
+            for q in range(out_ptr[m], out_ptr[m + 1]):
+                e = out_links[q]
+                for j in range(n_robots):
+                    for d in range(dims):
+                        for p in range(n_points):
+                            if fired[m, p]:
+                                held[e, j, d, p] = xhat[m, j, d, p]
+        # the recorder's aggregates (metrics.aggregate_step): squared maxima, one root per step
+        worst[:] = 0.0
+        for i in range(n_robots):
+            acc[:] = 0.0
+            for j in range(n_robots):
+                for d in range(dims):
+                    for p in range(n_points):
+                        diff = x[j, d, p] - xhat[i, j, d, p]
+                        acc[p] += diff * diff
+            for p in range(n_points):
+                if acc[p] > agg_sq[i, p]:
+                    agg_sq[i, p] = acc[p]
+                if acc[p] > worst[p]:
+                    worst[p] = acc[p]
+        for p in range(n_points):
+            sum_worst[p] += math.sqrt(worst[p])
+        acc[:] = 0.0  # centroid (2.14)
+        for d in range(dims):
+            cx[:] = 0.0
+            for i in range(n_robots):
+                for p in range(n_points):
+                    cx[p] += x[i, d, p]
+            for p in range(n_points):
+                diff = sd[d, p] - cx[p] / n_robots
+                acc[p] += diff * diff
+        for p in range(n_points):
+            if acc[p] > agg_sq[n_robots + AGG_MAX_CENTROID, p]:
+                agg_sq[n_robots + AGG_MAX_CENTROID, p] = acc[p]
+        if k == n_steps:
+            for p in range(n_points):
+                out_final_c[p] = math.sqrt(acc[p])
+        acc[:] = 0.0  # formation (2.16)
+        for i in range(n_robots - 1):
+            for d in range(dims):
+                for p in range(n_points):
+                    diff = (off[i + 1, d, p] - off[i, d, p]) - (x[i + 1, d, p] - x[i, d, p])
+                    acc[p] += diff * diff
+        for p in range(n_points):
+            if acc[p] > agg_sq[n_robots + AGG_MAX_FORMATION, p]:
+                agg_sq[n_robots + AGG_MAX_FORMATION, p] = acc[p]
+        if k == n_steps:
+            for p in range(n_points):
+                out_final_f[p] = math.sqrt(acc[p])
+            for i in range(n_robots):  # the last step's estimation errors
+                acc[:] = 0.0
+                for j in range(n_robots):
+                    for d in range(dims):
+                        for p in range(n_points):
+                            diff = x[j, d, p] - xhat[i, j, d, p]
+                            acc[p] += diff * diff
+                for p in range(n_points):
+                    out_final_est[p, i] = math.sqrt(acc[p])
+            break
+        # 3.-4. compute (2.43), (2.57) and integrate the estimates (observer.advance), then the plant
+        for m in range(ids.shape[0]):
+            i = ids[m]
+            e0, e1 = in_ptr[m], in_ptr[m + 1]
+            for d in range(dims):
+                mean_x[:] = 0.0
+                mean_f[:] = 0.0
+                for j in range(n_robots):
+                    for p in range(n_points):
+                        mean_x[p] += xhat[m, j, d, p]
+                        mean_f[p] += off[j, d, p] - xhat[m, j, d, p]
+                for p in range(n_points):
+                    mean_x[p] = mean_x[p] / n_robots
+                    mean_f[p] = mean_f[p] / n_robots
+                for j in range(n_robots):
+                    for p in range(n_points):
+                        xh = xhat[m, j, d, p]
+                        uj = input_component(s1, s2, k1[p], k2[p], sd[d, p], sd_dot[d, p], mean_x[p],
+                                             mean_f[p], off[j, d, p], xh)
+                        c = 0.0
+                        for e in range(e0, e1):
+                            c += held[e, j, d, p] - xh
+                        if j == i:
+                            c += x[i, d, p] - xh
+                            u[m, d, p] = uj
+                        xhat[m, j, d, p] = euler(xh, dt, rate(ko[p], c, uj))
+        for i in range(n_robots):
+            for d in range(dims):
+                for p in range(n_points):
+                    x[i, d, p] += dt * u[i, d, p]
+    for p in range(n_points):
+        for i in range(n_robots):
+            out_counts[p, i] = counts[i, p]
+            out_agg[p, i] = math.sqrt(agg_sq[i, p])
+        out_agg[p, n_robots + AGG_MAX_CENTROID] = math.sqrt(agg_sq[n_robots + AGG_MAX_CENTROID, p])
+        out_agg[p, n_robots + AGG_MAX_FORMATION] = math.sqrt(agg_sq[n_robots + AGG_MAX_FORMATION, p])
+        out_agg[p, n_robots + AGG_SUM_WORST] = sum_worst[p]
+

@@ -15,6 +15,18 @@ from etswarm.controller import input_component, task_means
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def rate(ko, c, u):
+    """``^i x̂'`` (2.57) of one component from ``c = Σ_j (^j x̂_held - ^i x̂) [+ (x_i - ^i x̂_i)]`` and ``u``."""
+    return ko * c + u
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def euler(xh, dt, r):
+    """Forward Euler of one estimate component (SPEC §3 sub-step 4)."""
+    return xh + dt * r
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
     """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
     xh = xhat[m, j, d]
@@ -23,7 +35,7 @@ def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
         c += held[e, j, d] - xh
     if j == i:
         c += x_own[m, d] - xh
-    return ko * c + u
+    return rate(ko, c, u)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -70,4 +82,4 @@ def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s
                 r = rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko)
                 if j == i:
                     u_out[m, d] = u
-                xhat[m, j, d] = xhat[m, j, d] + dt * r
+                xhat[m, j, d] = euler(xhat[m, j, d], dt, r)

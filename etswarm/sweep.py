@@ -181,8 +181,7 @@ def run_packed(a: dict) -> dict:
     else:
         batch._run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"],
                           a["path_idx"], a["s1d_u"], a["s1d_dot_u"], a["offsets"], a["x0"], a["xhat0"], a["ids"],
-                          a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], a["net"],
-                          out["counts"], out["agg"], out["final_est"], out["final_c"], out["final_f"])
+                          a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], out["counts"], out["agg"], out["final_est"], out["final_c"], out["final_f"])
     out["wall_s"] = time.perf_counter() - t0
     return out
 

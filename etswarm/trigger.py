@@ -41,6 +41,33 @@ def parameters(trigger, *, lambda_m: float, mu: float | None) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def time_threshold(kind, sigma, delta_bar, lambda_m, epsilon, omega0, omega_rate, t, n_robots):
+    """The time-dependent part of the threshold at t [s], the same for every agent:
+    ``σ δ̄ / N² e^{(λ_M + ε) t}`` (2.69) or ``ω0 e^{-λ_ω t}`` (2.87); 0 for always/periodic."""
+    if kind == ESTIMATION_ERROR:
+        return sigma * delta_bar / (n_robots * n_robots) * math.exp((lambda_m + epsilon) * t)
+    if kind == LYAPUNOV:
+        return omega0 * math.exp(-omega_rate * t)
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def decide(kind, k, s, e2, thr_t, period, mu):
+    """One agent's condition from ``s = ||δ_i||²``, ``e2 = ||x_i - ^i x̂_i||²`` and :func:`time_threshold`.
+
+    Returns ``(fired, threshold)``, the threshold in the units of ``||δ_i||``.
+    """
+    if kind == ALWAYS:
+        return True, 0.0
+    if kind == PERIODIC:
+        return k % int(period) == 0, 0.0
+    if kind == ESTIMATION_ERROR:
+        return math.sqrt(s) > 0.0 and math.sqrt(s) >= thr_t, thr_t
+    rhs = max(mu * e2, thr_t)
+    return s > 0.0 and s >= rhs, math.sqrt(rhs)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_norm, threshold):
     """Evaluate each agent's condition at step k, time t [s].
 
@@ -55,37 +82,19 @@ def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_
         condition the square root of its right-hand side); 0 for always/periodic.
     """
     n_agents, nr, dims = xhat.shape
-    # the time-dependent parts of the thresholds are the same for every agent
-    if kind == ESTIMATION_ERROR:
-        thr_t = (params[P_SIGMA] * params[P_DELTA_BAR] / (n_robots * n_robots)
-                 * math.exp((params[P_LAMBDA_M] + params[P_EPSILON]) * t))
-    elif kind == LYAPUNOV:
-        thr_t = params[P_OMEGA0] * math.exp(-params[P_OMEGA_RATE] * t)
-    else:
-        thr_t = 0.0
+    thr_t = time_threshold(kind, params[P_SIGMA], params[P_DELTA_BAR], params[P_LAMBDA_M], params[P_EPSILON],
+                           params[P_OMEGA0], params[P_OMEGA_RATE], t, n_robots)
     for m in range(n_agents):
         s = 0.0
         for j in range(nr):
             for d in range(dims):
                 diff = last[m, j, d] - xhat[m, j, d]
                 s += diff * diff
-        dn = math.sqrt(s)
-        delta_norm[m] = dn
-        if kind == ALWAYS:
-            threshold[m] = 0.0
-            fired[m] = True
-        elif kind == PERIODIC:
-            threshold[m] = 0.0
-            fired[m] = k % int(params[P_PERIOD]) == 0
-        elif kind == ESTIMATION_ERROR:
-            threshold[m] = thr_t
-            fired[m] = dn > 0.0 and dn >= thr_t
-        else:
+        delta_norm[m] = math.sqrt(s)
+        e2 = 0.0
+        if kind == LYAPUNOV:
             i = ids[m]
-            e2 = 0.0
             for d in range(dims):
                 e = x_own[m, d] - xhat[m, i, d]
                 e2 += e * e
-            rhs = max(params[P_MU] * e2, thr_t)
-            threshold[m] = math.sqrt(rhs)
-            fired[m] = s > 0.0 and s >= rhs
+        fired[m], threshold[m] = decide(kind, k, s, e2, thr_t, params[P_PERIOD], params[P_MU])

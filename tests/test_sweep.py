@@ -45,6 +45,23 @@ def test_rows_equal_individual_runs(trigger):
     assert rows[2]["broadcasts"] < rows[0]["broadcasts"]
 
 
+@pytest.mark.parametrize("trigger,param,sets", [
+    ("periodic", "trigger.period=3,7", ["tasks.formation=false"]),
+    ("always", "gains.observer=1.0,5.0", ["tasks.centroid=false"]),
+    # a graph with fan-out (every robot sends to three) and points with different centroid paths in one batch
+    ("estimation_error", "tasks.centroid_path.duration=4.0,8.0", ["graph.kind=\"complete\""]),
+    ("lyapunov", "gains.formation=0.5,3.0", ["trigger.mu=0.05", "robots.initial_estimates=\"true\""]),
+])
+def test_rows_equal_individual_runs_for_every_kind_task_graph_and_path(trigger, param, sets):
+    """The sweep kernel (points batched, laid out points-last) gives each point what simulate gives, exactly."""
+    key, _ = sweep.parse_param(param)
+    points = sweep.build_points(THESIS, [sweep.parse_param(param)], trigger=trigger, overrides=["duration=1.2", *sets])
+    rows = sweep.run(points, jobs=1)
+    assert len({r["broadcasts"] for r in rows} | {r["final_estimation_error"] for r in rows}) > 2  # points differ
+    for r in rows:
+        _assert_row_is_summary(r, _summary_of({key: r[key]}, "duration=1.2", *sets, trigger=trigger))
+
+
 def test_processes_give_the_same_rows_as_one_process():
     params = [sweep.parse_param("trigger.delta_bar=log:0.1:10:6"), sweep.parse_param("trigger.epsilon=0.1,0.3")]
     points = sweep.build_points(THESIS, params, overrides=["duration=1.0"])
