@@ -534,7 +534,8 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
     agg_sq = np.zeros((n_agg, n_points))
     sum_worst = np.zeros(n_points)
     worst = np.empty(n_points)
-    acc = np.empty(n_points)
+    est_sq = np.empty((n_robots, n_points))  # ||x - ^i x̂||² of this step
+    scratch = np.empty(n_points)
     mean_x = np.empty(n_points)
     mean_f = np.empty(n_points)
     cx = np.empty(n_points)
@@ -583,6 +584,7 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
         # the recorder's aggregates (metrics.aggregate_step): squared maxima, one root per step
         worst[:] = 0.0
         for i in range(n_robots):
+            acc = est_sq[i]
             acc[:] = 0.0
             for j in range(n_robots):
                 for d in range(dims):
@@ -594,6 +596,7 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
                     agg_sq[i, p] = acc[p]
                 if acc[p] > worst[p]:
                     worst[p] = acc[p]
+        acc = scratch
         for p in range(n_points):
             sum_worst[p] += math.sqrt(worst[p])
         acc[:] = 0.0  # centroid (2.14)
@@ -624,14 +627,8 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
             for p in range(n_points):
                 out_final_f[p] = math.sqrt(acc[p])
             for i in range(n_robots):  # the last step's estimation errors
-                acc[:] = 0.0
-                for j in range(n_robots):
-                    for d in range(dims):
-                        for p in range(n_points):
-                            diff = x[j, d, p] - xhat[i, j, d, p]
-                            acc[p] += diff * diff
                 for p in range(n_points):
-                    out_final_est[p, i] = math.sqrt(acc[p])
+                    out_final_est[p, i] = math.sqrt(est_sq[i, p])
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates (observer.advance), then the plant
         for m in range(ids.shape[0]):
