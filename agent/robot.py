@@ -7,7 +7,9 @@ robot's true position.
 
 The tick runs in whichever Zenoh callback completes what SPEC §3 needs at that
 step (the plant's state, plus every in-neighbour broadcast the tick's counts
-announce), under one lock, so no thread hand-off sits in the loop.
+announce), under one lock, so no thread hand-off sits in the loop. In the
+realtime mode it runs on each state as it arrives, with whatever estimates
+have arrived, and measures transport latency and information age.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The plant server: true positions, the lockstep clock and the recorder of a distributed run.
+"""The plant server: true positions, the clock (lockstep, or realtime on the wall clock) and the recorder
+of a distributed run.
 
 It publishes agent i's own position on ``etswarm/<run>/plant/<i>/state``
 (to agent i only), collects inputs from ``etswarm/<run>/agent/<i>/input``,
@@ -58,7 +59,8 @@ def parse_args(argv=None):
 
 
 class Plant:
-    """The lockstep clock. Each tick runs in the input callback that completes it (one lock, no hand-off)."""
+    """The clock. Lockstep: each tick runs in the input callback that completes it (one lock, no hand-off).
+    Realtime (:meth:`run_realtime`): the main thread steps on the wall clock; callbacks keep the newest reports."""
 
     def __init__(self, args, scn, eng: batch.BatchEngine, bar=None):
         self.args = args
