@@ -74,7 +74,8 @@ class LocalAgent:
         mine = np.flatnonzero(lk[:, 1] == robot)  # sender order, like self.in_neighbours
         net = scn.network
         deg, n_robots, dims, k1 = len(mine), scn.n_robots, scn.dims, scn.steps + 1
-        if net is not None and net.active:
+        self.net_active = net is not None and net.active
+        if self.net_active:
             self.link_delay, self.link_jitter = net.delay[mine].copy(), net.jitter[mine].copy()
             self.link_loss, self.link_burst = net.loss[mine].copy(), net.burst[mine].copy()
             self.link_has_burst = net.has_burst[mine].copy()
@@ -119,6 +120,8 @@ class LocalAgent:
 
     def missed(self) -> int:
         """Messages on this agent's in-links that did not get through so far: lost, cut or dropped."""
+        if not self.net_active:
+            return 0  # a perfect network loses nothing (and this runs every tick)
         c = self.link_counters
         return int(c[:, 2].sum() + c[:, 3].sum() + c[:, 5].sum())
 

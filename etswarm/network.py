@@ -16,6 +16,8 @@ A broadcast stamped s is cut when t_s falls in a cut or partition interval.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,7 +45,7 @@ class Network:
     seed: int
     faults: list = field(default_factory=list)  # [(kind, description, start_step, end_step)]
 
-    @property
+    @functools.cached_property
     def active(self) -> bool:
         """False for a perfect network without faults: the engines then take their fast path."""
         return bool(self.delay.any() or self.jitter.any() or self.loss.any() or self.has_burst.any()

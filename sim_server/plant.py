@@ -105,6 +105,8 @@ class Plant:
         net = scn.network
         self.down, self.restart_at, self.hold_last = net.down, net.restart, net.hold_last
         self.any_down = bool(net.down.any())  # no crash fault: the per-step checks are skipped
+        self.every_robot = list(range(1, self.n + 1))
+        self.net_active = net.active
         self.restart_steps = set(np.flatnonzero(net.restart.any(axis=0)).tolist())
         self.crash_reports = {}  # robot -> the link report its agent sent before it died
         self.crash_seen = {}  # robot -> step at which its liveliness token vanished
@@ -247,6 +249,8 @@ class Plant:
 
     def _expected(self, k):
         """Robots whose agent reports at step k (not crashed then)."""
+        if not self.any_down:
+            return self.every_robot
         return [i for i in range(1, self.n + 1) if not self.down[i - 1, k]]
 
     def _absent(self, i, step) -> bool:
@@ -283,15 +287,17 @@ class Plant:
             k = 0
         else:
             u = self.buf_u.copy()
-            for i in range(self.n):
-                if self.down[i, self.step]:  # a crashed robot holds still, or keeps its last input
-                    if not self.hold_last[i]:
-                        u[i] = 0.0
-                    self.buf_fired[i] = False
-                    self.buf_dn[i] = self.buf_thr[i] = 0.0
+            if self.any_down:
+                for i in range(self.n):
+                    if self.down[i, self.step]:  # a crashed robot holds still, or keeps its last input
+                        if not self.hold_last[i]:
+                            u[i] = 0.0
+                        self.buf_fired[i] = False
+                        self.buf_dn[i] = self.buf_thr[i] = 0.0
             self.x += self.scn.dt * u
             self.step = k = self.step + 1
-            back = [i + 1 for i in range(self.n) if self.restart_at[i, k]] if k <= self.scn.steps else []
+            back = ([i + 1 for i in range(self.n) if self.restart_at[i, k]]
+                    if k in self.restart_steps and k <= self.scn.steps else [])
             if back:
                 self.restarting = back[0]
                 self.phase = "restart"  # simulated time pauses while the main thread brings a fresh agent
@@ -396,7 +402,7 @@ class Plant:
                     e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err, e.fired_hist, e.last_hist,
                     e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
         e.counts[:] = self.counts
-        if self.scn.network.active:  # messages lost per step, for the plot (receivers count on receipt)
+        if self.net_active:  # messages lost per step, for the plot (receivers count on receipt)
             net = self.scn.network
             for j, i in self.links_to_crashing:  # only links whose receiver ever goes down
                 if (net.down[i, k] or net.restart[i, k]) and e.fired_hist[k, j]:
