@@ -117,11 +117,12 @@ def test_a_realtime_run_records_the_same_rerun_entities_as_lockstep(tmp_path, ru
 
 
 def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
-    """Loss, a delay, a cut and a crash with restart work in the realtime mode as in lockstep (SPEC §7)."""
+    """Loss, a delay, a cut, a partition and a crash with restart work in the realtime mode (SPEC §7)."""
     cfg = tmp_path / "faults.toml"
     cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 5.0\n'
                    "[network]\nloss = 0.3\ndelay_ms = 20\n"
                    '[[faults]]\nkind = "cut"\nfrom = 1\nto = 2\nstart = 0.2\nend = 0.6\n'
+                   '[[faults]]\nkind = "partition"\ngroups = [[1, 2], [3, 4]]\nstart = 3.0\nend = 3.4\n'
                    '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 1.5\npolicy = "hold"\n')
     proc = _launch(cfg, tmp_path / "run", run_id)
     assert proc.returncode == 0, proc.stderr
@@ -131,6 +132,8 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     tot = net["totals"]
     assert 0.2 < tot["lost"] / max(tot["sent"] - tot["cut"] - tot["dropped"], 1) < 0.4
     assert net["links"]["1->2"]["cut"] > 0
+    # the partition cuts the two links between the groups (2 -> 3 and 4 -> 1), and no other link after 0.6 s
+    assert net["links"]["2->3"]["cut"] > 0 and net["links"]["4->1"]["cut"] > 0 and net["links"]["3->4"]["cut"] == 0
     # a 20 ms delay (10 steps of 2 ms) on the wall clock: nothing is used sooner, so the information is older
     for name, link in net["links"].items():
         assert link["mean_delay_steps"] >= 10 and link["delivered"] > 0, name
