@@ -482,6 +482,17 @@ def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
     return BatchEngine(scn, dsg=dsg).run(progress=progress)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _keep_max_sq(acc, max_sq, final, out):
+    """Running maximum of a squared error per point (``max_sq``); at the last step its root goes to ``out``."""
+    for p in range(acc.shape[0]):
+        if acc[p] > max_sq[p]:
+            max_sq[p] = acc[p]
+    if final:
+        for p in range(acc.shape[0]):
+            out[p] = math.sqrt(acc[p])
+
+
 @njit(cache=True, error_model="numpy")
 def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_dot_u, offsets, x0, xhat0,
                 ids, in_ptr, link_src, out_ptr, out_links, out_counts, out_agg, out_final_est, out_final_c,
@@ -582,6 +593,7 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
                             if fired[m, p]:
                                 held[e, j, d, p] = xhat[m, j, d, p]
         # the recorder's aggregates (metrics.aggregate_step): squared maxima, one root per step
+        final = k == n_steps
         worst[:] = 0.0
         for i in range(n_robots):
             acc = est_sq[i]
@@ -592,13 +604,12 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
                         diff = x[j, d, p] - xhat[i, j, d, p]
                         acc[p] += diff * diff
             for p in range(n_points):
-                if acc[p] > agg_sq[i, p]:
-                    agg_sq[i, p] = acc[p]
                 if acc[p] > worst[p]:
                     worst[p] = acc[p]
-        acc = scratch
+            _keep_max_sq(acc, agg_sq[i], final, out_final_est[:, i])
         for p in range(n_points):
             sum_worst[p] += math.sqrt(worst[p])
+        acc = scratch
         acc[:] = 0.0  # centroid (2.14)
         for d in range(dims):
             cx[:] = 0.0
@@ -608,27 +619,15 @@ def _run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_d
             for p in range(n_points):
                 diff = sd[d, p] - cx[p] / n_robots
                 acc[p] += diff * diff
-        for p in range(n_points):
-            if acc[p] > agg_sq[n_robots + AGG_MAX_CENTROID, p]:
-                agg_sq[n_robots + AGG_MAX_CENTROID, p] = acc[p]
-        if k == n_steps:
-            for p in range(n_points):
-                out_final_c[p] = math.sqrt(acc[p])
+        _keep_max_sq(acc, agg_sq[n_robots + AGG_MAX_CENTROID], final, out_final_c)
         acc[:] = 0.0  # formation (2.16)
         for i in range(n_robots - 1):
             for d in range(dims):
                 for p in range(n_points):
                     diff = (off[i + 1, d, p] - off[i, d, p]) - (x[i + 1, d, p] - x[i, d, p])
                     acc[p] += diff * diff
-        for p in range(n_points):
-            if acc[p] > agg_sq[n_robots + AGG_MAX_FORMATION, p]:
-                agg_sq[n_robots + AGG_MAX_FORMATION, p] = acc[p]
-        if k == n_steps:
-            for p in range(n_points):
-                out_final_f[p] = math.sqrt(acc[p])
-            for i in range(n_robots):  # the last step's estimation errors
-                for p in range(n_points):
-                    out_final_est[p, i] = math.sqrt(est_sq[i, p])
+        _keep_max_sq(acc, agg_sq[n_robots + AGG_MAX_FORMATION], final, out_final_f)
+        if final:
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates (observer.advance), then the plant
         for m in range(ids.shape[0]):

@@ -157,7 +157,7 @@ def pack(points: list[Point]) -> dict:
         "x0": np.stack([p.scn.x0 for p in points]),
         "xhat0": np.stack([p.scn.xhat0 for p in points]),
         "ids": eng.ids, "in_ptr": eng.in_ptr, "link_src": eng.link_src, "out_ptr": eng.out_ptr,
-        "out_links": eng.out_links, "net": eng.net,
+        "out_links": eng.out_links,
         # points with a network model run one by one through the engine (their draws and faults differ)
         "scenarios": [(p.scn, p.dsg) for p in points] if any(p.scn.network.active for p in points) else None,
     }
@@ -170,7 +170,6 @@ def run_packed(a: dict) -> dict:
            "final_est": np.zeros((n_points, n_robots)), "final_c": np.zeros(n_points), "final_f": np.zeros(n_points)}
     # arrays that came through a Ray object store are read-only: the kernel wants its own writable copies
     a = {k: (np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v) for k, v in a.items()}
-    a["net"] = tuple(np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v for v in a["net"])
     t0 = time.perf_counter()
     if a.get("scenarios"):
         for p, (scn, dsg) in enumerate(a["scenarios"]):
@@ -181,7 +180,8 @@ def run_packed(a: dict) -> dict:
     else:
         batch._run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"],
                           a["path_idx"], a["s1d_u"], a["s1d_dot_u"], a["offsets"], a["x0"], a["xhat0"], a["ids"],
-                          a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], out["counts"], out["agg"], out["final_est"], out["final_c"], out["final_f"])
+                          a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], out["counts"], out["agg"],
+                          out["final_est"], out["final_c"], out["final_f"])
     out["wall_s"] = time.perf_counter() - t0
     return out
 
