@@ -84,7 +84,6 @@ class Robot:
         self.latency_ms = {j: array.array("d") for j in self.in_nb}
         self.age_ms = array.array("d")
         self.sent_t = np.zeros((len(self.in_nb), scn.steps + 2))  # per in-link: the send time of each stamp [s]
-        self.slot = {j: s for s, j in enumerate(self.in_nb)}
 
     # ------------------------------------------------------------------ callbacks
     def _on_state(self, sample):
@@ -121,7 +120,7 @@ class Robot:
                 t_sent = msg.meta.get("t")
                 if t_sent.__class__ is float and 0 <= msg.step < self.sent_t.shape[1]:
                     self.latency_ms[msg.sender].append((t_recv - t_sent) * 1e3)
-                    self.sent_t[self.slot[msg.sender], msg.step] = t_sent
+                    self.sent_t[self.local.slot[msg.sender - 1], msg.step] = t_sent
             self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
             if self.state is not None:
                 self._advance()
@@ -214,11 +213,9 @@ class Robot:
         lo = self.local
         if fired:
             k_next = step + 1 if kind == "input" else step
-            if self.realtime:  # its send time, for the receivers' latency and information age
-                self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]},
-                                             t=time.time()))
-            else:
-                self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}))
+            # realtime: its send time, for the receivers' latency and information age
+            meta = {"t": time.time()} if self.realtime else {}
+            self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}, **meta))
         self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
                                     count=lo.broadcasts, fired=fired, missed=lo.missed(),
                                     delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))

@@ -92,12 +92,6 @@ def latency_report(per_link: dict) -> dict:
     return {**stats(every), "per_link": links}
 
 
-def age_report(samples) -> dict:
-    """``information_age_ms`` of summary.json: median and p99 of the ages [ms] of the neighbour values used."""
-    s = stats(samples)
-    return {"median": s["median"], "p99": s["p99"], "max": s["max"], "count": s["count"]}
-
-
 def link_order(name: str):
     j, i = name.split("->")
     return int(i), int(j)

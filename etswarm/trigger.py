@@ -62,7 +62,8 @@ def decide(kind, k, s, e2, thr_t, period, mu):
     if kind == PERIODIC:
         return k % int(period) == 0, 0.0
     if kind == ESTIMATION_ERROR:
-        return math.sqrt(s) > 0.0 and math.sqrt(s) >= thr_t, thr_t
+        dn = math.sqrt(s)
+        return dn > 0.0 and dn >= thr_t, thr_t
     rhs = max(mu * e2, thr_t)
     return s > 0.0 and s >= rhs, math.sqrt(rhs)
 

@@ -350,14 +350,26 @@ class Plant:
         self.standby[robot] = proc
         self.standby_t[robot] = time.monotonic()
 
+    def _ready_to_join(self, robot) -> bool:
+        """A fresh agent is ready: its liveliness token is up and its state key reaches it (lock held)."""
+        return robot in self.alive and wire.has_subscriber(self.pubs[robot - 1])
+
+    def _ask_hellos(self, robot, k):
+        """The fresh agent of ``robot`` waits to hear each in-neighbour: ask those present for a hello (lock held)."""
+        for j in self.in_nb[robot - 1]:
+            if not self._absent(j, k):
+                self.pubs[j].put(wire.encode("hello", 0, k, k))
+
+    def _no_command(self, robot, k):
+        self._fail(f"robot {robot} is due back at step {k} but the plant has no command to start it "
+                   "(launch it with etswarm launch)", [robot])
+
     def restart_agents(self):
         """Start a fresh agent for each robot due back at this step; simulated time waits (main thread)."""
         k = self.step
         for robot in self.restart_queue:
-            cmd = self.commands.get(str(robot))
-            if cmd is None:
-                self._fail(f"robot {robot} is due back at step {k} but the plant has no command to start it "
-                           "(launch it with etswarm launch)", [robot])
+            if str(robot) not in self.commands:
+                self._no_command(robot, k)
                 return
             with self.lock:
                 self.restarting = robot
@@ -369,15 +381,12 @@ class Plant:
             # its in-neighbours say hello until the fresh agent has heard each of them (per-link confirmation)
             while True:
                 with self.lock:
-                    joined = robot in self.alive
-                if joined and wire.has_subscriber(self.pubs[robot - 1]):
-                    break
-                if time.monotonic() > deadline:
-                    self._fail(f"the fresh agent of robot {robot} never joined", [robot])
-                    return
-                for j in self.in_nb[robot - 1]:
-                    if not self.down[j, k]:
-                        self.pubs[j].put(wire.encode("hello", 0, k, k))
+                    if self._ready_to_join(robot):
+                        break
+                    if time.monotonic() > deadline:
+                        self._fail(f"the fresh agent of robot {robot} never joined", [robot])
+                        return
+                    self._ask_hellos(robot, k)
                 time.sleep(0.02)
             with self.lock:
                 self._send("init", k, self.x, only=robot)
@@ -560,18 +569,15 @@ class Plant:
                     return
             for r in sorted(self.awaiting | (set(self.standby) - set(self.joining))):
                 if r in self.awaiting and str(r) not in self.commands:
-                    self._fail(f"robot {r} is due back at step {k} but the plant has no command to start it "
-                               "(launch it with etswarm launch)", [r])
+                    self._no_command(r, k)
                     return
-                if r in self.alive and wire.has_subscriber(self.pubs[r - 1]):
+                if self._ready_to_join(r):
                     if r in self.awaiting:  # ready, and due: it joins at this step
                         self.awaiting.discard(r)
                         self.joining[r] = now
                         self._send("init", k, self.x, only=r)
-                else:  # its in-neighbours say hello until the fresh agent has heard each of them
-                    for j in self.in_nb[r - 1]:
-                        if not self._absent(j, k):
-                            self.pubs[j].put(wire.encode("hello", 0, k, k))
+                else:
+                    self._ask_hellos(r, k)
             for r, t in list(self.joining.items()):
                 if now - t > self.args.startup_timeout:
                     self._fail(f"the fresh agent of robot {r} never reported", [r])
@@ -594,7 +600,7 @@ class Plant:
                     per_link.setdefault(name.split(" ", 1)[1], []).append(np.asarray(a))
         per_link = {k: np.concatenate(v) for k, v in per_link.items()}
         lat = realtime.latency_report(per_link)
-        age = realtime.age_report(np.concatenate(ages) if ages else np.zeros(0))
+        age = realtime.stats(np.concatenate(ages) if ages else np.zeros(0))  # information_age_ms
         clock = self.clock.report() if self.clock is not None else {"count": 0, "steps": 0, "worst_late_ms": 0.0}
         names = sorted(per_link, key=realtime.link_order)
         series = {}
@@ -614,9 +620,7 @@ class Plant:
 
     def rt_reports(self):
         """The arrays of every final report (latency and age samples)."""
-        out = [a for a in self.bye_arrays.values()]
-        out += [a for ms in self.crash_arrays.values() for a in ms]
-        return out
+        return [*self.bye_arrays.values(), *(a for ms in self.crash_arrays.values() for a in ms)]
 
     def messages(self):
         delivered, rejected, est_pub = {}, Counter(self.rejected), 0

@@ -126,10 +126,17 @@ def start_observed_launch(out, run_id, obs: "Observer", duration: float, *, min_
     proc = subprocess.Popen(launch_cmd(out, run_id, free_port(), "--set", f"duration={duration}",
                                        "--connect", obs.endpoint),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while obs.count("plant", None, "state", "state") < min_ticks:
-        if time.monotonic() > deadline or proc.poll() is not None:
-            terminate(proc, signal.SIGKILL)
-            raise AssertionError(f"the run never reached tick {min_ticks}: {proc.communicate()[1]}")
-        time.sleep(0.05)
+    try:
+        wait_for_states(obs, proc, min_ticks, timeout=60)
+    except AssertionError as exc:
+        terminate(proc, signal.SIGKILL)
+        raise AssertionError(f"{exc}: {proc.communicate()[1]}") from None
     return proc
+
+
+def wait_for_states(obs: "Observer", proc, count: int, timeout: float = 90):
+    """Return once ``obs`` has seen ``count`` state messages of a run; fail if ``proc`` ends or time runs out."""
+    deadline = time.monotonic() + timeout
+    while obs.count("plant", None, "state", "state") < count:
+        assert time.monotonic() < deadline and proc.poll() is None, f"the run never reached {count} state messages"
+        time.sleep(0.05)

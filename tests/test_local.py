@@ -36,16 +36,21 @@ def test_local_agents_equal_the_batch_engine(kind):
     np.testing.assert_array_equal(np.array(xs), res.x)
 
 
-@pytest.mark.parametrize("kind", ["always", "estimation_error", "lyapunov"])
-def test_the_fused_tick_equals_the_batch_engine(kind):
-    """LocalAgent.tick (compute k, integrate, trigger k+1 in one call), as the agent process runs it."""
-    scn = short_thesis(duration=0.5, trigger=kind)
+def _start(scn):
+    """The batch run to compare with, one LocalAgent per robot, and step 0's trigger (the runtime's init)."""
     dsg = design(scn)
     res = batch.simulate(scn, dsg=dsg)
     agents = [LocalAgent(scn, i, dsg) for i in range(scn.n_robots)]
     x = scn.x0.copy()
     f = [a.trigger(0, x[i]) for i, a in enumerate(agents)]
-    xs, fired = [x.copy()], [f]
+    return res, agents, x, f, [x.copy()], [f]
+
+
+@pytest.mark.parametrize("kind", ["always", "estimation_error", "lyapunov"])
+def test_the_fused_tick_equals_the_batch_engine(kind):
+    """LocalAgent.tick (compute k, integrate, trigger k+1 in one call), as the agent process runs it."""
+    scn = short_thesis(duration=0.5, trigger=kind)
+    res, agents, x, f, xs, fired = _start(scn)
     for k in range(scn.steps):
         for i, a in enumerate(agents):
             for j in a.in_neighbours:
@@ -66,12 +71,7 @@ def test_agents_applying_the_network_model_on_receipt_equal_the_batch_engine(net
     """As the agent process runs: every broadcast handed over at once (it may arrive a tick early),
     the link model applied on receipt, delivery at each tick."""
     scn = short_thesis(duration=0.5, set=dict(s.split("=", 1) for s in net)) if net else short_thesis(duration=0.5)
-    dsg = design(scn)
-    res = batch.simulate(scn, dsg=dsg)
-    agents = [LocalAgent(scn, i, dsg) for i in range(scn.n_robots)]
-    x = scn.x0.copy()
-    f = [a.trigger(0, x[i]) for i, a in enumerate(agents)]
-    xs, fired = [x.copy()], [f]
+    res, agents, x, f, xs, fired = _start(scn)
 
     def hand_over(k, f):
         for j, a in enumerate(agents):

@@ -239,10 +239,7 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
                              "--connect", obs.endpoint],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
-        while obs.count("plant", None, "state", "state") < 300:  # ticking: there is something to keep
-            assert time.monotonic() < deadline and proc.poll() is None, "the run never started ticking"
-            time.sleep(0.05)
+        e2e.wait_for_states(obs, proc, 300)  # ticking: there is something to keep
         os.kill(proc.pid, signal.SIGTERM)
         proc.communicate(timeout=60)
         assert proc.returncode == 130

@@ -163,10 +163,7 @@ def test_the_shell_launcher_runs_realtime_and_an_interrupted_run_leaves_its_fold
                              "--quiet", "--no-plots", "--no-rerun", "--connect", obs.endpoint],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
-        while obs.count("plant", None, "state", "state") < 4 * 500:  # 1 s of the wall clock
-            assert time.monotonic() < deadline and proc.poll() is None, "the run never started"
-            time.sleep(0.05)
+        e2e.wait_for_states(obs, proc, 4 * 500)  # 1 s of the wall clock
         os.killpg(proc.pid, signal.SIGTERM)
         proc.communicate(timeout=60)
         assert proc.returncode == 130
