@@ -17,7 +17,6 @@ A broadcast stamped s is cut when t_s falls in a cut or partition interval.
 from __future__ import annotations
 
 import functools
-
 from dataclasses import dataclass, field
 
 import numpy as np
