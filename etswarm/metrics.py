@@ -100,6 +100,19 @@ def record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
                     xhat_rec[r, i, j, d] = xhat[i, j, d]
 
 
+@njit(cache=True, error_model="numpy")
+def record_steps(k0, count, dt, xs, xhats, fireds, dnorms, thrs, last_time, s1d, offsets,
+                 x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg):
+    """:func:`record_step` for steps ``k0 .. k0 + count - 1``, whose inputs are rows ``0 .. count - 1`` of
+    ``xs``, ``xhats``, ``fireds``, ``dnorms`` and ``thrs`` (the plant server records a chunk of ticks per call:
+    one compiled call costs about as much as its twenty-two arguments take to check)."""
+    for r in range(count):
+        k = k0 + r
+        record_step(k, k, k * dt, xs[r], xhats[r], fireds[r], dnorms[r], thrs[r], last_time, s1d, offsets,
+                    x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec,
+                    agg)
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, agg_sq, agg):
     """The aggregates of :func:`record_step` without its history rows, for sweeps (one square root per step).

@@ -27,13 +27,14 @@ import numpy as np
 from etswarm import batch, graph as graphs, keys, procargs, realtime, runfolder, scenario, wire
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
-from etswarm.metrics import record_step
+from etswarm.metrics import record_steps
 from etswarm.progress import Progress
 
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
 EXIT_PORT_TAKEN = 98  # another process took the listen port after it was chosen: the launcher may retry
+REC_CHUNK = 64  # ticks recorded per call of the compiled recorder
 
 
 class RunAborted(Exception):
@@ -131,6 +132,14 @@ class Plant:
         self.awaiting = set()  # robots due back whose fresh agent has not joined yet (absent meanwhile)
         self.joining = {}  # robot -> monotonic time its fresh agent was sent init
         self.ready = threading.Event()  # every init report is in (realtime start)
+        # the steps recorded but not yet handed to the compiled recorder (see _record)
+        self.rec_x = np.zeros((REC_CHUNK, self.n, scn.dims))
+        self.rec_xhat = np.zeros((REC_CHUNK, self.n, self.n, scn.dims))
+        self.rec_fired = np.zeros((REC_CHUNK, self.n), dtype=np.bool_)
+        self.rec_dn = np.zeros((REC_CHUNK, self.n))
+        self.rec_thr = np.zeros((REC_CHUNK, self.n))
+        self.rec_len = 0
+        self.flush_record()  # (nothing yet) loads the compiled recorder now, not in the middle of the run
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample):
@@ -405,24 +414,44 @@ class Plant:
             self._continue(k)
 
     def _record(self, k):
-        """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder."""
+        """Metrics of step k (SPEC §3) from the plant's x and this tick's reports: the batch engine's recorder.
+
+        The tick's inputs are copied into a chunk that :meth:`flush_record` hands to the compiled recorder
+        (:func:`etswarm.metrics.record_steps`) every ``REC_CHUNK`` steps, at the last step and before a
+        frame of the live recording.
+        """
+        r = self.rec_len
+        self.rec_x[r] = self.x
+        self.rec_xhat[r] = self.buf_xhat
+        self.rec_fired[r] = self.buf_fired
+        self.rec_dn[r] = self.buf_dn
+        self.rec_thr[r] = self.buf_thr
+        self.rec_len = r + 1
         e = self.eng
-        record_step(k, k, k * self.scn.dt, self.x, self.buf_xhat, self.buf_fired, self.buf_dn, self.buf_thr, e.last_time,
-                    e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err, e.fired_hist, e.last_hist,
-                    e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
         e.counts[:] = self.counts
         if self.net_active:  # messages lost per step, for the plot (receivers count on receipt)
             net = self.scn.network
             for j, i in self.links_to_crashing:  # only links whose receiver ever goes down
-                if (net.down[i, k] or net.restart[i, k]) and e.fired_hist[k, j]:
+                if (net.down[i, k] or net.restart[i, k]) and self.buf_fired[j]:
                     self.nobody += 1
             e.missed_hist[k] = int(self.buf_missed.sum()) + self.nobody
-        e.k = k + 1
-        if self.viz is not None and k % self.viz.every == 0:
+        frame = self.viz is not None and k % self.viz.every == 0
+        if r + 1 == REC_CHUNK or k == self.scn.steps or frame:
+            self.flush_record()
+        if frame:
             total = int(self.counts.sum())
             rate = (total - self.viz_count) / (self.viz.every * self.scn.dt) if k else 0.0
             self.viz_count = total
             self.viz.plant_frame(k, self.x, e.s1d[k], e.cen_err[k], e.form_err[k], e.est_err[k], rate)
+
+    def flush_record(self):
+        """Record the chunk of steps :meth:`_record` has kept (lock held); the engine's rows then end at step k."""
+        e, count, k0 = self.eng, self.rec_len, self.eng.k
+        record_steps(k0, count, self.scn.dt, self.rec_x, self.rec_xhat, self.rec_fired, self.rec_dn, self.rec_thr,
+                     e.last_time, e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err,
+                     e.fired_hist, e.last_hist, e.dn_hist, e.thr_hist, e.rec_every, e.xhat_rec, e.agg)
+        e.k = k0 + count
+        self.rec_len = 0
 
     def _fail(self, reason, missing):
         if self.error is None:
@@ -436,7 +465,7 @@ class Plant:
         self.session = session
         self.pubs = [wire.reliable_publisher(session, keys.state(run, i + 1)) for i in range(self.n)]
         self.pub_ctl = wire.reliable_publisher(session, keys.control(run))
-        self.subs_in = [session.declare_subscriber(keys.input_(run, i), lambda s, i=i: self._on_input(i, s))
+        self.subs_in = [wire.subscribe(session, keys.input_(run, i), lambda s, i=i: self._on_input(i, s))
                         for i in range(1, self.n + 1)]
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_alive(run), self._on_alive, history=True)
         self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
@@ -504,7 +533,7 @@ class Plant:
         self.clock = clk = realtime.DeadlineClock(dt)
         with self.lock:
             self.got = {}
-            self._record(0)  # before the clock starts: the first call loads the compiled recorder (slow)
+            self._record(0)  # before the clock starts
             self.buf_fired[:] = False
             self.phase = "running"
             self.t_loop = clk.start()
@@ -696,6 +725,7 @@ def main(argv=None) -> int:
         eng.wall_time_s = wall
         with plant.lock:
             plant.phase = "closed"  # late callbacks change nothing from here on
+            plant.flush_record()  # the ticks kept since the last chunk
             if plant.viz is not None:
                 plant.viz.close()
             res = eng.result(complete=status == 0)
