@@ -263,9 +263,9 @@ class Robot:
         self.session = session
         self.pub_est = wire.reliable_publisher(session, keys.estimate(run, rid))
         self.pub_in = wire.reliable_publisher(session, keys.input_(run, rid))
-        self.subs = [session.declare_subscriber(keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
+        self.subs = [wire.subscribe(session, keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
                      for j in self.in_nb]
-        self.subs += [session.declare_subscriber(keys.state(run, rid), self._on_state),
+        self.subs += [wire.subscribe(session, keys.state(run, rid), self._on_state),
                       session.declare_subscriber(keys.control(run), self._on_control),
                       session.liveliness().declare_subscriber(keys.alive(run, "plant"), self._on_alive, history=True)]
 

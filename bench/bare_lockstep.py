@@ -3,7 +3,9 @@
     python bench/bare_lockstep.py --n 4 --ticks 3000 [--port 7700] [--mode callback|queue]
 
 Starts the agent processes itself; prints ticks/s. Used by bench/lockstep.py
-as the transport's own figure.
+as the transport's own figure. It opens its sessions and subscribes as the
+runtime does (``wire.open_session``, ``wire.subscribe``: direct callbacks, one
+receiving thread), so the ratio is the runtime's own overhead.
 """
 
 import argparse
@@ -45,7 +47,7 @@ def agent(args):
 
         sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", zenoh.handlers.FifoChannel(256))
     else:
-        sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
+        sub = wire.subscribe(s, f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
     while not wire.has_subscriber(pub):
         time.sleep(0.01)
     tok = s.liveliness().declare_token(f"bare/{args.run}/alive/{args.id}")  # noqa: F841
@@ -88,7 +90,7 @@ def plant(args):
 
         sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", zenoh.handlers.FifoChannel(256))
     else:
-        sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
+        sub = wire.subscribe(s, f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
     lsub = s.liveliness().declare_subscriber(f"bare/{args.run}/alive/*", on_alive, history=True)  # noqa: F841
     env = dict(os.environ)
     procs = [subprocess.Popen([sys.executable, __file__, "--role", "agent", "--id", str(i), "--port", str(args.port),
