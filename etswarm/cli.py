@@ -184,7 +184,7 @@ def cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{points[0].scn.name}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
-    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar, prefetch_plotting=True)
+    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
     bar.close()
     sweep.write_csv(out / "sweep.csv", rows, keys_)
     best = sweep.best_point(rows)

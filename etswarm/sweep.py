@@ -15,7 +15,6 @@ import json
 import logging
 import math
 import os
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,12 +231,8 @@ def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
     return out
 
 
-def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None,
-        prefetch_plotting: bool = False) -> list[dict]:
-    """Run every point; rows come back in grid order.
-
-    ``prefetch_plotting``: import matplotlib (over half a second) in a thread while worker processes run.
-    """
+def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None) -> list[dict]:
+    """Run every point; rows come back in grid order."""
     parts = chunks(points, size=max(1, min(CHUNK, math.ceil(len(points) / (2 * max(jobs, 1))))))
     packed = [pack(c) for c in parts]
     rows: dict[int, dict] = {}
@@ -269,32 +264,12 @@ def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=
         prime(packed[0])  # load the compiled kernel once, before the workers are forked
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(min(jobs, len(parts))) as pool:
-            if prefetch_plotting:  # the workers are forked already: import matplotlib while they run
-                _prefetch_matplotlib()
             for i, out in pool.imap_unordered(_indexed_run, list(enumerate(packed))):
                 collect(parts[i], out)
     else:
         for c, a in zip(parts, packed):
             collect(c, run_packed(a))
     return [rows[i] for i in range(len(points))]
-
-
-_PREFETCH: list = []  # the thread importing matplotlib, joined before any plot
-
-
-def _prefetch_matplotlib():
-    def load():
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot  # noqa: F401
-        except Exception:  # the plot itself will import it again and report
-            pass
-
-    th = threading.Thread(target=load, daemon=True)
-    _PREFETCH.append(th)
-    th.start()
 
 
 def _indexed_run(item):
@@ -344,36 +319,37 @@ def write_best(path: Path, point: Point) -> None:
 
 
 def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str) -> None:
-    while _PREFETCH:  # two threads must not import matplotlib at once
-        _PREFETCH.pop().join()
-    import matplotlib
+    """Broadcast ratio against error, converged or not, the Pareto front marked and (up to 12 of it) labelled.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn with :mod:`etswarm.quickplot` (Pillow): matplotlib's import alone outlasts a 256-point sweep.
+    """
+    from etswarm import quickplot as qp
 
-    x = np.array([r["broadcast_ratio"] for r in rows])
+    x = np.array([r["broadcast_ratio"] for r in rows], dtype=float)
     y = np.array([r[error_key] for r in rows], dtype=float)
-    conv = np.array([r["converged"] for r in rows])
+    conv = np.array([bool(r["converged"]) for r in rows])
     front = pareto_front(x, y)
-    fig, ax = plt.subplots(figsize=(8, 5.5))
-    ax.scatter(x[conv], y[conv], s=18, c="tab:blue", alpha=0.6, label="converged")
-    ax.scatter(x[~conv], y[~conv], s=18, c="tab:gray", marker="x", alpha=0.6, label="not converged")
-    order = np.argsort(x[front])
-    ax.plot(x[front][order], y[front][order], "-o", color="tab:red", ms=6, mfc="none", label="Pareto front")
+    ylog = bool(np.all(y > 0))
+    fig = qp.Figure()
+    ax = fig.axes(qp.limits(x), qp.limits(y, log=ylog), ylog=ylog)
+    ylabel = {"integral_estimation_error": "∫ max_i ‖x − ⁱx̂‖ dt [m·s]"}.get(error_key, f"{error_key} [m]")
+    fig.frame(ax, xlabel="broadcast ratio [broadcasts / (robots × steps)]", ylabel=ylabel, title=title)
+    fig.dots(ax, x[conv], y[conv], _faded(qp.BLUE))
+    fig.crosses(ax, x[~conv], y[~conv], _faded(qp.GRAY))
+    order = np.argsort(x[front], kind="stable")
+    fig.line_with_circles(ax, x[front][order], y[front][order], qp.RED)
     idx = np.flatnonzero(front)[order]
     for i in idx[:: max(1, len(idx) // 12)]:
         label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys_)
-        ax.annotate(label, (x[i], y[i]), textcoords="offset points", xytext=(5, 5), fontsize=7, color="tab:red")
-    ax.set_xlabel("broadcast ratio [broadcasts / (robots × steps)]")
-    ax.set_ylabel({"integral_estimation_error": "∫ max_i ‖x − ⁱx̂‖ dt [m·s]"}.get(error_key, f"{error_key} [m]"))
-    if np.all(y > 0):
-        ax.set_yscale("log")
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        fig.annotate(ax, x[i], y[i], label, qp.RED)
+    fig.legend(ax, [("converged", "dot", _faded(qp.BLUE)), ("not converged", "cross", _faded(qp.GRAY)),
+                    ("Pareto front", "line", qp.RED)])
+    fig.save(path)
+
+
+def _faded(rgb, alpha=0.6):
+    """A colour at ``alpha`` over white (overlapping points stay readable, as with matplotlib's alpha)."""
+    return tuple(int(round(alpha * c + (1 - alpha) * 255)) for c in rgb)
 
 
 def _short(v):
