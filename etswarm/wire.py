@@ -12,6 +12,7 @@ whose ``reason`` is one of :data:`REASONS`, which receivers count and log.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from threading import get_ident
 
@@ -47,13 +48,23 @@ def encode(kind: str, sender: int, step: int, seq: int, arrays: dict | None = No
     """Pack one message. ``arrays`` maps names to float64 arrays; ``meta`` holds plain msgpack values."""
     body = {"v": SCHEMA_VERSION, "kind": kind, "from": int(sender), "step": int(step), "seq": int(seq)}
     if arrays:
-        body["arrays"] = {k: {"shape": list(a.shape), "data": np.ascontiguousarray(a, dtype=_F64).tobytes()}
-                          for k, a in arrays.items()}
+        body["arrays"] = {k: _array_spec(a) for k, a in arrays.items()}
     if meta:
         body["meta"] = meta
-    return msgpack.packb(body, use_bin_type=True)
+    try:
+        packer = _LOCAL.packer
+    except AttributeError:  # one Packer per thread (it holds a buffer), made on first use
+        packer = _LOCAL.packer = msgpack.Packer(use_bin_type=True)
+    return packer.pack(body)
 
 
+def _array_spec(a) -> dict:
+    if a.__class__ is not np.ndarray or a.dtype != _F64:
+        a = np.asarray(a, dtype=_F64)
+    return {"shape": list(a.shape), "data": a.tobytes()}  # tobytes: C order, whatever the strides
+
+
+_LOCAL = threading.local()
 _KIND_SET = frozenset(KINDS)
 
 
@@ -88,21 +99,22 @@ def decode(payload: bytes, *, kinds: tuple | None = None, shapes: dict | None = 
         raise WireError("malformed", "arrays must be a map")
     arrays = {}
     for name, spec in raw_arrays.items():
-        try:
-            data, shape = spec["data"], tuple(spec["shape"])
-            size = 1
-            for n in shape:
-                if n.__class__ is not int or n < 0:
-                    raise TypeError
-                size *= n
-            if data.__class__ is not bytes:
-                raise TypeError
-        except (TypeError, KeyError):
-            raise WireError("malformed", f"array {name!r}") from None
+        if spec.__class__ is not dict:
+            raise WireError("malformed", f"array {name!r}")
+        data, shape = spec.get("data"), spec.get("shape")
+        if data.__class__ is not bytes or shape.__class__ is not list:
+            raise WireError("malformed", f"array {name!r}")
+        size = 1
+        for n in shape:
+            if n.__class__ is not int or n < 0:
+                raise WireError("malformed", f"array {name!r}")
+            size *= n
         if len(data) != 8 * size:
-            raise WireError("shape", f"array {name!r}: {len(data)} bytes for shape {list(shape)}")
+            raise WireError("shape", f"array {name!r}: {len(data)} bytes for shape {shape}")
         if size <= 1024:
-            finite = all(map(math.isfinite, memoryview(data).cast("d")))
+            # a finite sum means every value is finite; otherwise look (finite values may overflow the sum)
+            values = memoryview(data).cast("d")
+            finite = math.isfinite(sum(values)) or all(map(math.isfinite, values))
         else:
             finite = bool(np.isfinite(np.frombuffer(data, dtype=_F64)).all())
         if not finite:

@@ -48,6 +48,24 @@ def test_non_finite_arrays_are_rejected(bad):
     assert exc.value.reason == "nonfinite"
 
 
+def test_huge_finite_values_pass_though_their_sum_overflows():
+    a = np.zeros((4, 2))
+    a[0] = 1.5e308  # the sum is inf: the check must then look at each value
+    m = wire.decode(_estimate(xhat=a))
+    assert np.array_equal(m.arrays["xhat"], a)
+    a[3, 1] = np.nan  # ... and still finds the one that is not finite
+    with pytest.raises(WireError) as exc:
+        wire.decode(_estimate(xhat=a))
+    assert exc.value.reason == "nonfinite"
+
+
+def test_arrays_round_trip_whatever_their_layout():
+    a = np.arange(8.0).reshape(2, 4)
+    for view in (a.T, a[:, ::2], np.asfortranarray(a), a.astype(np.float32)):
+        m = wire.decode(wire.encode("state", 0, 1, 1, {"x": view}))
+        assert m.arrays["x"].dtype == np.float64 and np.array_equal(m.arrays["x"], view)
+
+
 def test_required_shapes():
     with pytest.raises(WireError) as exc:
         wire.decode(wire.encode("state", 0, 1, 1, {"x": np.zeros(3)}), shapes={"x": (2,)})
