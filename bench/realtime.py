@@ -45,6 +45,10 @@ def one(n, dt, duration):
     return s, ref
 
 
+def _f(v, width, digits):
+    return f"{v:{width}.{digits}f}" if v is not None else f"{'-':>{width}}"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="4,8,16")
@@ -61,14 +65,18 @@ def main():
         for dt in (float(v) for v in args.dts.split(",")):
             for _ in range(args.repeat):
                 s, ref = one(n, dt, args.duration)
+                if not s.get("complete", True):
+                    print(f"{n:3d} {dt * 1e3:5.1f}  run incomplete: {s.get('error', '?')}")
+                    continue
                 dm, lat, age = s["deadline_misses"], s["latency_ms"], s["information_age_ms"]
                 fin = s["final"]
                 ratios = (max(fin["estimation_error"]) / float(ref.estimation_error[-1].max()),
                           fin["centroid_error"] / float(ref.centroid_error[-1]),
                           fin["formation_error"] / float(ref.formation_error[-1]))
                 late = s["late_inputs"] / (n * ref.scenario.steps)
-                print(f"{n:3d} {dt * 1e3:5.1f} {100 * dm['fraction']:7.2f}% {dm['worst_late_ms']:8.2f} "
-                      f"{lat['median']:7.3f} {lat['p99']:6.2f} {lat['max']:6.1f} {age['median']:7.2f} {age['p99']:6.1f} "
+                print(f"{n:3d} {dt * 1e3:5.1f} {100 * dm['fraction']:7.2f}% {_f(dm['worst_late_ms'], 8, 2)} "
+                      f"{_f(lat['median'], 7, 3)} {_f(lat['p99'], 6, 2)} {_f(lat['max'], 6, 1)} "
+                      f"{_f(age['median'], 7, 2)} {_f(age['p99'], 6, 1)} "
                       f"{100 * late:6.2f}% {ratios[0]:18.2f} {ratios[1]:8.2f} {ratios[2]:9.2f}")
     print("misses: steps whose work ended after the next step was due; lat: one-way estimate latency [ms]; "
           "age: age of the neighbour values used [ms]; late in: inputs that missed their step; "
