@@ -43,13 +43,20 @@ def _load(args, **kw):
 
 
 def headline(run_dir, summary: dict) -> str:
-    """The last line of a run: where its folder is and its headline figures."""
-    f = summary["final"]
-    est = max(f["estimation_error"]) if f["estimation_error"] else float("nan")
+    """The last line of a run: where its folder is and its headline figures (``-`` for a run that never
+    stepped, e.g. one interrupted during start-up)."""
+    f = summary.get("final") or {}
+    est = max(f["estimation_error"]) if f.get("estimation_error") else None
     state = "" if summary.get("complete", True) else " [INCOMPLETE]"
-    return (f"run folder: {run_dir}{state} | broadcasts {summary['broadcasts_total']} "
-            f"({100 * summary['broadcast_ratio']:.1f} % of robot-steps) | final errors [m]: "
-            f"estimation {est:.3g}, centroid {f['centroid_error']:.3g}, formation {f['formation_error']:.3g}")
+    ratio = summary.get("broadcast_ratio")
+    share = f"{100 * ratio:.1f} %" if ratio is not None else "-"
+    return (f"run folder: {run_dir}{state} | broadcasts {summary.get('broadcasts_total', '-')} "
+            f"({share} of robot-steps) | final errors [m]: "
+            f"estimation {_g(est)}, centroid {_g(f.get('centroid_error'))}, formation {_g(f.get('formation_error'))}")
+
+
+def _g(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
 
 
 def cmd_simulate(args) -> int:

@@ -1,7 +1,13 @@
 """``python -m sim_server CONFIG``: the plant server of a distributed run (SPEC §6)."""
 
+import os
 import sys
 
-from sim_server.plant import main
+try:
+    from sim_server.plant import main
 
-sys.exit(main())
+    code = main()
+except KeyboardInterrupt:  # Ctrl-C or the launcher's SIGTERM while still starting: nothing was recorded yet
+    print("sim_server: interrupted while starting (no run folder written)", file=sys.stderr, flush=True)
+    os._exit(130)  # now: a half-done import must not turn the exit into a re-raised SIGINT
+sys.exit(code)

@@ -136,3 +136,12 @@ def test_analyze_reports_a_graph_that_is_not_strongly_connected():
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout)
     assert rep["strongly_connected"] is False and rep["unreachable"] == [2, 1]
+
+
+def test_headline_of_a_run_that_never_stepped():
+    from etswarm.cli import headline
+
+    line = headline("runs/x", {"complete": False, "broadcasts_total": 0, "broadcast_ratio": None,
+                               "final": {"estimation_error": [], "centroid_error": None, "formation_error": None}})
+    assert line == ("run folder: runs/x [INCOMPLETE] | broadcasts 0 (- of robot-steps) | final errors [m]: "
+                    "estimation -, centroid -, formation -")

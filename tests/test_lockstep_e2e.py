@@ -253,6 +253,28 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
     e2e.assert_no_process_left(rid2)
 
 
+@pytest.mark.parametrize("who", ["sim_server", "agent"])
+def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, run_id, who):
+    """SIGINT (Ctrl-C) or SIGTERM (the launcher) at any moment of a process's start-up: importing, loading
+    the scenario and kernels, or waiting for the others. Exit 130 or 143, two lines at most, no traceback."""
+    cmd = [sys.executable, "-m", who, str(e2e.THESIS), "--run", run_id, "--listen",
+           f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun"]
+    cmd += ["--out", str(tmp_path / "run"), "--quiet", "--no-plots"] if who == "sim_server" else ["--id", "1"]
+    for delay in (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=e2e.ROOT)
+            try:
+                time.sleep(delay)
+                proc.send_signal(sig)
+                out, err = proc.communicate(timeout=60)
+            finally:
+                e2e.terminate(proc, signal.SIGKILL)
+            # (a SIGTERM before the process installs its handler ends it the default way: -15)
+            assert proc.returncode in (130, 143, -signal.SIGTERM), (delay, sig, err)
+            assert "Traceback" not in err + out, (delay, sig, err)
+            assert len([ln for ln in err.splitlines() if ln.strip()]) <= 2, (delay, sig, err)
+
+
 def test_launch_config_errors_are_one_line_before_any_process_starts(tmp_path):
     proc = subprocess.run(e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--set", "trigger.sigma=2",
                                                  "--out", str(tmp_path / "run")],
