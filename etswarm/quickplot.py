@@ -127,7 +127,7 @@ class Figure:
         """Grid, ticks with their labels, the axis box, axis labels and the title."""
         d, (left, top, right, bottom) = self.draw, ax.box
         for t in nice_ticks(*ax.xlim):
-            x, _ = ax.px(t, ax.ylim[0] if not ax.ylog else ax.ylim[0])
+            x, _ = ax.px(t, ax.ylim[0])
             d.line([(x, top), (x, bottom)], fill=GRID)
             d.line([(x, bottom), (x, bottom + 5)], fill=BLACK)
             d.text((x, bottom + 8), tick_label(t), font=self.small, fill=BLACK, anchor="mt")

@@ -11,10 +11,10 @@ whose ``reason`` is one of :data:`REASONS`, which receivers count and log.
 
 from __future__ import annotations
 
+import logging
 import math
-import threading
 from dataclasses import dataclass, field
-from threading import get_ident
+from threading import get_ident, local
 
 import msgpack
 import numpy as np
@@ -64,7 +64,7 @@ def _array_spec(a) -> dict:
     return {"shape": list(a.shape), "data": a.tobytes()}  # tobytes: C order, whatever the strides
 
 
-_LOCAL = threading.local()
+_LOCAL = local()
 _KIND_SET = frozenset(KINDS)
 
 
@@ -235,11 +235,15 @@ def subscribe(session, key: str, callback):
     def direct(sample):
         if get_ident() not in _PINNED:
             _keep_thread_state()
-        callback(sample)
+        try:
+            callback(sample)
+        except Exception:  # zenoh-python drops what a direct callback raises: say it
+            _logger.exception("the callback of %s failed", key)
 
     return session.declare_subscriber(key, zenoh.handlers.Callback(direct, indirect=False))
 
 
+_logger = logging.getLogger(__name__)
 _PINNED: set = set()  # idents of the receiving threads whose Python thread state is kept
 
 

@@ -95,3 +95,41 @@ def test_inbox_checks_senders_shapes_and_sequence_numbers():
     assert exc.value.reason == "stale"
     # the rejections did not disturb the sequence: the next one is still accepted
     assert inbox.accept(4, _estimate(sender=4, seq=4)).seq == 4
+
+
+def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog):
+    """wire.subscribe on real loopback sessions: every sample, in order, on Zenoh's receiving thread (not the
+    caller's), and a callback that raises is logged while the next samples still arrive."""
+    import threading
+    import time
+
+    import e2e
+
+    port = e2e.free_port(2)
+    a = wire.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port}"])
+    b = wire.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port + 1}"], connect=[f"tcp/127.0.0.1:{port}"])
+    got, threads = [], set()
+
+    def on(sample):
+        n = int(sample.payload.to_bytes())
+        threads.add(threading.get_ident())
+        if n == 3:
+            raise RuntimeError("boom")
+        got.append(n)
+
+    try:
+        sub = wire.subscribe(b, "test/direct", on)  # noqa: F841
+        pub = wire.reliable_publisher(a, "test/direct")
+        deadline = time.monotonic() + 10
+        while not wire.has_subscriber(pub) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for n in range(200):
+            pub.put(str(n).encode())
+        while len(got) < 199 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        a.close()
+        b.close()
+    assert got == [n for n in range(200) if n != 3]
+    assert threading.get_ident() not in threads and len(threads) == 1  # one receiving thread (wire.RUNTIME)
+    assert any("boom" in r.getMessage() or (r.exc_info and "boom" in str(r.exc_info[1])) for r in caplog.records)
