@@ -8,6 +8,6 @@ try:
 
     code = main()
 except KeyboardInterrupt:  # Ctrl-C or the launcher's SIGTERM while still starting: nothing was recorded yet
-    print("sim_server: interrupted while starting (no run folder written)", file=sys.stderr, flush=True)
+    print("sim_server: interrupted while starting (nothing was recorded)", file=sys.stderr, flush=True)
     os._exit(130)  # now: a half-done import must not turn the exit into a re-raised SIGINT
 sys.exit(code)
