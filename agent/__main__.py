@@ -3,6 +3,9 @@
 import os
 import sys
 
+from etswarm import stopping
+
+stopping.install(sigterm_exit=143)  # first: a stop during the imports below is kept for later
 try:
     from agent.robot import main
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import array
 import logging
-import signal
 import sys
 import threading
 import time
@@ -25,7 +24,7 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import keys, procargs, scenario, wire
+from etswarm import keys, procargs, scenario, stopping, wire
 from etswarm.analysis import Design, design
 from etswarm.errors import EtswarmError
 from etswarm.local import LocalAgent
@@ -286,10 +285,12 @@ class Robot:
                 self.startup_s = time.monotonic() - self.t_start
                 logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
             self.started.wait(HELLO_EVERY_S)
+            stopping.check()
         self.last_activity = time.monotonic()
 
     def supervise(self) -> int:
         while not self.finished.wait(0.25):
+            stopping.check()
             if time.monotonic() - self.last_activity > self.args.timeout:
                 self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.args.timeout} s")
         if self.exit_reason:
@@ -297,10 +298,21 @@ class Robot:
         return self.exit_code
 
 
+def _wait_for_line() -> str:
+    """A standby agent's wait for its line on stdin ("go", or end of input), in short waits that let a stop
+    request through (:func:`etswarm.stopping.check`)."""
+    import select
+
+    while not select.select([sys.stdin], [], [], 0.2)[0]:
+        stopping.check()
+    stopping.check()  # a stop request wins over what arrived meanwhile
+    return sys.stdin.readline().strip()
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format=f"agent {args.id}: %(levelname)s %(message)s")
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    stopping.install(sigterm_exit=143)  # (again, for a caller of main(): python -m agent installs it first)
     try:
         if args.run is None:
             raise EtswarmError("--run is required for an agent (the plant prints its run id)")
@@ -319,7 +331,7 @@ def main(argv=None) -> int:
         from viz import rerun_log
 
         if args.standby:  # ready: sleep until the plant needs this agent (its robot's crash)
-            if sys.stdin.readline().strip() != "go":
+            if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
         rec = procargs.rerun_stream(args, args.run, scn.n_robots)

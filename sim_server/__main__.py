@@ -3,6 +3,9 @@
 import os
 import sys
 
+from etswarm import stopping
+
+stopping.install()  # first: a stop during the imports below is kept for later
 try:
     from sim_server.plant import main
 

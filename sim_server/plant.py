@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etswarm import batch, graph as graphs, keys, procargs, realtime, runfolder, scenario, wire
+from etswarm import batch, graph as graphs, keys, procargs, realtime, runfolder, scenario, stopping, wire
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.metrics import record_steps
@@ -397,9 +397,10 @@ class Plant:
                         return
                     self._ask_hellos(robot, k)
                 time.sleep(0.02)
+                stopping.check()
             with self.lock:
                 self._send("init", k, self.x, only=robot)
-            if not self.resume.wait(self.args.agent_timeout):
+            if not stopping.wait(self.resume, self.args.agent_timeout):
                 self._fail(f"the fresh agent of robot {robot} did not report", [robot])
                 return
             self.rejoined[robot] = k
@@ -483,6 +484,7 @@ class Plant:
                     missing = sorted(set(range(1, self.n + 1)) - self.alive)
                 raise RunAborted(f"start-up timed out: agents {missing} never joined", missing)
             time.sleep(0.01)
+            stopping.check()
         self.startup_s = time.monotonic() - self.t0
         with self.lock:
             self.phase = "init"
@@ -493,6 +495,7 @@ class Plant:
         """Wait for the run to end; an agent silent for ``--agent-timeout`` ends it."""
         while not self.done.is_set():
             self.wake.wait(0.2)
+            stopping.check()
             if self.wake.is_set():
                 self.wake.clear()
                 with self.lock:
@@ -524,6 +527,7 @@ class Plant:
         scn, dt = self.scn, self.scn.dt
         deadline = time.monotonic() + self.args.agent_timeout
         while not self.ready.wait(0.05):  # every agent's step-0 report (its trigger at t = 0)
+            stopping.check()
             if self.done.is_set():
                 raise RunAborted(self.error, self.missing)
             if time.monotonic() > deadline:
@@ -544,6 +548,7 @@ class Plant:
         next_house = 0.0
         for k in range(1, scn.steps + 1):
             clk.wait(k)
+            stopping.check()
             with self.lock:
                 if self.phase != "running":
                     break
@@ -666,14 +671,10 @@ class Plant:
         }, dict(rejected)
 
 
-def _interrupt(*_):
-    raise KeyboardInterrupt
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="plant: %(levelname)s %(message)s")
-    signal.signal(signal.SIGTERM, _interrupt)
+    stopping.install()  # (again, for a caller of main(): python -m sim_server installs it before its imports)
     try:
         scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
         dsg = design(scn)

@@ -266,13 +266,33 @@ def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, r
             try:
                 time.sleep(delay)
                 proc.send_signal(sig)
-                out, err = proc.communicate(timeout=60)
+                out, err = proc.communicate(timeout=20)  # a lost stop request would wait for peers much longer
             finally:
                 e2e.terminate(proc, signal.SIGKILL)
             # (a SIGTERM before the process installs its handler ends it the default way: -15)
             assert proc.returncode in (130, 143, -signal.SIGTERM), (delay, sig, err)
             assert "Traceback" not in err + out, (delay, sig, err)
             assert len([ln for ln in err.splitlines() if ln.strip()]) <= 2, (delay, sig, err)
+
+
+def test_a_standby_agent_leaves_on_sigterm_or_at_the_end_of_its_input(run_id):
+    """The fresh agent of a crash fault waits asleep on stdin: SIGTERM still stops it (143), and the end of its
+    input (the plant ended without needing it) sends it away."""
+    cmd = [sys.executable, "-m", "agent", str(e2e.THESIS), "--run", run_id, "--id", "2", "--standby", "--no-rerun",
+           "--listen", f"tcp/127.0.0.1:{e2e.free_port()}"]
+    for how in ("sigterm", "eof"):
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True, cwd=e2e.ROOT)
+        try:
+            time.sleep(2.5)  # ready and asleep by now
+            assert proc.poll() is None
+            if how == "sigterm":
+                proc.send_signal(signal.SIGTERM)  # (communicate then closes its stdin: the stop must win)
+            _, err = proc.communicate(timeout=10)  # closes stdin: the end of its input
+        finally:
+            e2e.terminate(proc, signal.SIGKILL)
+        assert proc.returncode == (143 if how == "sigterm" else 3), err
+        assert "Traceback" not in err
 
 
 def test_launch_config_errors_are_one_line_before_any_process_starts(tmp_path):

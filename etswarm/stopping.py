@@ -1,0 +1,55 @@
+"""A stop request (Ctrl-C, SIGTERM) for the plant and agent processes that is neither lost nor noisy.
+
+Python's default turns SIGINT into a ``KeyboardInterrupt`` raised wherever
+the main thread happens to be. Raised inside llvmlite's ctypes callbacks while
+numba loads a compiled kernel (seen here: about 1 start-up in 40), it is
+printed as an "Exception ignored" traceback and dropped, and the process goes
+on waiting for peers that were told to stop. So the signals here only set a
+flag, and the processes' waiting loops call :func:`check`, which raises
+``KeyboardInterrupt`` (or ``SystemExit`` for an agent's SIGTERM) in the main
+thread, at a point that handles it. Every wait of the main thread is a loop of
+short waits that calls it. stdlib only, so it is cheap to import first.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+requested = threading.Event()
+_stop_with: list = []  # what check() raises: the first stop signal's exception
+
+
+def install(*, sigterm_exit: int | None = None) -> None:
+    """SIGINT and SIGTERM request a stop; ``check`` then raises ``KeyboardInterrupt``, or for SIGTERM with
+    ``sigterm_exit`` given, ``SystemExit(sigterm_exit)``."""
+
+    def on_signal(signum, _frame):
+        if not requested.is_set():
+            sigterm = signum == signal.SIGTERM and sigterm_exit is not None
+            _stop_with.append(SystemExit(sigterm_exit) if sigterm else KeyboardInterrupt())
+            requested.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def check() -> None:
+    """Raise the stop request's exception if a stop was requested (main thread, in its waiting loops)."""
+    if requested.is_set():
+        exc = _stop_with[0] if _stop_with else KeyboardInterrupt()
+        raise type(exc)(*exc.args)
+
+
+def wait(event: threading.Event, timeout: float, *, step: float = 0.1) -> bool:
+    """``event.wait(timeout)`` in short waits that :func:`check` between them."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        check()
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return event.is_set()
+        if event.wait(min(step, left)):
+            return True
