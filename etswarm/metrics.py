@@ -105,7 +105,7 @@ def record_steps(k0, count, dt, xs, xhats, fireds, dnorms, thrs, last_time, s1d,
                  x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg):
     """:func:`record_step` for steps ``k0 .. k0 + count - 1``, whose inputs are rows ``0 .. count - 1`` of
     ``xs``, ``xhats``, ``fireds``, ``dnorms`` and ``thrs`` (the plant server records a chunk of ticks per call:
-    one compiled call costs about as much as its twenty-two arguments take to check)."""
+    one call of :func:`record_step` per tick, twenty-two arguments checked each time, cost it ~90 µs a tick)."""
     for r in range(count):
         k = k0 + r
         record_step(k, k, k * dt, xs[r], xhats[r], fireds[r], dnorms[r], thrs[r], last_time, s1d, offsets,
