@@ -30,6 +30,11 @@ def _font_file() -> str | None:
     return str(path) if path.exists() else None
 
 
+def faded(rgb, alpha=0.6):
+    """A colour at ``alpha`` over white (overlapping points stay readable, as with matplotlib's alpha)."""
+    return tuple(int(round(alpha * c + (1 - alpha) * 255)) for c in rgb)
+
+
 def font(size: int):
     f = _font_file()
     return ImageFont.truetype(f, size) if f else ImageFont.load_default(size=size)
@@ -146,31 +151,42 @@ class Figure:
         label = label.rotate(90, expand=True)
         self.img.paste(label, (12, int((top + bottom) / 2 - label.height / 2)))
 
-    def _inside(self, ax, p):
+    @staticmethod
+    def _points(ax: Axes, xs, ys, *, clip: bool):
+        """Pixel positions of the points the axes can show (finite; positive on a log axis), optionally only
+        those inside the plot area."""
         left, top, right, bottom = ax.box
-        return left <= p[0] <= right and top <= p[1] <= bottom
-
-    def dots(self, ax: Axes, xs, ys, colour, r: float = 3.0) -> None:
         for x, y in zip(xs, ys):
             if math.isfinite(x) and math.isfinite(y) and (y > 0 or not ax.ylog):
                 px, py = ax.px(x, y)
-                if self._inside(ax, (px, py)):
-                    self.draw.ellipse([px - r, py - r, px + r, py + r], fill=colour)
+                if not clip or (left <= px <= right and top <= py <= bottom):
+                    yield px, py
 
-    def crosses(self, ax: Axes, xs, ys, colour, r: float = 3.5) -> None:
-        for x, y in zip(xs, ys):
-            if math.isfinite(x) and math.isfinite(y) and (y > 0 or not ax.ylog):
-                px, py = ax.px(x, y)
-                if self._inside(ax, (px, py)):
-                    self.draw.line([(px - r, py - r), (px + r, py + r)], fill=colour, width=2)
-                    self.draw.line([(px - r, py + r), (px + r, py - r)], fill=colour, width=2)
+    # the three markers, shared by the plot and its legend
+    def _dot(self, px, py, colour, r=3.0):
+        self.draw.ellipse([px - r, py - r, px + r, py + r], fill=colour)
 
-    def line_with_circles(self, ax: Axes, xs, ys, colour, r: float = 5.0) -> None:
-        pts = [ax.px(x, y) for x, y in zip(xs, ys) if math.isfinite(x) and math.isfinite(y) and (y > 0 or not ax.ylog)]
+    def _cross(self, px, py, colour, r=3.5):
+        self.draw.line([(px - r, py - r), (px + r, py + r)], fill=colour, width=2)
+        self.draw.line([(px - r, py + r), (px + r, py - r)], fill=colour, width=2)
+
+    def _circle(self, px, py, colour, r=5.0):
+        self.draw.ellipse([px - r, py - r, px + r, py + r], outline=colour, width=2)
+
+    def dots(self, ax: Axes, xs, ys, colour) -> None:
+        for p in self._points(ax, xs, ys, clip=True):
+            self._dot(*p, colour)
+
+    def crosses(self, ax: Axes, xs, ys, colour) -> None:
+        for p in self._points(ax, xs, ys, clip=True):
+            self._cross(*p, colour)
+
+    def line_with_circles(self, ax: Axes, xs, ys, colour) -> None:
+        pts = list(self._points(ax, xs, ys, clip=False))
         if len(pts) > 1:
             self.draw.line(pts, fill=colour, width=2)
-        for px, py in pts:
-            self.draw.ellipse([px - r, py - r, px + r, py + r], outline=colour, width=2)
+        for p in pts:
+            self._circle(*p, colour)
 
     def annotate(self, ax: Axes, x: float, y: float, text: str, colour) -> bool:
         """Label the point (x, y) above its right, or its left near the right edge; a label that would
@@ -196,13 +212,12 @@ class Figure:
         for n, (lab, kind, colour) in enumerate(entries):
             cy, cx = y0 + 13 + 18 * n, x0 + 16
             if kind == "dot":
-                d.ellipse([cx - 3, cy - 3, cx + 3, cy + 3], fill=colour)
+                self._dot(cx, cy, colour)
             elif kind == "cross":
-                d.line([(cx - 3.5, cy - 3.5), (cx + 3.5, cy + 3.5)], fill=colour, width=2)
-                d.line([(cx - 3.5, cy + 3.5), (cx + 3.5, cy - 3.5)], fill=colour, width=2)
+                self._cross(cx, cy, colour)
             else:
                 d.line([(cx - 11, cy), (cx + 11, cy)], fill=colour, width=2)
-                d.ellipse([cx - 5, cy - 5, cx + 5, cy + 5], outline=colour, width=2)
+                self._circle(cx, cy, colour)
             d.text((x0 + 34, cy), lab, font=self.small, fill=BLACK, anchor="lm")
 
     def save(self, path) -> None:

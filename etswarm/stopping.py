@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 
 requested = threading.Event()
 _stop_with: list = []  # what check() raises: the first stop signal's exception
@@ -36,15 +37,13 @@ def install(*, sigterm_exit: int | None = None) -> None:
 
 def check() -> None:
     """Raise the stop request's exception if a stop was requested (main thread, in its waiting loops)."""
-    if requested.is_set():
-        exc = _stop_with[0] if _stop_with else KeyboardInterrupt()
+    if requested.is_set():  # (set only after _stop_with got its exception)
+        exc = _stop_with[0]
         raise type(exc)(*exc.args)
 
 
 def wait(event: threading.Event, timeout: float, *, step: float = 0.1) -> bool:
     """``event.wait(timeout)`` in short waits that :func:`check` between them."""
-    import time
-
     deadline = time.monotonic() + timeout
     while True:
         check()

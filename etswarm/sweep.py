@@ -334,22 +334,17 @@ def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: st
     ax = fig.axes(qp.limits(x), qp.limits(y, log=ylog), ylog=ylog)
     ylabel = {"integral_estimation_error": "∫ max_i ‖x − ⁱx̂‖ dt [m·s]"}.get(error_key, f"{error_key} [m]")
     fig.frame(ax, xlabel="broadcast ratio [broadcasts / (robots × steps)]", ylabel=ylabel, title=title)
-    fig.dots(ax, x[conv], y[conv], _faded(qp.BLUE))
-    fig.crosses(ax, x[~conv], y[~conv], _faded(qp.GRAY))
+    fig.dots(ax, x[conv], y[conv], qp.faded(qp.BLUE))
+    fig.crosses(ax, x[~conv], y[~conv], qp.faded(qp.GRAY))
     order = np.argsort(x[front], kind="stable")
     fig.line_with_circles(ax, x[front][order], y[front][order], qp.RED)
     idx = np.flatnonzero(front)[order]
     for i in idx[:: max(1, len(idx) // 12)]:
         label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys_)
         fig.annotate(ax, x[i], y[i], label, qp.RED)
-    fig.legend(ax, [("converged", "dot", _faded(qp.BLUE)), ("not converged", "cross", _faded(qp.GRAY)),
+    fig.legend(ax, [("converged", "dot", qp.faded(qp.BLUE)), ("not converged", "cross", qp.faded(qp.GRAY)),
                     ("Pareto front", "line", qp.RED)])
     fig.save(path)
-
-
-def _faded(rgb, alpha=0.6):
-    """A colour at ``alpha`` over white (overlapping points stay readable, as with matplotlib's alpha)."""
-    return tuple(int(round(alpha * c + (1 - alpha) * 255)) for c in rgb)
 
 
 def _short(v):

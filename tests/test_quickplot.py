@@ -53,9 +53,9 @@ def test_pareto_png_marks_the_front_and_the_other_points(tmp_path):
     for x, y in [(0.1, 3.0), (0.3, 1.0), (0.6, 0.5)]:  # open red circles around the front's points
         cx, cy = ax.px(x, y)
         assert _near(img, (cx + 5, cy), qp.RED, r=1) or _near(img, (cx - 5, cy), qp.RED, r=1)
-    assert _near(img, ax.px(0.5, 2.0), sweep._faded(qp.BLUE))  # a converged point off the front: a blue dot
+    assert _near(img, ax.px(0.5, 2.0), qp.faded(qp.BLUE))  # a converged point off the front: a blue dot
     assert not _near(img, ax.px(0.5, 2.0), qp.RED, r=6)
-    assert _near(img, ax.px(0.2, 4.0), sweep._faded(qp.GRAY))  # the one that did not converge: a grey cross
+    assert _near(img, ax.px(0.2, 4.0), qp.faded(qp.GRAY))  # the one that did not converge: a grey cross
     # text is drawn: the title row and the x label row hold dark pixels, the plot is not blank
     a = np.asarray(img).astype(int)
     assert (a[15:35].min(axis=-1) < 100).any() and (a[570:590].min(axis=-1) < 100).any()
