@@ -190,8 +190,11 @@ class Figure:
 
     def annotate(self, ax: Axes, x: float, y: float, text: str, colour) -> bool:
         """Label the point (x, y) above its right, or its left near the right edge; a label that would
-        cover an earlier one is left out (returns False)."""
-        px, py = ax.px(x, y)
+        cover an earlier one is left out (returns False), as is the label of a point the axes cannot show."""
+        pts = list(self._points(ax, [x], [y], clip=False))
+        if not pts:
+            return False
+        px, py = pts[0]
         w = self.draw.textlength(text, font=self.small)
         right = px + 6 + w > self.width - 4
         at, anchor = ((px - 6, py - 6), "rb") if right else ((px + 6, py - 6), "lb")

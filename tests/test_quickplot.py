@@ -60,3 +60,13 @@ def test_pareto_png_marks_the_front_and_the_other_points(tmp_path):
     a = np.asarray(img).astype(int)
     assert (a[15:35].min(axis=-1) < 100).any() and (a[570:590].min(axis=-1) < 100).any()
     assert a.std() > 10
+
+
+def test_pareto_png_of_a_sweep_with_a_diverged_point(tmp_path):
+    """A point whose error is NaN (a run that diverged) is on no axis: it is left out, label and all."""
+    rows = [{"trigger.sigma": s, "broadcast_ratio": r, "integral_estimation_error": e, "converged": c}
+            for s, r, e, c in [(0.1, 0.1, 3.0, True), (0.3, 0.3, 1.0, True), (0.7, 0.05, float("nan"), False)]]
+    path = tmp_path / "pareto.png"
+    sweep.plot_pareto(path, rows, ["trigger.sigma"], error_key="integral_estimation_error", title="diverged")
+    img = Image.open(path).convert("RGB")
+    assert img.size == (880, 600) and np.asarray(img).std() > 10
