@@ -13,7 +13,9 @@ short waits that calls it. stdlib only, so it is cheap to import first.
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 import time
 
@@ -52,3 +54,16 @@ def wait(event: threading.Event, timeout: float, *, step: float = 0.1) -> bool:
             return event.is_set()
         if event.wait(min(step, left)):
             return True
+
+
+def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str = "") -> None:
+    """The ``python -m`` entry of a process: :func:`install` first (a stop during the imports is kept for
+    later), then ``load_main()()`` and exit with its status. A stop that arrives before ``main`` handles it
+    (while importing or loading) ends the process with one line and status 130."""
+    install(sigterm_exit=sigterm_exit)
+    try:
+        code = load_main()()
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted while starting{note}", file=sys.stderr, flush=True)
+        os._exit(130)  # now: a half-done import must not turn the exit into a re-raised SIGINT
+    sys.exit(code)

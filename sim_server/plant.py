@@ -446,7 +446,8 @@ class Plant:
             self.viz.plant_frame(k, self.x, e.s1d[k], e.cen_err[k], e.form_err[k], e.est_err[k], rate)
 
     def flush_record(self):
-        """Record the chunk of steps :meth:`_record` has kept (lock held); the engine's rows then end at step k."""
+        """Record the chunk of steps :meth:`_record` has kept (lock held); the engine's rows then reach the last
+        of them."""
         e, count, k0 = self.eng, self.rec_len, self.eng.k
         record_steps(k0, count, self.scn.dt, self.rec_x, self.rec_xhat, self.rec_fired, self.rec_dn, self.rec_thr,
                      e.last_time, e.s1d, self.scn.offsets, e.x_hist, e.est_err, e.cen_err, e.form_err,
