@@ -228,7 +228,7 @@ def subscribe(session, key: str, callback):
     state for every call (an mmap/munmap of its frame stack each time), unless
     the thread's state is kept: the first call on each receiving thread takes
     a lasting reference to it (``PyGILState_Ensure`` without its release).
-    Together ~25 % less CPU per lockstep tick.
+    Measured: ~10 % less CPU per lockstep tick than the default callbacks (plant 1.81 -> 1.60 s per 3000 ticks).
     """
     import zenoh
 
