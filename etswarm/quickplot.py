@@ -207,7 +207,7 @@ class Figure:
 
     def legend(self, ax: Axes, entries: list[tuple[str, str, tuple]]) -> None:
         """``entries``: (label, "dot" | "cross" | "line", colour), in a box at the plot's upper right."""
-        d, (left, top, right, bottom) = self.draw, ax.box
+        d, (_, top, right, _) = self.draw, ax.box
         w = max(int(d.textlength(lab, font=self.small)) for lab, _, _ in entries) + 44
         h = 18 * len(entries) + 8
         x0, y0 = right - w - 8, top + 8
