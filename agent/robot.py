@@ -80,6 +80,10 @@ class Robot:
         self.wait_s = 0.0
         # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
         self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+        # the layouts of a tick's messages (wire.Layout: fixed width, cheap to write and to read)
+        self.lay_state = wire.state_layout(scn.dims, None if self.realtime else len(self.in_nb))
+        self.lay_report = {k: wire.input_layout(k, scn.n_robots, scn.dims) for k in ("init", "input")}
+        self.lay_est = wire.estimate_layout(scn.n_robots, scn.dims, stamped=self.realtime)
         self.latency_ms = {j: array.array("d") for j in self.in_nb}
         self.age_ms = array.array("d")
         self.sent_t = np.zeros((len(self.in_nb), scn.steps + 2))  # per in-link: the send time of each stamp [s]
@@ -89,6 +93,11 @@ class Robot:
         payload = sample.payload.to_bytes()
         with self.lock:
             self.last_activity = time.monotonic()
+            values = self.lay_state.match(payload)  # a tick, read at fixed width (wire.Layout)
+            if values is not None:
+                self.state = self.lay_state.message(values)
+                self._advance()
+                return
             try:
                 msg = wire.decode(payload, kinds=("init", "state", "stop", "hello"))
                 if msg.kind == "hello":  # the plant asks: a fresh neighbour wants to hear from us
@@ -151,7 +160,11 @@ class Robot:
 
     # ------------------------------------------------------------------ the tick
     def _ready(self, counts) -> bool:
-        return all(self.received[j] >= c for j, c in zip(self.in_nb, counts))
+        received = self.received
+        for j, c in zip(self.in_nb, counts):
+            if received[j] < c:
+                return False
+        return True
 
     def _advance(self):
         """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held)."""
@@ -167,21 +180,27 @@ class Robot:
             self.waiting = False
             self.wait_s += time.perf_counter() - self.wait_t0
         self.state = None
-        k = msg.step
-        if msg.kind != "init":
-            self.local.deliver(k)  # sub-step 2 of step k: the link model decides what is usable now
-        if msg.kind == "init":  # step 0, or a fresh agent rejoining at step k
+        k, kind, meta = msg.step, msg.kind, msg.meta
+        if kind == "state" and not meta.get("final"):  # a tick: one compiled call (sub-steps 2-4, trigger of k+1)
+            if self.realtime:
+                self.local.deliver(k)
+                self._ages()  # (of what was just delivered)
+            u, fired = self.local.tick(k, msg.arrays["x"], deliver=not self.realtime)
+            self._report("input", k, u, fired)
+            if self.viz is not None:
+                self._visualise(k + 1, fired)
+        elif kind == "init":  # step 0, or a fresh agent rejoining at step k
             self.cpu0 = time.process_time()
             self.started.set()
-            self.local.broadcasts = int(msg.meta.get("count", 0))
+            self.local.broadcasts = int(meta.get("count", 0))
             # a fresh agent never sees what its neighbours broadcast before it joined: count from here
-            for j, c in zip(self.in_nb, msg.meta.get("counts", ())):
+            for j, c in zip(self.in_nb, meta.get("counts", ())):
                 self.received[j] = max(self.received[j], int(c))
             fired = self.local.trigger(k, msg.arrays["x"])
             self._report("init", k, self.zero_u, fired)
             self._visualise(k, fired)
-        elif msg.kind == "state" and msg.meta.get("final"):
-            # this agent's process dies before step k+1 (a crash fault): no trigger for k+1
+        elif kind == "state":  # this agent's process dies before step k+1 (a crash fault): no trigger for k+1
+            self.local.deliver(k)  # sub-step 2 of step k: the link model decides what is usable now
             u = self.local.step(k, msg.arrays["x"])
             self.local.dnorm[0] = self.local.thr[0] = 0.0
             self._report("input", k, u, False)
@@ -190,17 +209,13 @@ class Robot:
             if self.viz is not None:
                 self.viz.close()
             self._end(0, None)
-        elif msg.kind == "state":
-            if self.realtime:
-                self._ages()
-            u, fired = self.local.tick(k, msg.arrays["x"])
-            self._report("input", k, u, fired)
-            self._visualise(k + 1, fired)
-        elif self.realtime:  # stop: neighbours' last broadcasts may still be in flight; take them, then leave
-            threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
-        else:  # stop: every broadcast up to the last step is in; report and leave
-            self._bye(k)
-            self._end(0, None)
+        else:  # stop
+            self.local.deliver(k)  # the last step has its delivery too (SPEC §3)
+            if self.realtime:  # neighbours' last broadcasts may still be in flight; take them, then leave
+                threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
+            else:  # every broadcast up to the last step is in; report and leave
+                self._bye(k)
+                self._end(0, None)
 
     def _bye_later(self, k):
         with self.lock:
@@ -213,11 +228,10 @@ class Robot:
         if fired:
             k_next = step + 1 if kind == "input" else step
             # realtime: its send time, for the receivers' latency and information age
-            meta = {"t": time.time()} if self.realtime else {}
-            self.pub_est.put(wire.encode("estimate", self.rid, k_next, lo.broadcasts - 1, {"xhat": lo.xhat[0]}, **meta))
-        self.pub_in.put(wire.encode(kind, self.rid, step, self.seq_input, {"u": u, "xhat": lo.xhat[0]},
-                                    count=lo.broadcasts, fired=fired, missed=lo.missed(),
-                                    delta_norm=float(lo.dnorm[0]), threshold=float(lo.thr[0])))
+            stamp = (time.time(),) if self.realtime else ()
+            self.pub_est.put(self.lay_est.encode(self.rid, k_next, lo.broadcasts - 1, lo.xhat[0], *stamp))
+        self.pub_in.put(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0], lo.broadcasts,
+                                                     fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
         self.seq_input += 1
 
     def _ages(self):

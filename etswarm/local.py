@@ -18,13 +18,16 @@ from etswarm.observer import advance
 
 
 @njit(cache=True, error_model="numpy")
-def _tick(k, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
-          xhat, last, held, x_own, u, x_next, fired, dnorm, thr):
-    """Sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
+def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
+          xhat, last, held, x_own, u, x_next, fired, dnorm, thr,
+          held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
+    """Sub-step 2 (if ``deliver``), sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
 
     ``x_next = x_own + dt u`` is the plant's own Euler step (the same bits), so
     the trigger of k+1 sees the position the plant will send.
     """
+    if deliver:
+        _deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
     advance(xhat, ids, x_own, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
     _, nr, dims = xhat.shape
     for d in range(dims):
@@ -67,6 +70,21 @@ class LocalAgent:
         self.x_next = np.zeros((1, dims))
         self.broadcasts = 0
         self._init_links(scn, robot)
+        self._bind()
+
+    def _bind(self):
+        """What _tick takes besides (k, deliver), and _send besides the message: the arrays are updated in
+        place, never rebound."""
+        scn = self.scn
+        self._send_args = (self.link_delay, self.link_jitter, self.link_loss, self.link_burst, self.link_has_burst,
+                           self.ge_bad, self.link_blocked, self.link_uni, self.link_dst, self.up, self.up, self.held,
+                           self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable, self.link_counters,
+                           self.delay_sum, self.delay_max)
+        self._tick_args = (scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1),
+                           float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat,
+                           self.last, self.held, self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr,
+                           self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable, self.link_counters,
+                           self.delay_sum, self.delay_max)
 
     def _init_links(self, scn, robot):
         """The network model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
@@ -108,10 +126,7 @@ class LocalAgent:
         net = self.scn.network
         if net is not None and stamp < net.down.shape[1] and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
             return  # sent while this robot's agent is (scheduled to be) gone: the plant counts it as dropped
-        _send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, self.link_delay, self.link_jitter,
-              self.link_loss, self.link_burst, self.link_has_burst, self.ge_bad, self.link_blocked, self.link_uni,
-              self.link_dst, self.up, self.up, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,
-              self.link_counters, self.delay_sum, self.delay_max)
+        _send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, *self._send_args)
 
     def deliver(self, k: int) -> None:
         """Sub-step 2 at step k: the newest broadcast usable now on each in-link becomes the held value."""
@@ -141,6 +156,7 @@ class LocalAgent:
         """Load the compiled kernels now (numba loads each from its cache on first call, which takes a while)."""
         probe = LocalAgent.__new__(LocalAgent)
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        probe._bind()  # its own copies
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])
         if len(self.in_neighbours):  # the link model too: compiling it mid-run would stall a realtime agent
@@ -169,16 +185,14 @@ class LocalAgent:
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
         return self.u[0].copy()
 
-    def tick(self, k: int, x_own) -> tuple[np.ndarray, bool]:
-        """Sub-steps 3-4 at step k, then the trigger of step k+1 at the position the plant will integrate.
+    def tick(self, k: int, x_own, deliver: bool = True) -> tuple[np.ndarray, bool]:
+        """Sub-step 2 at step k (unless ``deliver`` is False: the caller ran :meth:`deliver`), sub-steps 3-4,
+        then the trigger of step k+1 at the position the plant will integrate.
 
-        Returns ``(u_i(k), fired at k+1)``; one compiled call per tick.
+        Returns ``(u_i(k), fired at k+1)``; one compiled call per tick (a lockstep agent's whole tick).
         """
-        scn = self.scn
         self.x_own[0] = x_own
-        _tick(k, scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2),
-              self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat, self.last, self.held,
-              self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr)
+        _tick(k, deliver, *self._tick_args)
         fired = bool(self.fired[0])
         if fired:
             self.broadcasts += 1

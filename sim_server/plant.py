@@ -97,6 +97,10 @@ class Plant:
         self.buf_dn = np.zeros(self.n)
         self.buf_thr = np.zeros(self.n)
         self.buf_missed = np.zeros(self.n, dtype=np.int64)  # per agent, as it last reported
+        # the rows of buf_u and buf_xhat as bytes: a report's raw arrays are copied in as they are
+        self.u_rows = [memoryview(row).cast("B") for row in self.buf_u]
+        self.xhat_rows = [memoryview(row).cast("B") for row in self.buf_xhat]
+        self.lay_input = wire.input_layout("input", self.n, scn.dims)
         self.missed_base = np.zeros(self.n, dtype=np.int64)  # what crashed predecessors had counted
         self.nobody = 0  # broadcasts sent to an agent that was gone, so far
         self.startup_s = None
@@ -126,6 +130,8 @@ class Plant:
         self.commands = json.loads(args.agent_commands) if args.agent_commands else {}
         # realtime mode (SPEC §6): the wall clock drives the steps, inputs are applied as they are
         self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+        self.lay_state = [wire.state_layout(scn.dims, None if self.realtime else len(self.in_nb[i]))
+                          for i in range(self.n)]
         self.clock = None  # realtime.DeadlineClock
         self.late = np.zeros(self.n, dtype=np.int64)  # inputs that arrived after their step was integrated
         self.last_input = np.zeros(self.n)  # monotonic time of each agent's latest input
@@ -165,90 +171,110 @@ class Plant:
     def _on_input(self, who, sample):
         payload = sample.payload.to_bytes()
         with self.lock:
-            try:
-                msg = wire.decode(payload, kinds=self.kinds_in)
-                if msg.kind != "bye":
-                    for name, shape in self.shapes.items():
-                        a = msg.arrays.get(name)
-                        if a is None or a.shape != shape:
-                            raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
-                if msg.sender != who or not 1 <= msg.sender <= self.n:
-                    raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
-            except wire.WireError as exc:
-                self.rejected[exc.reason] += 1
-                logger.warning("rejected an input message: %s", exc)
-                return
-            if msg.kind == "bye":
-                if msg.meta.get("crash"):
-                    self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
-                    self.crash_arrays.setdefault(msg.sender, []).append(dict(msg.arrays))
-                    self.missed_base[msg.sender - 1] = self.buf_missed[msg.sender - 1]
+            report = self.lay_input.match(payload)  # a tick's report, read at fixed width (wire.Layout)
+            if report is not None and report[0] == who:
+                kind = "input"
+            else:
+                kind, report = self._read(who, payload)  # anything else, read in full
+                if report is None:
                     return
-                self.byes[msg.sender] = msg.meta
-                self.bye_arrays[msg.sender] = dict(msg.arrays)
-                if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
-                    self.phase = "done"
-                    self.done.set()
-                return
             if self.realtime:
-                self._on_input_realtime(msg)
+                self._on_input_realtime(kind, report)
                 return
-            if self.phase == "restart" and msg.kind == "init" and msg.sender == self.restarting:
-                self._take(msg)
+            sender, step = report[0], report[1]
+            if self.phase == "restart" and kind == "init" and sender == self.restarting:
+                self._take(report)
                 self.resume.set()
                 return
             if self.phase == "restart":
                 return  # simulated time is paused
-            if msg.kind != self.phase or msg.step != self.step:
+            if kind != self.phase or step != self.step:
                 self.rejected["stale"] += 1
                 return
-            if msg.sender not in self._expected(self.step):
+            if sender not in self._expected(step):
                 self.rejected["stale"] += 1
                 return
-            self._take(msg)
-            if len(self.got) == len(self._expected(self.step)):
+            self._take(report)
+            if len(self.got) == len(self._expected(step)):
                 self._tick()
 
-    def _on_input_realtime(self, msg):
+    def _read(self, who, payload):
+        """Decode and check a message on robot ``who``'s input key (lock held): ``(kind, report)`` of an
+        init or input report (the values :meth:`_take` keeps), ``(None, None)`` for a final report (kept
+        here) or a rejected message (counted and logged)."""
+        try:
+            msg = wire.decode(payload, kinds=self.kinds_in)
+            if msg.kind != "bye":
+                for name, shape in self.shapes.items():
+                    a = msg.arrays.get(name)
+                    if a is None or a.shape != shape:
+                        raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
+            if msg.sender != who or not 1 <= msg.sender <= self.n:
+                raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
+        except wire.WireError as exc:
+            self.rejected[exc.reason] += 1
+            logger.warning("rejected an input message: %s", exc)
+            return None, None
+        if msg.kind != "bye":
+            m = msg.meta
+            return msg.kind, [msg.sender, msg.step, msg.seq, msg.arrays["u"].tobytes(), msg.arrays["xhat"].tobytes(),
+                              int(m.get("count", 0)), bool(m.get("fired")), int(m.get("missed", 0)),
+                              float(m.get("delta_norm", 0.0)), float(m.get("threshold", 0.0))]
+        if msg.meta.get("crash"):
+            self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
+            self.crash_arrays.setdefault(msg.sender, []).append(dict(msg.arrays))
+            self.missed_base[msg.sender - 1] = self.buf_missed[msg.sender - 1]
+            return None, None
+        self.byes[msg.sender] = msg.meta
+        self.bye_arrays[msg.sender] = dict(msg.arrays)
+        if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
+            self.phase = "done"
+            self.done.set()
+        return None, None
+
+    def _on_input_realtime(self, kind, report):
         """Realtime: the newest input of each agent is what the plant applies when the next step is due."""
-        i = msg.sender - 1
-        if msg.kind == "init":
-            if self.phase == "init" and msg.step == 0:
-                self._take(msg)
+        sender, step = report[0], report[1]
+        i = sender - 1
+        if kind == "init":
+            if self.phase == "init" and step == 0:
+                self._take(report)
                 if len(self.got) == self.n:
                     self.ready.set()
-            elif msg.sender in self.joining:  # a fresh agent of a crash fault has joined
-                self._take(msg, accumulate=True)
-                t_sent = self.joining.pop(msg.sender)
-                self.rejoined[msg.sender] = self.step
-                self.rejoin_s[msg.sender] = time.monotonic() - self.standby_t.pop(msg.sender, t_sent)
-                self.standby.pop(msg.sender, None)
+            elif sender in self.joining:  # a fresh agent of a crash fault has joined
+                self._take(report, accumulate=True)
+                t_sent = self.joining.pop(sender)
+                self.rejoined[sender] = self.step
+                self.rejoin_s[sender] = time.monotonic() - self.standby_t.pop(sender, t_sent)
+                self.standby.pop(sender, None)
             return
-        if self.phase not in ("running", "bye") or msg.sender in self.awaiting or msg.sender in self.joining:
+        if self.phase not in ("running", "bye") or sender in self.awaiting or sender in self.joining:
             return
-        if realtime.is_late(msg.step, self.step):
+        if realtime.is_late(step, self.step):
             self.late[i] += 1
-        self._take(msg, accumulate=True)
+        self._take(report, accumulate=True)
         if self.phase == "bye":  # the last step is recorded already; a broadcast reported after it still counts
             e = self.eng
             if self.buf_fired[i]:
                 e.fired_hist[self.scn.steps, i] = True
             e.counts[i] = self.counts[i]
 
-    def _take(self, msg, accumulate=False):
-        """Keep an agent's report of this tick (lock held); ``accumulate``: broadcasts since the last record add up."""
-        i = msg.sender - 1
-        self.got[msg.sender] = True
-        self.buf_u[i] = msg.arrays["u"]
-        self.buf_xhat[i] = msg.arrays["xhat"]
-        meta = msg.meta
-        fired = bool(meta.get("fired"))
+    def _take(self, report, accumulate=False):
+        """Keep an agent's report of this tick (lock held); ``accumulate``: broadcasts since the last record add up.
+
+        ``report``: sender, step, seq, the raw bytes of ``u`` and ``xhat``, count, fired, missed, delta_norm,
+        threshold (the values of :func:`etswarm.wire.input_layout`)."""
+        sender, _, _, u, xhat, count, fired, missed, dn, thr = report
+        i = sender - 1
+        self.got[sender] = True
+        self.u_rows[i][:] = u
+        self.xhat_rows[i][:] = xhat
         self.buf_fired[i] = (self.buf_fired[i] or fired) if accumulate else fired
         self.last_input[i] = time.monotonic()
-        self.buf_dn[i] = meta.get("delta_norm", 0.0)
-        self.buf_thr[i] = meta.get("threshold", 0.0)
-        self.counts[i] = meta.get("count", 0)
-        self.buf_missed[i] = self.missed_base[i] + int(meta.get("missed", 0))
+        self.buf_dn[i] = dn
+        self.buf_thr[i] = thr
+        self.counts[i] = count
+        self.buf_missed[i] = self.missed_base[i] + missed
         self.msg["input_published"] += 1
 
     def _scheduled_down(self, robot, k=None) -> bool:
@@ -271,18 +297,26 @@ class Plant:
         nxt = min(step + 1, self.scn.steps)
         faults = self.any_down
         lean = self.realtime and kind == "state"  # realtime agents wait for nobody: no counts needed
+        counts = self.counts.tolist()
         for i in range(self.n):
             if only is not None:
                 if i + 1 != only:
                     continue
             elif faults and self._absent(i, step):
                 continue  # a crashed robot's agent is gone: nothing is sent to it
-            meta = {} if lean else {"counts": [int(self.counts[j]) for j in self.in_nb[i]]}
-            if faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]:
-                meta["final"] = True  # its agent dies before step k+1: no trigger for k+1, then exit
-            if only is not None:
-                meta["count"] = int(self.counts[i])  # a fresh agent goes on numbering its broadcasts
-            self.pubs[i].put(wire.encode(kind, 0, step, step, {"x": x[i]}, **meta))
+            # its agent dies before step k+1 (a crash fault): no trigger for k+1, then exit
+            final = faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]
+            if kind == "state" and not final:  # a tick: its fixed-width layout (wire.Layout)
+                their = () if lean else [counts[j] for j in self.in_nb[i]]
+                payload = self.lay_state[i].encode(0, step, step, x[i], *their)
+            else:
+                meta = {} if lean else {"counts": [counts[j] for j in self.in_nb[i]]}
+                if final:
+                    meta["final"] = True
+                if only is not None:
+                    meta["count"] = counts[i]  # a fresh agent goes on numbering its broadcasts
+                payload = wire.encode(kind, 0, step, step, {"x": x[i]}, **meta)
+            self.pubs[i].put(payload)
             self.msg["state_published"] += 1
 
     def _tick(self):

@@ -82,9 +82,7 @@ def test_agents_applying_the_network_model_on_receipt_equal_the_batch_engine(net
 
     hand_over(0, f)
     for k in range(scn.steps):
-        for a in agents:
-            a.deliver(k)
-        out = [a.tick(k, x[i]) for i, a in enumerate(agents)]
+        out = [a.tick(k, x[i]) for i, a in enumerate(agents)]  # its sub-step 2 (delivery) included
         x = x + scn.dt * np.array([u for u, _ in out])
         f = [fi for _, fi in out]
         hand_over(k + 1, f)

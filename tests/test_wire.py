@@ -133,3 +133,137 @@ def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog)
     assert got == [n for n in range(200) if n != 3]
     assert threading.get_ident() not in threads and len(threads) == 1  # one receiving thread (wire.RUNTIME)
     assert any("boom" in r.getMessage() or (r.exc_info and "boom" in str(r.exc_info[1])) for r in caplog.records)
+
+
+# ----------------------------------------------------------------------------- fixed-width layouts (wire.Layout)
+
+def _layouts():
+    rng = np.random.default_rng(3)
+    u, xhat, x = rng.normal(size=2), rng.normal(size=(4, 2)), rng.normal(size=2)
+    return [
+        (wire.input_layout("input", 4, 2), (3, 17, 9, u, xhat, 5, True, 2, 0.25, 1.5),
+         {"kind": "input", "from": 3, "step": 17, "seq": 9, "arrays": {"u": u, "xhat": xhat},
+          "meta": {"count": 5, "fired": True, "missed": 2, "delta_norm": 0.25, "threshold": 1.5}}),
+        (wire.input_layout("init", 4, 2), (1, 0, 0, np.zeros(2), xhat, 0, False, 0, 0.0, 0.0),
+         {"kind": "init", "from": 1, "step": 0, "seq": 0, "arrays": {"u": np.zeros(2), "xhat": xhat},
+          "meta": {"count": 0, "fired": False, "missed": 0, "delta_norm": 0.0, "threshold": 0.0}}),
+        (wire.state_layout(2, 1), (0, 41, 41, x, 7), {"kind": "state", "from": 0, "step": 41, "seq": 41,
+                                                       "arrays": {"x": x}, "meta": {"counts": [7]}}),
+        (wire.state_layout(2, 3), (0, 2**40, 5, x, 1, 0, 2**33),
+         {"kind": "state", "from": 0, "step": 2**40, "seq": 5, "arrays": {"x": x}, "meta": {"counts": [1, 0, 2**33]}}),
+        (wire.state_layout(2, 0), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3, "arrays": {"x": x},
+                                                  "meta": {"counts": []}}),
+        (wire.state_layout(2, None), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3,
+                                                     "arrays": {"x": x}}),
+        (wire.estimate_layout(4, 2), (2, 8, 0, xhat), {"kind": "estimate", "from": 2, "step": 8, "seq": 0,
+                                                        "arrays": {"xhat": xhat}}),
+        (wire.estimate_layout(4, 2, stamped=True), (2, 8, -1, xhat, 1.7e9),
+         {"kind": "estimate", "from": 2, "step": 8, "seq": -1, "arrays": {"xhat": xhat}, "meta": {"t": 1.7e9}}),
+    ]
+
+
+def _plain(body):
+    """A decoded msgpack body with its arrays as numpy arrays (to compare)."""
+    out = dict(body)
+    if "arrays" in out:
+        out["arrays"] = {k: np.frombuffer(s["data"], dtype="<f8").reshape(s["shape"]) for k, s in body["arrays"].items()}
+    return out
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_a_layout_writes_the_specs_msgpack_map(case):
+    """Read back by msgpack itself: the map of SPEC §6 with every field, arrays as raw float64 bytes + shape."""
+    layout, values, want = _layouts()[case]
+    payload = layout.encode(*values)
+    assert len(payload) == layout.size
+    body = msgpack.unpackb(payload, raw=False)
+    assert body.pop("v") == wire.SCHEMA_VERSION
+    got = _plain(body)
+    for name, a in want.pop("arrays", {}).items():
+        np.testing.assert_array_equal(got["arrays"].pop(name), a)
+        assert list(a.shape) == body["arrays"][name]["shape"]
+    assert got.pop("arrays", {}) == {}
+    assert got == want
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_a_layout_reads_what_decode_reads(case):
+    layout, values, _ = _layouts()[case]
+    payload = layout.encode(*values)
+    full = wire.decode(payload)  # the general decoder, validating everything
+    fast = layout.message(layout.match(payload))
+    assert (fast.kind, fast.sender, fast.step, fast.seq, fast.meta) == (full.kind, full.sender, full.step, full.seq,
+                                                                       full.meta)
+    assert fast.arrays.keys() == full.arrays.keys()
+    for k in full.arrays:
+        assert fast.arrays[k].shape == full.arrays[k].shape and np.array_equal(fast.arrays[k], full.arrays[k])
+    via = wire.decode(payload, layouts=(layout,))  # the receivers' call: the fixed-width read
+    assert (via.kind, via.step, via.meta) == (full.kind, full.step, full.meta)
+    assert all(np.array_equal(via.arrays[k], full.arrays[k]) for k in full.arrays)
+
+
+def test_a_layout_matches_nothing_but_its_own_valid_messages():
+    """Every byte of a message changed in turn: what still matches is exactly what decode() accepts, with the
+    same values; everything else falls back to decode(), which accepts it or rejects it with its reason."""
+    layout, values, _ = _layouts()[0]
+    payload = layout.encode(*values)
+    matched = 0
+    for pos in range(len(payload)):
+        for flip in (0x01, 0x80, 0xFF):
+            bad = bytearray(payload)
+            bad[pos] ^= flip
+            bad = bytes(bad)
+            got = layout.match(bad)
+            if got is None:
+                try:
+                    m = wire.decode(bad, layouts=(layout,))
+                except WireError:
+                    continue
+                assert wire.decode(bad).kind == m.kind  # accepted the general way: same answer with or without
+                continue
+            matched += 1
+            full = wire.decode(bad)
+            assert list(got[:3]) == [full.sender, full.step, full.seq]
+            assert full.meta == layout.message(got).meta
+            assert np.array_equal(full.arrays["xhat"], layout.message(got).arrays["xhat"])
+    assert matched > 0  # changed values (not fixed bytes) still match
+    assert layout.match(payload[:-1]) is None and layout.match(payload + b"\x00") is None
+    fired = payload.index(msgpack.packb("fired")) + len(msgpack.packb("fired"))
+    assert payload[fired] in (0xC2, 0xC3)
+    for byte in (0xC0, 0xC1, 0xC4, 0x01):  # nil, never-used, bin8, fixint: not a bool
+        assert layout.match(payload[:fired] + bytes([byte]) + payload[fired + 1:]) is None
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_layout_never_passes_a_non_finite_value(bad):
+    layout = wire.estimate_layout(4, 2)
+    a = np.zeros((4, 2))
+    a[3, 0] = bad
+    payload = layout.encode(1, 2, 3, a)
+    assert layout.match(payload) is None
+    with pytest.raises(WireError) as exc:
+        wire.decode(payload, layouts=(layout,))
+    assert exc.value.reason == "nonfinite"
+    a[3, 0], a[0, 0] = 1.5e308, 1.5e308  # finite, though the sum overflows
+    assert np.array_equal(layout.message(layout.match(layout.encode(1, 2, 3, a))).arrays["xhat"], a)
+
+
+def test_a_layout_takes_any_float_array_of_its_shape_and_refuses_others():
+    layout = wire.estimate_layout(2, 4)
+    a = np.arange(8.0).reshape(4, 2)
+    for view in (a.T, np.asfortranarray(a.T), a.T.astype(np.float32), a.T.tolist()):
+        m = wire.decode(layout.encode(1, 0, 0, view))
+        assert np.array_equal(m.arrays["xhat"], np.asarray(view, dtype=float))
+    for wrong in (np.zeros((4, 2)), np.zeros(8), np.zeros((2, 4, 1))):
+        with pytest.raises(ValueError, match="shape"):
+            layout.encode(1, 0, 0, wrong)
+    with pytest.raises(TypeError):
+        layout.encode(1, 0, 0)  # a value missing
+
+
+def test_a_minimal_encoding_of_the_same_message_is_decoded_the_general_way():
+    layout = wire.estimate_layout(4, 2)
+    payload = wire.encode("estimate", 2, 8, 0, {"xhat": np.ones((4, 2))})  # small ints: other bytes
+    assert layout.match(payload) is None
+    m = wire.decode(payload, layouts=(layout,))
+    assert (m.kind, m.sender, m.step, m.seq) == ("estimate", 2, 8, 0) and np.array_equal(m.arrays["xhat"], np.ones((4, 2)))
