@@ -33,6 +33,7 @@ logger = logging.getLogger("agent")
 
 HELLO_EVERY_S = 0.02
 EXIT_PLANT_GONE = 3
+_NO_META: dict = {}
 STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
 
 
@@ -95,7 +96,7 @@ class Robot:
             self.last_activity = time.monotonic()
             values = self.lay_state.match(payload)  # a tick, read at fixed width (wire.Layout)
             if values is not None:
-                self.state = self.lay_state.message(values)
+                self.state = ("state", values[1], values[3], values[4:], _NO_META)  # x as its raw bytes
                 self._advance()
                 return
             try:
@@ -108,7 +109,7 @@ class Robot:
             except wire.WireError as exc:
                 self._reject(exc, "the plant")
                 return
-            self.state = msg
+            self.state = (msg.kind, msg.step, msg.arrays["x"], msg.meta.get("counts", ()), msg.meta)
             self._advance()
 
     def _on_estimate(self, sender, sample):
@@ -167,10 +168,11 @@ class Robot:
         return True
 
     def _advance(self):
-        """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held)."""
-        msg = self.state
-        counts = msg.meta.get("counts", ())
-        if msg.kind != "init" and not self.realtime and not self._ready(counts):
+        """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held).
+
+        ``self.state``: (kind, step, own position (array or raw bytes), the in-neighbours' counts, meta)."""
+        kind, k, x, counts, meta = self.state
+        if kind != "init" and not self.realtime and not self._ready(counts):
             if not self.waiting:
                 self.waiting = True
                 self.waited_ticks += 1
@@ -180,12 +182,11 @@ class Robot:
             self.waiting = False
             self.wait_s += time.perf_counter() - self.wait_t0
         self.state = None
-        k, kind, meta = msg.step, msg.kind, msg.meta
         if kind == "state" and not meta.get("final"):  # a tick: one compiled call (sub-steps 2-4, trigger of k+1)
             if self.realtime:
                 self.local.deliver(k)
                 self._ages()  # (of what was just delivered)
-            u, fired = self.local.tick(k, msg.arrays["x"], deliver=not self.realtime)
+            u, fired = self.local.tick(k, x, deliver=not self.realtime)
             self._report("input", k, u, fired)
             if self.viz is not None:
                 self._visualise(k + 1, fired)
@@ -196,12 +197,12 @@ class Robot:
             # a fresh agent never sees what its neighbours broadcast before it joined: count from here
             for j, c in zip(self.in_nb, meta.get("counts", ())):
                 self.received[j] = max(self.received[j], int(c))
-            fired = self.local.trigger(k, msg.arrays["x"])
+            fired = self.local.trigger(k, x)
             self._report("init", k, self.zero_u, fired)
             self._visualise(k, fired)
         elif kind == "state":  # this agent's process dies before step k+1 (a crash fault): no trigger for k+1
             self.local.deliver(k)  # sub-step 2 of step k: the link model decides what is usable now
-            u = self.local.step(k, msg.arrays["x"])
+            u = self.local.step(k, x)
             self.local.dnorm[0] = self.local.thr[0] = 0.0
             self._report("input", k, u, False)
             self.pub_in.put(wire.encode("bye", self.rid, k, self.seq_input, self._samples(), crash=True,

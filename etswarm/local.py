@@ -76,6 +76,7 @@ class LocalAgent:
         """What _tick takes besides (k, deliver), and _send besides the message: the arrays are updated in
         place, never rebound."""
         scn = self.scn
+        self._x_own_bytes = memoryview(self.x_own).cast("B")
         self._send_args = (self.link_delay, self.link_jitter, self.link_loss, self.link_burst, self.link_has_burst,
                            self.ge_bad, self.link_blocked, self.link_uni, self.link_dst, self.up, self.up, self.held,
                            self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable, self.link_counters,
@@ -163,9 +164,16 @@ class LocalAgent:
             probe.receive(int(self.in_neighbours[0]), 0, 0, probe.xhat[0])
             probe.deliver(0)
 
+    def _set_own(self, x_own) -> None:
+        """The measured own position [m]: an array, or its raw float64 bytes (as a state message carries it)."""
+        if x_own.__class__ is bytes:
+            self._x_own_bytes[:] = x_own
+        else:
+            self.x_own[0] = x_own
+
     def trigger(self, k: int, x_own) -> bool:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
-        self.x_own[0] = x_own
+        self._set_own(x_own)
         triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self.x_own,
                           self.scn.n_robots, self.params, self.fired, self.dnorm, self.thr)
         if self.fired[0]:
@@ -180,7 +188,7 @@ class LocalAgent:
     def step(self, k: int, x_own) -> np.ndarray:
         """Sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the estimate."""
         scn = self.scn
-        self.x_own[0] = x_own
+        self._set_own(x_own)
         advance(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
         return self.u[0].copy()
@@ -191,7 +199,7 @@ class LocalAgent:
 
         Returns ``(u_i(k), fired at k+1)``; one compiled call per tick (a lockstep agent's whole tick).
         """
-        self.x_own[0] = x_own
+        self._set_own(x_own)
         _tick(k, deliver, *self._tick_args)
         fired = bool(self.fired[0])
         if fired:

@@ -163,8 +163,8 @@ class Layout:
 
     ``meta`` is a sequence of ``(name, type)``, type ``"int"``, ``"float"``, ``"bool"`` or ``("ints", m)``
     (a list of m integers). Values are, in order: sender, step, seq, then each array (a float64 array
-    of its shape to :meth:`encode`; its raw bytes from :meth:`match`), then each meta value (an
-    ``("ints", m)`` list as m separate values).
+    of its shape to ``encode``; its raw bytes from :meth:`match`), then each meta value (an ``("ints", m)``
+    one sequence to ``encode``, m separate values from :meth:`match`).
     """
 
     def __init__(self, kind: str, arrays: dict | None = None, meta=()):
@@ -223,7 +223,6 @@ class Layout:
                     raise ValueError(f"meta {name!r}: unknown type {typ!r}")
         tail = bytes(fixed)  # fixed bytes after the last value (an empty list, say)
         self.kind, self.meta = kind, meta
-        self.n_values = len(pieces)
         self._pack = struct.Struct(">" + "".join(f"{len(f)}s{c}" for f, c in pieces) + f"{len(tail)}s")
         self._values = struct.Struct(">" + "".join(f"{len(f)}x{c}" for f, c in pieces) + f"{len(tail)}x")
         self._fixed = [f for f, _ in pieces] + [tail]  # the fixed bytes before each value, and after the last
@@ -266,20 +265,30 @@ class Layout:
                              f"expected {self.shapes[s]}")
         return a.tobytes()
 
+    def _count(self, name, seq):
+        raise ValueError(f"{self.kind} layout: meta {name!r} holds {len(seq)} values, expected {dict(self.meta)[name][1]}")
+
     def _specialise(self):
-        """Write this layout's ``encode(sender, step, seq, *values) -> bytes`` (values: its arrays, then its
-        meta values, in the layout's order): one ``struct.pack`` of the fixed bytes and the values, no loops;
-        it runs for every message of a tick (~0.6-1 µs; a generic one with loops took twice as long)."""
-        names = ["sender", "step", "seq"] + [f"v{i}" for i in range(self.n_values - 3)]
-        body = []
+        """Write this layout's ``encode(sender, step, seq, *arrays, *meta) -> bytes`` (its arrays, then one
+        value per meta key, a sequence of m integers for an ``("ints", m)``, in the layout's order): one
+        ``struct.pack`` of the fixed bytes and the values, no loops; it runs for every message of a tick
+        (~0.6-1 µs; a generic one with loops took twice as long)."""
+        params = ["sender", "step", "seq"] + [f"a{s}" for s in range(len(self.shapes))] + [f"m{i}" for i in
+                                                                                          range(len(self.meta))]
+        body, flat = [], params[:3 + len(self.shapes)]  # flat: the expression of each packed value
         for s, shape in enumerate(self.shapes):
-            v = names[3 + s]
-            body.append(f"    {v} = {v}.tobytes() if {v}.__class__ is ndarray and {v}.dtype is F64 and "
-                        f"{v}.shape == {shape!r} else self._bytes({v}, {s})")
-        for b in self.bools:
-            body.append(f"    {names[b]} = 0xC3 if {names[b]} else 0xC2")
-        args = ", ".join(f"F{i}, {v}" for i, v in enumerate(names)) + f", F{len(names)}"
-        src = f"def encode({', '.join(names)}):\n" + "\n".join(body) + f"\n    return pack({args})\n"
+            body.append(f"    a{s} = a{s}.tobytes() if a{s}.__class__ is ndarray and a{s}.dtype is F64 and "
+                        f"a{s}.shape == {shape!r} else self._bytes(a{s}, {s})")
+        for i, (name, typ) in enumerate(self.meta):
+            if typ == "bool":
+                flat.append(f"0xC3 if m{i} else 0xC2")
+            elif typ.__class__ is tuple:
+                body.append(f"    if len(m{i}) != {typ[1]}:\n        self._count({name!r}, m{i})")
+                flat += [f"m{i}[{j}]" for j in range(typ[1])]
+            else:
+                flat.append(f"m{i}")
+        args = "".join(f"F{i}, {v}, " for i, v in enumerate(flat)) + f"F{len(flat)}"
+        src = f"def encode({', '.join(params)}):\n" + "\n".join(body) + f"\n    return pack({args})\n"
         scope = {"ndarray": np.ndarray, "F64": _F64, "self": self, "pack": self._pack.pack}
         scope.update({f"F{i}": f for i, f in enumerate(self._fixed)})
         exec(src, scope)  # noqa: S102 - the source is built above from the layout's own names, nothing else

@@ -72,7 +72,7 @@ class Plant:
         self.n = scn.n_robots
         self.alive = set()
         self.rejected = Counter()
-        self.in_nb = [graphs.in_neighbours(scn.adjacency, i) for i in range(self.n)]  # 0-based
+        self.in_nb = [graphs.in_neighbours(scn.adjacency, i).tolist() for i in range(self.n)]  # 0-based
         self.counts = np.zeros(self.n, dtype=np.int64)
         self.msg = Counter()
         self.byes = {}
@@ -307,8 +307,10 @@ class Plant:
             # its agent dies before step k+1 (a crash fault): no trigger for k+1, then exit
             final = faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]
             if kind == "state" and not final:  # a tick: its fixed-width layout (wire.Layout)
-                their = () if lean else [counts[j] for j in self.in_nb[i]]
-                payload = self.lay_state[i].encode(0, step, step, x[i], *their)
+                if lean:
+                    payload = self.lay_state[i].encode(0, step, step, x[i])
+                else:
+                    payload = self.lay_state[i].encode(0, step, step, x[i], [counts[j] for j in self.in_nb[i]])
             else:
                 meta = {} if lean else {"counts": [counts[j] for j in self.in_nb[i]]}
                 if final:

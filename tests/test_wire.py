@@ -147,11 +147,11 @@ def _layouts():
         (wire.input_layout("init", 4, 2), (1, 0, 0, np.zeros(2), xhat, 0, False, 0, 0.0, 0.0),
          {"kind": "init", "from": 1, "step": 0, "seq": 0, "arrays": {"u": np.zeros(2), "xhat": xhat},
           "meta": {"count": 0, "fired": False, "missed": 0, "delta_norm": 0.0, "threshold": 0.0}}),
-        (wire.state_layout(2, 1), (0, 41, 41, x, 7), {"kind": "state", "from": 0, "step": 41, "seq": 41,
+        (wire.state_layout(2, 1), (0, 41, 41, x, [7]), {"kind": "state", "from": 0, "step": 41, "seq": 41,
                                                        "arrays": {"x": x}, "meta": {"counts": [7]}}),
-        (wire.state_layout(2, 3), (0, 2**40, 5, x, 1, 0, 2**33),
+        (wire.state_layout(2, 3), (0, 2**40, 5, x, (1, 0, 2**33)),
          {"kind": "state", "from": 0, "step": 2**40, "seq": 5, "arrays": {"x": x}, "meta": {"counts": [1, 0, 2**33]}}),
-        (wire.state_layout(2, 0), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3, "arrays": {"x": x},
+        (wire.state_layout(2, 0), (0, 3, 3, x, []), {"kind": "state", "from": 0, "step": 3, "seq": 3, "arrays": {"x": x},
                                                   "meta": {"counts": []}}),
         (wire.state_layout(2, None), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3,
                                                      "arrays": {"x": x}}),
@@ -259,6 +259,8 @@ def test_a_layout_takes_any_float_array_of_its_shape_and_refuses_others():
             layout.encode(1, 0, 0, wrong)
     with pytest.raises(TypeError):
         layout.encode(1, 0, 0)  # a value missing
+    with pytest.raises(ValueError, match="counts"):
+        wire.state_layout(2, 2).encode(0, 1, 1, np.zeros(2), [3])  # a list of the wrong length
 
 
 def test_a_minimal_encoding_of_the_same_message_is_decoded_the_general_way():
