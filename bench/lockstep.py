@@ -2,6 +2,10 @@
 Zenoh lockstep loop (plant -> agents -> plant, the same message sizes, no computation) run in the same
 session, interleaved, so the runtime's overhead over the transport is a ratio.
 
+A second bare loop also carries the run's broadcasts (estimate-sized messages to each agent's ring
+successor on the fraction of ticks the runtime's agents broadcast: `bare_lockstep.py --estimates`), so the
+second ratio is the runtime against the transport of all its messages.
+
     python bench/lockstep.py [--sizes 4,8,16] [--repeat 3] [--duration 3] [--full]
 
 Prints figures; asserts nothing. The machine is shared and noisy: medians of interleaved repeats.
@@ -40,12 +44,12 @@ def runtime(n, duration, extra=()):
         subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
         wall = time.perf_counter() - t0
         s = json.loads((out / "summary.json").read_text())
-    return s["ticks_per_s"], wall
+    return s["ticks_per_s"], wall, s["broadcast_ratio"]
 
 
-def bare(n, ticks):
+def bare(n, ticks, estimates=0.0):
     cmd = [sys.executable, str(Path(__file__).parent / "bare_lockstep.py"), "--n", str(n), "--ticks", str(ticks),
-           "--port", str(free_base(9500, n + 1))]
+           "--port", str(free_base(9500, n + 1)), "--estimates", str(estimates)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
     return float(out.strip().split()[-2])
 
@@ -59,17 +63,22 @@ def main():
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats")
-    print(f"{'N':>4} {'runtime ticks/s':>16} {'no rerun':>9} {'bare ticks/s':>13} {'ratio':>6} {'rerun cost':>11}")
+    print(f"{'N':>4} {'runtime ticks/s':>16} {'no rerun':>9} {'bare ticks/s':>13} {'ratio':>6} "
+          f"{'bare+broadcasts':>16} {'ratio':>6} {'rerun cost':>11}")
     for n in (int(s) for s in args.sizes.split(",")):
-        rt, nr, bl = [], [], []
+        rt, nr, bl, be, rates = [], [], [], [], []
         for _ in range(args.repeat):
             rt.append(runtime(n, args.duration)[0])
-            nr.append(runtime(n, args.duration, ["--no-rerun"])[0])
+            ticks, _, rate = runtime(n, args.duration, ["--no-rerun"])
+            nr.append(ticks)
+            rates.append(rate)
             bl.append(bare(n, int(args.duration * 1000)))
-        r, q, b = statistics.median(rt), statistics.median(nr), statistics.median(bl)
-        print(f"{n:4d} {r:16.0f} {q:9.0f} {b:13.0f} {q / b:6.2f} {100 * (1 - r / q):10.1f}%   "
+            be.append(bare(n, int(args.duration * 1000), estimates=rate))
+        r, q, b, e = (statistics.median(v) for v in (rt, nr, bl, be))
+        print(f"{n:4d} {r:16.0f} {q:9.0f} {b:13.0f} {q / b:6.2f} {e:16.0f} {q / e:6.2f} {100 * (1 - r / q):10.1f}%   "
               f"(with rerun {', '.join(f'{v:.0f}' for v in rt)}; without {', '.join(f'{v:.0f}' for v in nr)};"
-              f" bare {', '.join(f'{v:.0f}' for v in bl)})")
+              f" bare {', '.join(f'{v:.0f}' for v in bl)}; bare+broadcasts {', '.join(f'{v:.0f}' for v in be)}"
+              f" at {100 * statistics.median(rates):.1f} % of agent-ticks)")
     if args.full:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "full"

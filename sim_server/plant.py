@@ -331,7 +331,7 @@ class Plant:
             self.cpu0 = time.process_time()
             k = 0
         else:
-            u = self.buf_u.copy()
+            u = self.buf_u.copy() if self.any_down else self.buf_u
             if self.any_down:
                 for i in range(self.n):
                     if self.down[i, self.step]:  # a crashed robot holds still, or keeps its last input
