@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from dataclasses import dataclass, field
 from functools import lru_cache
 from threading import get_ident, local
@@ -168,8 +169,6 @@ class Layout:
     """
 
     def __init__(self, kind: str, arrays: dict | None = None, meta=()):
-        import struct
-
         if kind not in _KIND_SET:
             raise ValueError(f"unknown kind {kind!r}")
         arrays, meta = dict(arrays or {}), list(meta)

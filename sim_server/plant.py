@@ -211,15 +211,19 @@ class Plant:
                         raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
             if msg.sender != who or not 1 <= msg.sender <= self.n:
                 raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
+            if msg.kind != "bye":
+                m = msg.meta
+                try:
+                    report = [msg.sender, msg.step, msg.seq, msg.arrays["u"].tobytes(), msg.arrays["xhat"].tobytes(),
+                              int(m.get("count", 0)), bool(m.get("fired")), int(m.get("missed", 0)),
+                              float(m.get("delta_norm", 0.0)), float(m.get("threshold", 0.0))]
+                except (TypeError, ValueError, OverflowError):
+                    raise wire.WireError("malformed", "count, missed, delta_norm or threshold is not a number") from None
+                return msg.kind, report
         except wire.WireError as exc:
             self.rejected[exc.reason] += 1
             logger.warning("rejected an input message: %s", exc)
             return None, None
-        if msg.kind != "bye":
-            m = msg.meta
-            return msg.kind, [msg.sender, msg.step, msg.seq, msg.arrays["u"].tobytes(), msg.arrays["xhat"].tobytes(),
-                              int(m.get("count", 0)), bool(m.get("fired")), int(m.get("missed", 0)),
-                              float(m.get("delta_norm", 0.0)), float(m.get("threshold", 0.0))]
         if msg.meta.get("crash"):
             self.crash_reports.setdefault(msg.sender, []).append(msg.meta)
             self.crash_arrays.setdefault(msg.sender, []).append(dict(msg.arrays))

@@ -117,16 +117,25 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
                  wire.encode("estimate", 4, 1, 10**6, {"xhat": bad_nan}),
                  wire.encode("estimate", 4, 1, 10**6, {"xhat": np.zeros((3, 2))}),
                  wire.encode("estimate", 3, 1, 10**6, {"xhat": np.zeros((4, 2))}),
-                 wire.encode("estimate", 4, 1, 0, {"xhat": np.zeros((4, 2))})]
+                 wire.encode("estimate", 4, 1, 0, {"xhat": np.zeros((4, 2))}),
+                 wire.estimate_layout(4, 2).encode(3, 1, 10**6, np.zeros((4, 2)))]  # fixed width, wrong sender
         for payload in rogue:
             pub.put(payload)
+        # and on the plant's input key of robot 1: fixed-width reports of another robot and of a step long
+        # past, and a general-width one whose count is not a number
+        pub_in = wire.reliable_publisher(obs.session, keys.input_(run_id, 1))
+        report = wire.input_layout("input", 4, 2)
+        for payload in [report.encode(2, 5, 5, np.zeros(2), np.zeros((4, 2)), 0, False, 0, 0.0, 0.0),
+                        report.encode(1, 10**6, 5, np.zeros(2), np.zeros((4, 2)), 0, False, 0, 0.0, 0.0),
+                        wire.encode("input", 1, 10**6, 5, {"u": np.zeros(2), "xhat": np.zeros((4, 2))}, count="x")]:
+            pub_in.put(payload)
         out, err = proc.communicate(timeout=90)
         assert proc.returncode == 0, err
         summary, ts = e2e.load_run(tmp_path / "run")
         rej = summary["rejected"]
-        assert rej.get("malformed") == 1 and rej.get("version") == 1 and rej.get("nonfinite") == 1
-        assert rej.get("shape") == 1 and rej.get("sender_mismatch") == 1
-        assert rej.get("stale", 0) + rej.get("duplicate", 0) == 1
+        assert rej.get("malformed") == 2 and rej.get("version") == 1 and rej.get("nonfinite") == 1
+        assert rej.get("shape") == 1 and rej.get("sender_mismatch") == 3
+        assert rej.get("stale", 0) + rej.get("duplicate", 0) == 2
         _assert_equal_to_batch(ts, _batch(3.0))
     finally:
         if proc is not None:
