@@ -191,11 +191,12 @@ class Plant:
             if kind != self.phase or step != self.step:
                 self.rejected["stale"] += 1
                 return
-            if sender not in self._expected(step):
+            expected = self._expected(step)
+            if sender not in expected:
                 self.rejected["stale"] += 1
                 return
             self._take(report)
-            if len(self.got) == len(self._expected(step)):
+            if len(self.got) == len(expected):
                 self._tick()
 
     def _read(self, who, payload):
