@@ -101,6 +101,12 @@ class Plan:
             out += ["--rerun-every", str(self.rerun_every)]
         return out
 
+    @property
+    def parts_closed(self) -> str | None:
+        """The file the plant creates once its part of the recording and its fresh agents' are complete: with
+        every agent gone, the parts can be merged while the plant still writes its run folder."""
+        return str(Path(self.out) / "rerun" / "parts-closed") if self.rerun_parts else None
+
     def merge_cmd(self) -> list[str] | None:
         if not self.rerun_parts:
             return None
@@ -111,6 +117,8 @@ class Plan:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
                "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode, *self.plant_args,
                *self._viz_args("plant")]
+        if self.parts_closed:
+            cmd += ["--parts-closed", self.parts_closed]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
             cmds = {}
             for r in self.restarts:
@@ -196,6 +204,8 @@ def run(plan: Plan, *, env=None) -> int:
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     plant = subprocess.Popen(plan.plant_cmd(), env=env, start_new_session=True)
     agents = []
+    merge, merging = plan.merge_cmd(), None
+    closed = Path(plan.parts_closed) if plan.parts_closed else None
     try:
         for i in range(1, plan.n_robots + 1):
             agents.append(subprocess.Popen(plan.agent_cmd(i), env=env, start_new_session=True))
@@ -205,6 +215,10 @@ def run(plan: Plan, *, env=None) -> int:
                 status = plant.wait(0.2)
             except subprocess.TimeoutExpired:
                 pass
+            if closed and merging is None and closed.exists() and all(a.poll() is not None for a in agents):
+                # every part is complete while the plant still writes its run folder: merge meanwhile
+                # (a session of its own: a Ctrl-C now must not cut the recording short)
+                merging = subprocess.Popen(merge, env=env, start_new_session=True)
             for i, a in enumerate(agents, start=1):
                 if status is None and a.poll() == 2:
                     # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now.
@@ -228,6 +242,7 @@ def run(plan: Plan, *, env=None) -> int:
     finally:
         _stop(agents, signal.SIGTERM, 3.0)
         _stop([plant, *agents], signal.SIGKILL, 2.0)
-        merge = plan.merge_cmd()
-        if merge:
+        if merging is not None:
+            merging.wait()
+        elif merge:
             subprocess.run(merge, env=env)

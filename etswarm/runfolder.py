@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from etswarm import metrics
 from etswarm.errors import RunFolderError
 
 logger = logging.getLogger(__name__)
@@ -66,6 +65,8 @@ def figures(res) -> dict:
     Works with or without per-step histories (sweeps keep none), so a sweep's
     row and ``summary.json`` of the same point are the same numbers.
     """
+    from etswarm import metrics  # (numba: not imported by the launcher, which only names the run folder)
+
     scn = res.scenario
     n_robots = scn.n_robots
     agg = res.aggregates

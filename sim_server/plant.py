@@ -53,6 +53,9 @@ def parse_args(argv=None):
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent to join")
     p.add_argument("--agent-commands", default=None, metavar="JSON",
                    help="{robot: argv} to start a fresh agent with, for crash faults with a restart")
+    p.add_argument("--parts-closed", default=None, metavar="PATH",
+                   help="create this file once this process's part of the recording (--rerun-part) and its fresh "
+                        "agents' parts are complete (the launcher then merges them while the run folder is written)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -813,6 +816,11 @@ def main(argv=None) -> int:
                 child.wait(5)
             except subprocess.TimeoutExpired:
                 child.kill()
+        if args.parts_closed:  # this process's part and its fresh agents' are complete: they may be merged now
+            try:
+                Path(args.parts_closed).touch()
+            except OSError:
+                pass
         try:
             summary = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1,
                                       extra_series=series)

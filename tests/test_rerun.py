@@ -74,6 +74,29 @@ def test_a_launched_run_records_every_entity_of_every_process(tmp_path):
     assert batch == launched
 
 
+
+def test_the_parts_are_merged_while_the_plant_writes_its_plots_and_nothing_is_lost(tmp_path):
+    """With plots (seconds of matplotlib after the last tick), the launcher merges the parts as soon as every
+    agent has left and the plant has said its part is complete (``--parts-closed``): the recording must
+    still hold every row of every process."""
+    run_id = f"rp{os.getpid()}"
+    out = tmp_path / "run"
+    plan = subprocess.run(e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--out", str(out), "--print-plan"],
+                          capture_output=True, text=True, timeout=60)
+    assert f"--parts-closed {out / 'rerun' / 'parts-closed'}" in plan.stdout
+    try:
+        proc = subprocess.run([a for a in e2e.launch_cmd(out, run_id, e2e.free_port(), "--set", "duration=1.0",
+                                                         "--rerun-every", "20") if a != "--no-plots"],
+                              capture_output=True, text=True, timeout=120, start_new_session=True)
+        assert proc.returncode == 0, proc.stderr
+        summary, _ = e2e.load_run(out)
+        assert not (out / "rerun").exists()
+        assert len(list((out / "plots").glob("*.png"))) >= 4
+        _check(out / "recording.rrd", 1000, 20, summary["broadcasts"], run_id)
+    finally:
+        e2e.kill_tagged(run_id)
+    e2e.assert_no_process_left(run_id)
+
 def test_a_missing_viewer_does_not_stop_the_run(tmp_path):
     """--connect to a viewer that is not there: the run completes, says so at most once, and still saves."""
     t0 = time.monotonic()
