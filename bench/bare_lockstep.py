@@ -49,7 +49,8 @@ def agent(args):
         before = (args.id - 2) % args.n + 1  # the ring: robot i hears robot i-1
 
         def on_estimate(sample):
-            heard[0] += len(sample.payload.to_bytes()) > 0
+            sample.payload.to_bytes()  # (what a receiver does with each)
+            heard[0] += 1
 
         sub_est = wire.subscribe(s, f"bare/{args.run}/agent/{before}/estimate", on_estimate)  # noqa: F841
 

@@ -64,9 +64,18 @@ def encode(kind: str, sender: int, step: int, seq: int, arrays: dict | None = No
 
 
 def _array_spec(a) -> dict:
-    if a.__class__ is not np.ndarray or a.dtype != _F64:
-        a = np.asarray(a, dtype=_F64)
+    a = _as_f64(a)
     return {"shape": list(a.shape), "data": a.tobytes()}  # tobytes: C order, whatever the strides
+
+
+def _as_f64(a) -> np.ndarray:
+    return a if a.__class__ is np.ndarray and a.dtype == _F64 else np.asarray(a, dtype=_F64)
+
+
+def _finite(values) -> bool:
+    """Whether every value is finite: a finite sum says so at once; otherwise look at each (finite values
+    may overflow the sum)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 _LOCAL = local()
@@ -123,9 +132,7 @@ def decode(payload: bytes, *, kinds: tuple | None = None, shapes: dict | None = 
         if len(data) != 8 * size:
             raise WireError("shape", f"array {name!r}: {len(data)} bytes for shape {shape}")
         if size <= 1024:
-            # a finite sum means every value is finite; otherwise look (finite values may overflow the sum)
-            values = memoryview(data).cast("d")
-            finite = math.isfinite(sum(values)) or all(map(math.isfinite, values))
+            finite = _finite(memoryview(data).cast("d"))
         else:
             finite = bool(np.isfinite(np.frombuffer(data, dtype=_F64)).all())
         if not finite:
@@ -249,16 +256,16 @@ class Layout:
             if c == "B":  # a bool: 0xc2 or 0xc3, the last bit free
                 mask += b"\xfe"
                 want += b"\xc2"
-            else:
-                mask += bytes(struct.calcsize(">" + c))
-                want += bytes(struct.calcsize(">" + c))
+            else:  # a value: any bytes
+                width = struct.calcsize(">" + c)
+                mask += bytes(width)
+                want += bytes(width)
         self._mask, self._want = int.from_bytes(mask, "big"), int.from_bytes(want, "big")
         self._specialise()
 
     def _bytes(self, a, s: int) -> bytes:
         """Array ``s``'s raw bytes, checked against its shape."""
-        if a.__class__ is not np.ndarray or a.dtype is not _F64:
-            a = np.asarray(a, dtype=_F64)
+        a = _as_f64(a)
         if a.shape != self.shapes[s]:
             raise ValueError(f"{self.kind} layout: array {self.names[s]!r} of shape {a.shape}, "
                              f"expected {self.shapes[s]}")
@@ -299,8 +306,7 @@ class Layout:
         if len(payload) != self.size or int.from_bytes(payload, "big") & self._mask != self._want:
             return None
         if self._floats is not None:
-            floats = self._floats.unpack_from(payload)
-            if not (math.isfinite(sum(floats)) or all(map(math.isfinite, floats))):
+            if not _finite(self._floats.unpack_from(payload)):
                 return None  # decode() names it: nonfinite
         vals = self._values.unpack(payload)
         if self.bools:

@@ -314,13 +314,12 @@ class Plant:
                 continue  # a crashed robot's agent is gone: nothing is sent to it
             # its agent dies before step k+1 (a crash fault): no trigger for k+1, then exit
             final = faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]
+            their = None if lean else [counts[j] for j in self.in_nb[i]]  # its in-neighbours' broadcasts so far
             if kind == "state" and not final:  # a tick: its fixed-width layout (wire.Layout)
-                if lean:
-                    payload = self.lay_state[i].encode(0, step, step, x[i])
-                else:
-                    payload = self.lay_state[i].encode(0, step, step, x[i], [counts[j] for j in self.in_nb[i]])
+                lay = self.lay_state[i]
+                payload = lay.encode(0, step, step, x[i]) if lean else lay.encode(0, step, step, x[i], their)
             else:
-                meta = {} if lean else {"counts": [counts[j] for j in self.in_nb[i]]}
+                meta = {} if lean else {"counts": their}
                 if final:
                     meta["final"] = True
                 if only is not None:
