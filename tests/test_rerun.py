@@ -89,6 +89,8 @@ def test_the_parts_are_merged_while_the_plant_writes_its_plots_and_nothing_is_lo
                                                          "--rerun-every", "20") if a != "--no-plots"],
                               capture_output=True, text=True, timeout=120, start_new_session=True)
         assert proc.returncode == 0, proc.stderr
+        # every part was complete on disk (a part still open has no footer and rerun warns when reading it)
+        assert "Warning" not in proc.stderr, proc.stderr
         summary, _ = e2e.load_run(out)
         assert not (out / "rerun").exists()
         assert len(list((out / "plots").glob("*.png"))) >= 4

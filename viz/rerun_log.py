@@ -325,12 +325,16 @@ class RunLogger:
             self.rec.send_columns(entity, indexes=idx, columns=cols)
 
     def close(self):
+        """Send what is buffered and end this process's stream: a file part gets its footer now (a part
+        read while its process lives on would otherwise be an unfinished file), a viewer sees the end."""
         self.flush()
         if self.rec is not None:
             try:
                 self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+                self.rec.disconnect()
             except Exception:  # pragma: no cover - sink already gone
                 pass
+            self.ok = False  # nothing is logged after the end
 
 
 def log_batch(res, rec, *, every: int) -> None:
