@@ -310,9 +310,9 @@ def entry() -> None:
     teardown (unloading numba's compiled code and matplotlib takes ~0.4 s; every file is closed by then)."""
     code = main()
     if len(sys.argv) > 1 and sys.argv[1] in FAST_EXIT:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        from etswarm import stopping
+
+        stopping.exit_now(code)
     sys.exit(code)
 
 

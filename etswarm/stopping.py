@@ -59,11 +59,46 @@ def wait(event: threading.Event, timeout: float, *, step: float = 0.1) -> bool:
 def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str = "") -> None:
     """The ``python -m`` entry of a process: :func:`install` first (a stop during the imports is kept for
     later), then ``load_main()()`` and exit with its status. A stop that arrives before ``main`` handles it
-    (while importing or loading) ends the process with one line and status 130."""
+    (while importing or loading) ends the process with one line and status 130.
+
+    Before the imports, the maths libraries are held to one thread each (unless the environment says
+    otherwise): a process is one robot's small matrices, several of them share a few cores, and a BLAS
+    thread pool per process only spins (measured: 0.25 CPU-s more per process to start). After ``main``,
+    :func:`exit_now`."""
+    for var in MATHS_THREADS:
+        os.environ.setdefault(var, "1")
     install(sigterm_exit=sigterm_exit)
     try:
         code = load_main()()
     except KeyboardInterrupt:
         print(f"{name}: interrupted while starting{note}", file=sys.stderr, flush=True)
         os._exit(130)  # now: a half-done import must not turn the exit into a re-raised SIGINT
-    sys.exit(code)
+    exit_now(code)
+
+
+MATHS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def exit_now(code) -> None:
+    """End the process with status ``code`` once its work is out, without the interpreter's teardown.
+
+    Everything a normal exit does for the files still happens: the other (non-daemon) threads are waited
+    for, the ``atexit`` handlers run (rerun's closes its sinks, logging's flushes), stdout and stderr are
+    flushed. What is skipped is unloading the modules, numba's compiled code above all: 0.1 s of CPU per
+    process (0.4 s with matplotlib), spent while the rest of the run still needs the cores."""
+    import atexit
+
+    code = 0 if code is None else code
+    if not isinstance(code, int):  # (sys.exit's convention: a message means status 1)
+        print(code, file=sys.stderr)
+        code = 1
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)

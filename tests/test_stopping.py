@@ -37,3 +37,42 @@ def test_a_signal_is_raised_by_check_not_where_it_lands():
     assert _probe("plant", "SIGTERM") == ["KeyboardInterrupt", "again KeyboardInterrupt"]
     assert _probe("agent", "SIGTERM") == ["SystemExit 143", "again SystemExit"]
     assert _probe("agent", "SIGINT") == ["KeyboardInterrupt", "again KeyboardInterrupt"]
+
+
+ENTRY = r"""
+import atexit, os, sys, threading, time
+from etswarm import stopping
+
+out = sys.argv[1]
+
+
+def main():
+    with open(out + "/env", "w") as f:  # set before main's imports, an explicit value kept
+        f.write(os.environ["OPENBLAS_NUM_THREADS"] + " " + os.environ["OMP_NUM_THREADS"])
+    atexit.register(lambda: open(out + "/atexit", "w").write("ran"))
+
+    def late():
+        time.sleep(0.3)
+        open(out + "/thread", "w").write("done")
+
+    threading.Thread(target=late).start()
+    print("printed, not yet flushed", end="")
+    return 3
+
+
+stopping.run_main(lambda: main, "probe")
+"""
+
+
+def test_a_process_entry_exits_with_its_status_once_its_work_is_out(tmp_path):
+    """run_main skips the interpreter's teardown, but not what a normal exit does for the files: threads are
+    waited for, atexit handlers run, stdout is flushed; the maths libraries get one thread unless told."""
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "2"}
+    env.pop("OPENBLAS_NUM_THREADS", None)
+    out = subprocess.run([sys.executable, "-c", ENTRY, str(tmp_path)], capture_output=True, text=True, cwd=ROOT,
+                         timeout=30, env=env)
+    assert out.returncode == 3, out.stderr
+    assert out.stdout == "printed, not yet flushed"
+    assert (tmp_path / "thread").read_text() == "done"
+    assert (tmp_path / "atexit").read_text() == "ran"
+    assert (tmp_path / "env").read_text() == "1 2"
