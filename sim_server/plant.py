@@ -238,6 +238,7 @@ class Plant:
         if self.phase == "bye" and len(self.byes) == len(self._expected(self.scn.steps)):
             self.phase = "done"
             self.done.set()
+            self.wake.set()  # the main thread ends the run now, not at its next look
         return None, None
 
     def _on_input_realtime(self, kind, report):
@@ -503,6 +504,7 @@ class Plant:
             self.error, self.missing = reason, missing
             self.phase = "failed"
             self.done.set()
+            self.wake.set()
 
     # ------------------------------------------------------------------ set-up and supervision
     def open(self, session):
