@@ -65,8 +65,7 @@ def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str
     otherwise): a process is one robot's small matrices, several of them share a few cores, and a BLAS
     thread pool per process only spins (measured: 0.25 CPU-s more per process to start). After ``main``,
     :func:`exit_now`."""
-    for var in MATHS_THREADS:
-        os.environ.setdefault(var, "1")
+    single_threaded_maths()
     install(sigterm_exit=sigterm_exit)
     try:
         code = load_main()()
@@ -77,6 +76,12 @@ def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str
 
 
 MATHS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_maths() -> None:
+    """One thread per maths library (BLAS, OpenMP) unless the environment sets one; before numpy's import."""
+    for var in MATHS_THREADS:
+        os.environ.setdefault(var, "1")
 
 
 def exit_now(code) -> None:

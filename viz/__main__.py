@@ -4,7 +4,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from viz.rerun_log import merge_parts
+from etswarm import stopping
 
 
 def main(argv=None) -> int:
@@ -12,6 +12,8 @@ def main(argv=None) -> int:
     if len(argv) < 4 or argv[0] != "merge":
         print("usage: python -m viz merge OUT.rrd RUN_ID N_ROBOTS PART.rrd ...", file=sys.stderr)
         return 2
+    from viz.rerun_log import merge_parts
+
     out, run_id, n = Path(argv[1]), argv[2], int(argv[3])
     parts = []
     for p in map(Path, argv[4:]):  # files, or folders of parts
@@ -26,4 +28,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    stopping.single_threaded_maths()  # (a merge is one of several processes at the end of a launch)
+    stopping.exit_now(main())
