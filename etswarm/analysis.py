@@ -32,13 +32,11 @@ def kc_row(n_robots: int, dims: int, j: int, *, k1: float, k2: float, s1: int, s
     return s1 * k1 * tasks.j1(n_robots, dims) + s2 * k2 * (j2p @ tasks.j2(n_robots, dims))
 
 
-def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int):
-    """``K_c*`` of (2.49)-(2.50), shape ``(N²n, N²n)``, sparse.
+def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int, dense: bool = False):
+    """``K_c*`` of (2.49)-(2.50), shape ``(N²n, N²n)``: sparse (CSR), or an array if ``dense``.
 
     Block row i (agent i's error), rows of robot j: ``K_{c,j}^T (^i x̃ - ^j x̃)``.
     """
-    import scipy.sparse as sp
-
     nn = n_robots * dims
     rows, cols, vals = [], [], []
     for j in range(n_robots):
@@ -52,33 +50,50 @@ def kc_star(n_robots: int, dims: int, *, k1: float, k2: float, s1: int, s2: int)
             rows += [r, r]
             cols += [i * nn + c_loc, j * nn + c_loc]
             vals += [v, -v]
-    if not rows:
-        return sp.csr_matrix((nn * n_robots, nn * n_robots))
-    m = sp.coo_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(nn * n_robots, nn * n_robots),
-    )
-    return m.tocsr()
+    cat = (lambda parts: np.concatenate(parts)) if rows else (lambda parts: np.zeros(0, dtype=int))
+    return _assemble(nn * n_robots, cat(rows), cat(cols), cat(vals).astype(float), dense)
 
 
-def pi_star(n_robots: int, dims: int):
+def pi_star(n_robots: int, dims: int, *, dense: bool = False):
     """``Π* = diag(Π_1, ..., Π_N)``, ``Π_i = Γ_i Γ_i^T`` (2.34)."""
-    import scipy.sparse as sp
-
     nn = n_robots * dims
-    diag = np.zeros(n_robots * nn)
-    for i in range(n_robots):
-        diag[i * nn + i * dims: i * nn + (i + 1) * dims] = 1.0
-    return sp.diags(diag).tocsr()
+    idx = np.concatenate([i * nn + i * dims + np.arange(dims) for i in range(n_robots)])
+    return _assemble(n_robots * nn, idx, idx, np.ones(idx.size), dense)
 
 
-def error_matrix(adjacency, dims: int, *, ko: float, k1: float, k2: float, s1: int, s2: int):
-    """``L̃c = -(k_o L* + k_o Π* + K_c*)`` (2.51), ``L* = L ⊗ I_{Nn}`` (2.34); sparse."""
+def l_star(adjacency, dims: int, *, dense: bool = False):
+    """``L* = L ⊗ I_{Nn}`` (2.34)."""
+    lap = laplacian(adjacency)
+    n_robots = lap.shape[0]
+    nn = n_robots * dims
+    a, b = np.nonzero(lap)
+    eye = np.arange(nn)
+    rows = (a[:, None] * nn + eye).ravel()
+    cols = (b[:, None] * nn + eye).ravel()
+    return _assemble(n_robots * nn, rows, cols, np.repeat(lap[a, b], nn), dense)
+
+
+def _assemble(size: int, rows, cols, vals, dense: bool):
+    """A ``size × size`` matrix from entries at distinct positions: CSR, or (``dense``) an array."""
+    if dense:
+        m = np.zeros((size, size))
+        m[rows, cols] = vals
+        return m
     import scipy.sparse as sp
 
+    return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
+
+
+def error_matrix(adjacency, dims: int, *, ko: float, k1: float, k2: float, s1: int, s2: int, dense: bool = False):
+    """``L̃c = -(k_o L* + k_o Π* + K_c*)`` (2.51): sparse, or (``dense``) an array, equal to the sparse one's
+    ``toarray()`` bit for bit (the dense form needs no scipy: a small design starts faster)."""
     n_robots = np.asarray(adjacency).shape[0]
-    l_star = sp.kron(sp.csr_matrix(laplacian(adjacency)), sp.identity(n_robots * dims))
-    return (-(ko * l_star + ko * pi_star(n_robots, dims) + kc_star(n_robots, dims, k1=k1, k2=k2, s1=s1, s2=s2))).tocsr()
+    m = -(ko * l_star(adjacency, dims, dense=dense) + ko * pi_star(n_robots, dims, dense=dense)
+          + kc_star(n_robots, dims, k1=k1, k2=k2, s1=s1, s2=s2, dense=dense))
+    if dense:
+        m += 0.0  # -0.0 -> 0.0 where there is no entry, as toarray() gives it
+        return m
+    return m.tocsr()
 
 
 def dense_bytes(n_robots: int) -> int:
@@ -103,10 +118,12 @@ def lambda_max(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int) 
     (never a dense ``N² × N²`` one).
     """
     n_robots = np.asarray(adjacency).shape[0]
-    m = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2)
-    if m.shape[0] <= DENSE_LIMIT:
-        return float(np.linalg.eigvals(m.toarray()).real.max())
+    if n_robots**2 <= DENSE_LIMIT:
+        return float(np.linalg.eigvals(error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2, dense=True))
+                     .real.max())
     import scipy.sparse.linalg
+
+    m = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2)
 
     logger.info("lambda_M for N=%d by sparse eigen-solver", n_robots)
     try:
@@ -155,7 +172,7 @@ def lyapunov_mu(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int,
 
     n_robots = np.asarray(adjacency).shape[0]
     check_dense_size(n_robots, "the theoretical mu (Lyapunov equation)")
-    a = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2).toarray() / ko
+    a = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2, dense=True) / ko
     q = np.eye(a.shape[0])
     p = scipy.linalg.solve_continuous_lyapunov(a.T, -q)
     p = 0.5 * (p + p.T)
@@ -219,9 +236,9 @@ def report(scn) -> dict:
     check_dense_size(n_robots, "etswarm analyze")
     gains = dict(ko=scn.ko, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2)
     bad = unreachable_pair(scn.adjacency)
-    kc = kc_star(n_robots, 1, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2).toarray()
+    kc = kc_star(n_robots, 1, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2, dense=True)
     spectrum = group_eigenvalues(np.linalg.eigvals(-kc), multiplicity=dims)
-    lc = error_matrix(scn.adjacency, 1, **gains).toarray()
+    lc = error_matrix(scn.adjacency, 1, **gains, dense=True)
     lam = float(np.linalg.eigvals(lc).real.max())
     out = {
         "name": scn.name,

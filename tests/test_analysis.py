@@ -87,6 +87,43 @@ def test_sparse_lambda_m_equals_dense(monkeypatch):
     assert sparse == pytest.approx(dense, abs=1e-8)
 
 
+@pytest.mark.parametrize("n_robots,dims,tasks_on", [(2, 1, (1, 1)), (4, 2, (1, 1)), (5, 3, (1, 0)), (7, 2, (0, 1))])
+def test_dense_matrices_equal_the_sparse_ones_bit_for_bit(n_robots, dims, tasks_on):
+    """The dense assembly (no scipy) and the sparse one give the same entries, zeros' signs included."""
+    rng = np.random.default_rng(n_robots)
+    a = (rng.random((n_robots, n_robots)) < 0.5).astype(float) + graph.ring(n_robots)
+    np.fill_diagonal(a, 0)
+    a = np.minimum(a, 1.0)
+    g = dict(k1=1.3, k2=0.7, s1=tasks_on[0], s2=tasks_on[1])
+    pairs = [(analysis.error_matrix(a, dims, ko=2.7, **g), analysis.error_matrix(a, dims, ko=2.7, **g, dense=True)),
+             (analysis.kc_star(n_robots, dims, **g), analysis.kc_star(n_robots, dims, **g, dense=True)),
+             (analysis.pi_star(n_robots, dims), analysis.pi_star(n_robots, dims, dense=True)),
+             (analysis.l_star(a, dims), analysis.l_star(a, dims, dense=True))]
+    for sparse, dense in pairs:
+        assert isinstance(dense, np.ndarray)
+        assert np.array_equal(sparse.toarray(), dense)
+        assert np.array_equal(np.signbit(sparse.toarray()), np.signbit(dense))
+    # and L* is L ⊗ I_{Nn} (2.34)
+    assert np.array_equal(pairs[3][1], np.kron(graph.laplacian(a), np.eye(n_robots * dims)) + 0.0)
+
+
+def test_a_small_design_needs_no_scipy():
+    """λ_M of a small team comes from the dense matrix: no scipy import at a process's start."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    code = ("import sys; from etswarm import scenario, analysis; "
+            "d = analysis.design(scenario.load('config/thesis.toml')); "
+            "print(d.lambda_M, any(m.startswith('scipy') for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    lam, scipy_loaded = out.stdout.split()
+    assert scipy_loaded == "False", out.stderr
+    scn = short_thesis()
+    assert float(lam) == analysis.lambda_max(scn.adjacency, ko=scn.ko, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2)
+
+
 def test_theoretical_mu_solves_the_lyapunov_equation():
     scn = short_thesis(trigger="lyapunov")
     lyap = analysis.lyapunov_mu(scn.adjacency, ko=scn.ko, k1=scn.k1, k2=scn.k2, s1=1, s2=1, sigma=0.5)
