@@ -115,10 +115,17 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from etswarm import plots, runfolder
+    from etswarm import runfolder
 
     summary, ts = runfolder.load(args.run_dir)
-    written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots")
+    helper = runfolder.PlotHelper.start()  # (before matplotlib's import here: the two overlap)
+    try:
+        from etswarm import plots
+
+        written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots", helper=helper, run_dir=args.run_dir)
+    finally:
+        if helper is not None:
+            helper.close()
     print(f"drew {len(written)} plots in {Path(args.run_dir) / 'plots'}")
     return 0
 

@@ -5,7 +5,9 @@ Every function takes the arrays of ``timeseries.npz`` (a dict) and writes PNGs.
 
 from __future__ import annotations
 
+import json
 import logging
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -208,13 +210,59 @@ FIGURES = {
 }
 
 
-def draw_all(ts: dict, summary: dict, out_dir: str | Path) -> list[Path]:
-    """Draw every figure of a run into ``out_dir``; returns the written paths."""
+HELPER_SHARE = ("time_update.png", "paths.png", "latency.png")  # what a helper process draws (about half)
+
+
+def figures(ts: dict) -> dict:
+    """The figures of a run with these time series: file name -> drawing function."""
+    figs = dict(FIGURES)
+    if "missed_messages" in ts:
+        figs["messages_lost.png"] = messages_lost
+    if "latency_ms" in ts:
+        figs["latency.png"] = latency
+    return figs
+
+
+def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None, run_dir: str | Path | None = None
+             ) -> list[Path]:
+    """Draw every figure of a run into ``out_dir``; returns the written paths.
+
+    ``helper``: a :class:`etswarm.runfolder.PlotHelper` draws :data:`HELPER_SHARE` meanwhile, from the run
+    folder ``run_dir`` (whose data must be written); a figure it did not draw is drawn here after all."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = [fn(ts, summary, out / name) for name, fn in FIGURES.items()]
-    if "missed_messages" in ts:
-        written.append(messages_lost(ts, summary, out / "messages_lost.png"))
-    if "latency_ms" in ts:
-        written.append(latency(ts, summary, out / "latency.png"))
-    return written
+    figs = figures(ts)
+    away = [name for name in figs if name in HELPER_SHARE] if helper is not None else []
+    if away:
+        for name in away:
+            (out / name).unlink(missing_ok=True)  # (a figure left from an earlier drawing is not this one)
+        if not helper.draw(run_dir, out, away):
+            away = []
+    written = {name: fn(ts, summary, out / name) for name, fn in figs.items() if name not in away}
+    if away:
+        helper.wait()
+        for name in away:
+            written[name] = out / name if (out / name).exists() else figs[name](ts, summary, out / name)
+    return [written[name] for name in figs]
+
+
+def _helper() -> int:
+    """``python -m etswarm.plots --helper``: import, then draw what one JSON line on stdin names
+    (``{"run": RUN_DIR, "out": PLOTS_DIR, "figures": [...]}``) from the run folder; end of input: nothing."""
+    line = sys.stdin.readline()
+    if not line.strip():
+        return 0
+    job = json.loads(line)
+    from etswarm import runfolder
+
+    summary, ts = runfolder.load(job["run"])
+    figs = figures(ts)
+    for name in job["figures"]:
+        figs[name](ts, summary, Path(job["out"]) / name)
+    return 0
+
+
+if __name__ == "__main__":
+    from etswarm import stopping
+
+    stopping.exit_now(_helper() if sys.argv[1:] == ["--helper"] else 2)

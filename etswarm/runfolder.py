@@ -191,6 +191,73 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
+class PlotHelper:
+    """A second process that draws some of a run's figures (:data:`etswarm.plots.HELPER_SHARE`) while this
+    one draws the others: matplotlib uses one core, a run's figures are independent, and drawing them is
+    most of the time a run folder takes to write. Started before the data is written, so that its imports
+    overlap; told what to draw once the folder holds the data, which it reads back. It prints nothing: a
+    figure it did not draw (it failed, or was slow) is drawn by the caller after all."""
+
+    TIMEOUT_S = 60.0
+
+    def __init__(self):
+        import subprocess
+        import sys
+
+        from etswarm import stopping
+
+        env = dict(os.environ)
+        for var in stopping.MATHS_THREADS:
+            env.setdefault(var, "1")
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plots", "--helper"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+
+    @staticmethod
+    def start() -> PlotHelper | None:
+        """A helper if this machine has a core to spare for it (else None: it would only slow the drawing)."""
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not Linux
+            cores = os.cpu_count() or 1
+        if cores < 2:
+            return None
+        try:
+            return PlotHelper()
+        except OSError:  # pragma: no cover - cannot start a process: draw everything here
+            return None
+
+    def draw(self, run_dir, out_dir, figures) -> bool:
+        """Hand the helper its figures; False if it cannot take them (the caller draws them)."""
+        try:
+            self.proc.stdin.write((json.dumps({"run": str(run_dir), "out": str(out_dir), "figures": list(figures)})
+                                   + "\n").encode())
+            self.proc.stdin.close()
+            return True
+        except OSError:
+            self.close()
+            return False
+
+    def wait(self) -> None:
+        import subprocess
+
+        try:
+            self.proc.wait(self.TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the helper if it is still there (never leave it behind)."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+            self.proc.kill()
+            self.proc.wait()
+
+
 def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True,
           extra_series: dict | None = None) -> dict:
     """Write a complete run folder for ``res``; returns the summary.
@@ -198,9 +265,18 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     ``extra_series``: more arrays for ``timeseries.npz`` (a realtime run's latency samples).
 
     Data first (config, time series, events, summary), plots last, so a run
-    interrupted while drawing still leaves a readable folder.
+    interrupted while drawing still leaves a readable folder. The plots are
+    drawn by this process and a :class:`PlotHelper`.
     """
-    out = Path(out_dir)
+    helper = PlotHelper.start() if plots else None
+    try:
+        return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _write(res, out: Path, extra_summary, plots, extra_series, helper) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.toml").write_text(
         f"# resolved scenario (from {res.scenario.source})\n" + tomli_w.dumps(res.scenario.to_dict())
@@ -213,7 +289,7 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     if plots:
         from etswarm import plots as plotting
 
-        plotting.draw_all(ts, summary, out / "plots")
+        plotting.draw_all(ts, summary, out / "plots", helper=helper, run_dir=out)
     return summary
 
 
