@@ -309,7 +309,7 @@ def main(argv=None) -> int:
         return EXIT_INTERRUPTED
 
 
-FAST_EXIT = {"sweep"}  # commands whose work is all written when main returns
+FAST_EXIT = {"sweep", "simulate", "report", "compare", "launch"}  # commands whose work is all written when main returns
 
 
 def entry() -> None:
