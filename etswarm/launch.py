@@ -199,9 +199,7 @@ def _stop(procs, sig, timeout):
 
 def run(plan: Plan, *, env=None) -> int:
     """Start the plant and the agents, wait for the plant, leave no process behind. Returns the plant's status."""
-    env = dict(os.environ if env is None else env)
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = procargs.child_env(env)
     plant = subprocess.Popen(plan.plant_cmd(), env=env, start_new_session=True)
     agents = []
     merge, merging = plan.merge_cmd(), None

@@ -6,7 +6,18 @@ import argparse
 from pathlib import Path
 
 DEFAULT_PORT = 7447
-DEFAULT_SESSION = Path(__file__).resolve().parents[1] / "config" / "zenoh-session.json5"
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SESSION = ROOT / "config" / "zenoh-session.json5"
+
+
+def child_env(base=None) -> dict:
+    """The environment for a process this one starts (plant, agent, plot helper): ``base`` (default: this
+    process's) with the project's root first on ``PYTHONPATH``, so the child runs the same code."""
+    import os
+
+    env = dict(os.environ if base is None else base)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
 
 
 def add_scenario(p: argparse.ArgumentParser) -> None:

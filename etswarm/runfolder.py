@@ -204,13 +204,10 @@ class PlotHelper:
         import subprocess
         import sys
 
-        from etswarm import stopping
+        from etswarm import procargs, stopping
 
-        env = dict(os.environ)
-        for var in stopping.MATHS_THREADS:
-            env.setdefault(var, "1")
-        root = str(Path(__file__).resolve().parents[1])
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env = procargs.child_env()
+        stopping.single_threaded_maths(env)
         self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plots", "--helper"], stdin=subprocess.PIPE,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
 

@@ -78,10 +78,12 @@ def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str
 MATHS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def single_threaded_maths() -> None:
-    """One thread per maths library (BLAS, OpenMP) unless the environment sets one; before numpy's import."""
+def single_threaded_maths(env=None) -> None:
+    """One thread per maths library (BLAS, OpenMP) unless the environment sets one: this process's (before
+    numpy's import), or ``env``, a child's."""
+    env = os.environ if env is None else env
     for var in MATHS_THREADS:
-        os.environ.setdefault(var, "1")
+        env.setdefault(var, "1")
 
 
 def exit_now(code) -> None:
