@@ -79,17 +79,20 @@ def main():
               f"(with rerun {', '.join(f'{v:.0f}' for v in rt)}; without {', '.join(f'{v:.0f}' for v in nr)};"
               f" bare {', '.join(f'{v:.0f}' for v in bl)}; bare+broadcasts {', '.join(f'{v:.0f}' for v in be)}"
               f" at {100 * statistics.median(rates):.1f} % of agent-ticks)")
-    if args.full:
-        with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp) / "full"
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out), "--quiet",
-                            "--no-plots", "--port", str(free_base(9000, 5))], check=True, capture_output=True, cwd=ROOT)
-            wall = time.perf_counter() - t0
-            s = json.loads((out / "summary.json").read_text())
-            size = (out / "recording.rrd").stat().st_size / 2**20
-        print(f"full thesis run, N = 4, 12 001 ticks: {s['ticks_per_s']:.0f} ticks/s in the loop, {wall:.1f} s wall "
-              f"for the whole launch (imports, start-up, run folder); recording.rrd {size:.1f} MB")
+    if args.full:  # the whole command as a user runs it (plots and recording), and without the plots
+        for extra, what in (((), "etswarm launch config/thesis.toml"), (("--no-plots",), "the same, --no-plots")):
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "full"
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out),
+                                "--quiet", "--port", str(free_base(9000, 5)), *extra], check=True, capture_output=True,
+                               cwd=ROOT)
+                wall = time.perf_counter() - t0
+                s = json.loads((out / "summary.json").read_text())
+                size = (out / "recording.rrd").stat().st_size / 2**20
+            print(f"full thesis run, N = 4, 12 001 ticks ({what}): {s['ticks_per_s']:.0f} ticks/s in the loop, "
+                  f"{wall:.1f} s wall for the whole command (imports, start-up, run folder); recording.rrd "
+                  f"{size:.1f} MB")
 
 
 if __name__ == "__main__":
