@@ -224,16 +224,19 @@ class Robot:
         self._end(0, None)
 
     def _report(self, kind, step, u, fired):
-        """Broadcast if the trigger of the next step fired, then report to the plant."""
+        """Report to the plant, then broadcast if the trigger of the next step fired.
+
+        The report first: the plant's tick waits for it, while a broadcast is used only at the next step,
+        whose tick carries the count a receiver waits for (SPEC §6)."""
         lo = self.local
+        self.pub_in.put(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0], lo.broadcasts,
+                                                     fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
+        self.seq_input += 1
         if fired:
             k_next = step + 1 if kind == "input" else step
             # realtime: its send time, for the receivers' latency and information age
             stamp = (time.time(),) if self.realtime else ()
             self.pub_est.put(self.lay_est.encode(self.rid, k_next, lo.broadcasts - 1, lo.xhat[0], *stamp))
-        self.pub_in.put(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0], lo.broadcasts,
-                                                     fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
-        self.seq_input += 1
 
     def _ages(self):
         """Realtime: the age of each in-neighbour value this step uses (since its sender sent it) [ms]."""
