@@ -118,11 +118,11 @@ def cmd_report(args) -> int:
     from etswarm import runfolder
 
     summary, ts = runfolder.load(args.run_dir)
-    helper = runfolder.PlotHelper.start()  # (before matplotlib's import here: the two overlap)
+    helper = runfolder.PlotHelper.start(args.run_dir)  # (before matplotlib's import here: the two overlap)
     try:
         from etswarm import plots
 
-        written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots", helper=helper, run_dir=args.run_dir)
+        written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots", helper=helper)
     finally:
         if helper is not None:
             helper.close()

@@ -223,12 +223,11 @@ def figures(ts: dict) -> dict:
     return figs
 
 
-def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None, run_dir: str | Path | None = None
-             ) -> list[Path]:
+def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None) -> list[Path]:
     """Draw every figure of a run into ``out_dir``; returns the written paths.
 
-    ``helper``: a :class:`etswarm.runfolder.PlotHelper` draws :data:`HELPER_SHARE` meanwhile, from the run
-    folder ``run_dir`` (whose data must be written); a figure it did not draw is drawn here after all."""
+    ``helper``: a :class:`etswarm.runfolder.PlotHelper` draws :data:`HELPER_SHARE` meanwhile, from its run
+    folder (whose data must be written by now); a figure it did not draw is drawn here after all."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs = figures(ts)
@@ -236,7 +235,7 @@ def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None, run_d
     if away:
         for name in away:
             (out / name).unlink(missing_ok=True)  # (a figure left from an earlier drawing is not this one)
-        if not helper.draw(run_dir, out, away):
+        if not helper.draw(out, away):
             away = []
     written = {name: fn(ts, summary, out / name) for name, fn in figs.items() if name not in away}
     if away:
@@ -246,16 +245,16 @@ def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None, run_d
     return [written[name] for name in figs]
 
 
-def _helper() -> int:
-    """``python -m etswarm.plots --helper``: import, then draw what one JSON line on stdin names
-    (``{"run": RUN_DIR, "out": PLOTS_DIR, "figures": [...]}``) from the run folder; end of input: nothing."""
+def _helper(run_dir) -> int:
+    """``python -m etswarm.plots --helper RUN_DIR``: import, then draw what one JSON line on stdin names
+    (``{"out": PLOTS_DIR, "figures": [...]}``) from the run folder; end of input: nothing."""
     line = sys.stdin.readline()
     if not line.strip():
         return 0
     job = json.loads(line)
     from etswarm import runfolder
 
-    summary, ts = runfolder.load(job["run"])
+    summary, ts = runfolder.load(run_dir)
     figs = figures(ts)
     for name in job["figures"]:
         figs[name](ts, summary, Path(job["out"]) / name)
@@ -265,4 +264,4 @@ def _helper() -> int:
 if __name__ == "__main__":
     from etswarm import stopping
 
-    stopping.exit_now(_helper() if sys.argv[1:] == ["--helper"] else 2)
+    stopping.exit_now(_helper(sys.argv[2]) if len(sys.argv) == 3 and sys.argv[1] == "--helper" else 2)

@@ -200,7 +200,7 @@ class PlotHelper:
 
     TIMEOUT_S = 60.0
 
-    def __init__(self):
+    def __init__(self, run_dir):
         import subprocess
         import sys
 
@@ -208,12 +208,13 @@ class PlotHelper:
 
         env = procargs.child_env()
         stopping.single_threaded_maths(env)
-        self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plots", "--helper"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plots", "--helper", str(run_dir)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
 
     @staticmethod
-    def start() -> PlotHelper | None:
-        """A helper if this machine has a core to spare for it (else None: it would only slow the drawing)."""
+    def start(run_dir) -> PlotHelper | None:
+        """A helper for the run folder ``run_dir`` if this machine has a core to spare for it (else None: it
+        would only slow the drawing)."""
         try:
             cores = len(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not Linux
@@ -221,15 +222,15 @@ class PlotHelper:
         if cores < 2:
             return None
         try:
-            return PlotHelper()
+            return PlotHelper(run_dir)
         except OSError:  # pragma: no cover - cannot start a process: draw everything here
             return None
 
-    def draw(self, run_dir, out_dir, figures) -> bool:
-        """Hand the helper its figures; False if it cannot take them (the caller draws them)."""
+    def draw(self, out_dir, figures) -> bool:
+        """Hand the helper its figures, to draw into ``out_dir``; False if it cannot take them (the caller draws
+        them)."""
         try:
-            self.proc.stdin.write((json.dumps({"run": str(run_dir), "out": str(out_dir), "figures": list(figures)})
-                                   + "\n").encode())
+            self.proc.stdin.write((json.dumps({"out": str(out_dir), "figures": list(figures)}) + "\n").encode())
             self.proc.stdin.close()
             return True
         except OSError:
@@ -265,7 +266,7 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     interrupted while drawing still leaves a readable folder. The plots are
     drawn by this process and a :class:`PlotHelper`.
     """
-    helper = PlotHelper.start() if plots else None
+    helper = PlotHelper.start(out_dir) if plots else None
     try:
         return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper)
     finally:
@@ -286,7 +287,7 @@ def _write(res, out: Path, extra_summary, plots, extra_series, helper) -> dict:
     if plots:
         from etswarm import plots as plotting
 
-        plotting.draw_all(ts, summary, out / "plots", helper=helper, run_dir=out)
+        plotting.draw_all(ts, summary, out / "plots", helper=helper)
     return summary
 
 

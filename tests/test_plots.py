@@ -29,8 +29,9 @@ def test_the_helper_draws_its_share_and_the_figures_equal_those_drawn_alone(run_
     for name in plots.HELPER_SHARE:
         if name in figs:
             monkeypatch.setitem(plots.FIGURES, name, _refuse)
-    helper = runfolder.PlotHelper()
-    shared = plots.draw_all(ts, summary, run_dir / "plots", helper=helper, run_dir=run_dir)
+    helper = runfolder.PlotHelper(run_dir)
+    assert str(run_dir) in helper.proc.args  # (it says which run it draws: `ps` shows it, tests find it)
+    shared = plots.draw_all(ts, summary, run_dir / "plots", helper=helper)
     assert helper.proc.returncode == 0
     assert [p.name for p in shared] == [p.name for p in alone]
     assert {"time_update.png", "paths.png"} <= {p.name for p in shared}
@@ -40,13 +41,13 @@ def test_the_helper_draws_its_share_and_the_figures_equal_those_drawn_alone(run_
 
 def test_a_helper_that_is_gone_leaves_its_figures_to_the_writer(run_dir, tmp_path):
     summary, ts = runfolder.load(run_dir)
-    helper = runfolder.PlotHelper()
+    helper = runfolder.PlotHelper(run_dir)
     helper.proc.kill()
     helper.proc.wait()
     out = tmp_path / "plots"
     (out).mkdir()
     (out / "paths.png").write_bytes(b"left from an earlier drawing")
-    written = plots.draw_all(ts, summary, out, helper=helper, run_dir=run_dir)
+    written = plots.draw_all(ts, summary, out, helper=helper)
     names = {p.name for p in written}
     assert {"time_update.png", "paths.png", "estimation_errors.png"} <= names
     for p in written:
@@ -57,8 +58,8 @@ def test_writing_a_run_folder_leaves_no_helper_behind(run_dir, tmp_path, monkeyp
     started = []
     real = runfolder.PlotHelper.start
 
-    def start():
-        h = real()
+    def start(run_dir):
+        h = real(run_dir)
         started.append(h)
         return h
 

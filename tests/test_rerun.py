@@ -98,6 +98,7 @@ def test_the_parts_are_merged_while_the_plant_writes_its_plots_and_nothing_is_lo
     finally:
         e2e.kill_tagged(run_id)
     e2e.assert_no_process_left(run_id)
+    e2e.assert_no_process_left(str(out))  # the plant's plot helper too (it names the run folder)
 
 def test_a_missing_viewer_does_not_stop_the_run(tmp_path):
     """--connect to a viewer that is not there: the run completes, says so at most once, and still saves."""
