@@ -321,6 +321,28 @@ class Layout:
         meta = {name: values[at] if m is None else list(values[at:at + m]) for name, at, m in self._metas}
         return Message(self.kind, values[0], values[1], values[2], arrays, meta)
 
+    def values(self, msg: Message) -> list:
+        """The values :meth:`match` gives, from a message :func:`decode` read (the inverse of
+        :meth:`message`): arrays as raw bytes (of this layout's shapes, else ``ValueError``), each meta
+        value as its type (a missing one as its type's zero); ``TypeError``/``ValueError``/``OverflowError``
+        if one is not of its type."""
+        out = [msg.sender, msg.step, msg.seq] + [self._bytes(msg.arrays.get(name), s)
+                                                  for s, name in enumerate(self.names)]
+        for name, typ in self.meta:
+            v = msg.meta.get(name, _ABSENT)
+            if typ.__class__ is tuple:
+                v = () if v is _ABSENT else v
+                if len(v) != typ[1]:
+                    self._count(name, v)
+                out += [int(c) for c in v]
+            else:
+                out.append(_MAKE[typ](0 if v is _ABSENT else v))
+        return out
+
+
+_ABSENT = object()
+_MAKE = {"int": int, "float": float, "bool": bool}  # a meta value of a layout's type, from what decode read
+
 
 # The layouts of a lockstep tick's messages (the agents and the plant write and read the same ones)
 INPUT_META = (("count", "int"), ("fired", "bool"), ("missed", "int"), ("delta_norm", "float"), ("threshold", "float"))

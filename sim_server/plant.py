@@ -216,14 +216,10 @@ class Plant:
             if msg.sender != who or not 1 <= msg.sender <= self.n:
                 raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
             if msg.kind != "bye":
-                m = msg.meta
                 try:
-                    report = [msg.sender, msg.step, msg.seq, msg.arrays["u"].tobytes(), msg.arrays["xhat"].tobytes(),
-                              int(m.get("count", 0)), bool(m.get("fired")), int(m.get("missed", 0)),
-                              float(m.get("delta_norm", 0.0)), float(m.get("threshold", 0.0))]
+                    return msg.kind, self.lay_input.values(msg)  # the values the fixed-width path reads
                 except (TypeError, ValueError, OverflowError):
                     raise wire.WireError("malformed", "count, missed, delta_norm or threshold is not a number") from None
-                return msg.kind, report
         except wire.WireError as exc:
             self.rejected[exc.reason] += 1
             logger.warning("rejected an input message: %s", exc)

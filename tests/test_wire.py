@@ -263,6 +263,32 @@ def test_a_layout_takes_any_float_array_of_its_shape_and_refuses_others():
         wire.state_layout(2, 2).encode(0, 1, 1, np.zeros(2), [3])  # a list of the wrong length
 
 
+@pytest.mark.parametrize("case", range(8))
+def test_a_layouts_values_of_a_decoded_message_are_what_it_matches(case):
+    """Layout.values (the general path's reading, e.g. the plant's) gives what Layout.match gives."""
+    layout, values, _ = _layouts()[case]
+    payload = layout.encode(*values)
+    assert layout.values(wire.decode(payload)) == list(layout.match(payload))
+
+
+def test_a_layouts_values_take_a_minimal_encoding_and_refuse_what_is_not_of_its_types():
+    layout = wire.input_layout("input", 2, 2)
+    u, xhat = np.array([0.5, -1.0]), np.arange(4.0).reshape(2, 2)
+    minimal = wire.encode("input", 2, 9, 9, {"u": u, "xhat": xhat}, count=3, fired=True, missed=0,
+                          delta_norm=0.25, threshold=1)  # small ints, an int threshold: other bytes
+    assert layout.match(minimal) is None
+    want = [2, 9, 9, u.tobytes(), xhat.tobytes(), 3, True, 0, 0.25, 1.0]
+    assert layout.values(wire.decode(minimal)) == want
+    missing = wire.decode(wire.encode("input", 2, 9, 9, {"u": u, "xhat": xhat}))  # no meta: each type's zero
+    assert layout.values(missing) == [2, 9, 9, u.tobytes(), xhat.tobytes(), 0, False, 0, 0.0, 0.0]
+    for bad in ({"count": "three"}, {"count": None}, {"delta_norm": [1.0]}):
+        msg = wire.decode(wire.encode("input", 2, 9, 9, {"u": u, "xhat": xhat}, **bad))
+        with pytest.raises((TypeError, ValueError)):
+            layout.values(msg)
+    with pytest.raises(ValueError, match="shape"):
+        layout.values(wire.decode(wire.encode("input", 2, 9, 9, {"u": np.zeros(3), "xhat": xhat})))
+
+
 def test_a_minimal_encoding_of_the_same_message_is_decoded_the_general_way():
     layout = wire.estimate_layout(4, 2)
     payload = wire.encode("estimate", 2, 8, 0, {"xhat": np.ones((4, 2))})  # small ints: other bytes
