@@ -24,7 +24,7 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import keys, procargs, scenario, stopping, wire
+from etswarm import inbox, keys, layout, procargs, scenario, stopping, transport, wire
 from etswarm.analysis import Design, design
 from etswarm.errors import EtswarmError
 from etswarm.local import LocalAgent
@@ -59,7 +59,7 @@ class Robot:
         self.local = LocalAgent(scn, self.rid - 1, dsg)
         self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
         self.run = keys.check_run_id(args.run)
-        self.inbox = wire.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims))
+        self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims))
         self.received = {j: 0 for j in self.in_nb}
         self.heard = set()
         self.rejected = Counter()
@@ -81,10 +81,10 @@ class Robot:
         self.wait_s = 0.0
         # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
         self.realtime = getattr(args, "mode", "lockstep") == "realtime"
-        # the layouts of a tick's messages (wire.Layout: fixed width, cheap to write and to read)
-        self.lay_state = wire.state_layout(scn.dims, None if self.realtime else len(self.in_nb))
-        self.lay_report = {k: wire.input_layout(k, scn.n_robots, scn.dims) for k in ("init", "input")}
-        self.lay_est = wire.estimate_layout(scn.n_robots, scn.dims, stamped=self.realtime)
+        # the layouts of a tick's messages (layout.Layout: fixed width, cheap to write and to read)
+        self.lay_state = layout.state_layout(scn.dims, None if self.realtime else len(self.in_nb))
+        self.lay_report = {k: layout.input_layout(k, scn.n_robots, scn.dims) for k in ("init", "input")}
+        self.lay_est = layout.estimate_layout(scn.n_robots, scn.dims, stamped=self.realtime)
         self.latency_ms = {j: array.array("d") for j in self.in_nb}
         self.age_ms = array.array("d")
         self.sent_t = np.zeros((len(self.in_nb), scn.steps + 2))  # per in-link: the send time of each stamp [s]
@@ -94,7 +94,7 @@ class Robot:
         payload = sample.payload.to_bytes()
         with self.lock:
             self.last_activity = time.monotonic()
-            values = self.lay_state.match(payload)  # a tick, read at fixed width (wire.Layout)
+            values = self.lay_state.match(payload)  # a tick, read at fixed width (layout.Layout)
             if values is not None:
                 self.state = ("state", values[1], values[3], values[4:], _NO_META)  # x as its raw bytes
                 self._advance()
@@ -278,11 +278,11 @@ class Robot:
     def open(self, session):
         run, rid = self.run, self.rid
         self.session = session
-        self.pub_est = wire.reliable_publisher(session, keys.estimate(run, rid))
-        self.pub_in = wire.reliable_publisher(session, keys.input_(run, rid))
-        self.subs = [wire.subscribe(session, keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
+        self.pub_est = transport.reliable_publisher(session, keys.estimate(run, rid))
+        self.pub_in = transport.reliable_publisher(session, keys.input_(run, rid))
+        self.subs = [transport.subscribe(session, keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
                      for j in self.in_nb]
-        self.subs += [wire.subscribe(session, keys.state(run, rid), self._on_state),
+        self.subs += [transport.subscribe(session, keys.state(run, rid), self._on_state),
                       session.declare_subscriber(keys.control(run), self._on_control),
                       session.liveliness().declare_subscriber(keys.alive(run, "plant"), self._on_alive, history=True)]
 
@@ -298,7 +298,7 @@ class Robot:
             self.pub_est.put(wire.encode("hello", self.rid, 0, 0))
             with self.lock:
                 heard_all = self.heard >= set(self.in_nb)
-            if self.token is None and heard_all and wire.has_subscriber(self.pub_in):
+            if self.token is None and heard_all and transport.has_subscriber(self.pub_in):
                 self.token = self.session.liveliness().declare_token(keys.alive(self.run, self.rid))
                 self.startup_s = time.monotonic() - self.t_start
                 logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
@@ -352,16 +352,14 @@ def main(argv=None) -> int:
             if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
-        rec = procargs.rerun_stream(args, args.run, scn.n_robots)
-        if rec is not None:
-            robot.viz = rerun_log.RunLogger(rec, scn, every=rerun_log.rerun_every(args, scn.dt))
+        robot.viz = rerun_log.process_logger(args, args.run, scn)
         listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
         connect = args.connect or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
     except (EtswarmError, ValueError) as exc:
         print(f"agent: error: {exc}", file=sys.stderr)
         return 2
     try:
-        session = wire.open_session(args.zenoh_config, listen=listen, connect=connect)
+        session = transport.open_session(args.zenoh_config, listen=listen, connect=connect)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
         print(f"agent {args.id}: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
         return 2

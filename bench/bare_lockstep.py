@@ -4,7 +4,7 @@
 
 Starts the agent processes itself; prints ticks/s. Used by bench/lockstep.py
 as the transport's own figure. It opens its sessions and subscribes as the
-runtime does (``wire.open_session``, ``wire.subscribe``: direct callbacks, one
+runtime does (``transport.open_session``, ``transport.subscribe``: direct callbacks, one
 receiving thread), so the ratio is the runtime's own overhead. Messages have
 the sizes of the runtime's (its wire layouts for N robots on a ring).
 
@@ -25,19 +25,19 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from etswarm import procargs, wire  # noqa: E402
+from etswarm import layout, procargs, transport  # noqa: E402
 
 
 
 def sizes(n):
     """Bytes of a state, an input report and an estimate of the runtime for n robots in the plane, on a ring."""
-    return (wire.state_layout(2, 1).size, wire.input_layout("input", n, 2).size, wire.estimate_layout(n, 2).size)
+    return (layout.state_layout(2, 1).size, layout.input_layout("input", n, 2).size, layout.estimate_layout(n, 2).size)
 
 
 def agent(args):
-    s = wire.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port + args.id}"],
+    s = transport.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port + args.id}"],
                           connect=[f"tcp/127.0.0.1:{args.port}"])
-    pub = wire.reliable_publisher(s, f"bare/{args.run}/agent/{args.id}/input")
+    pub = transport.reliable_publisher(s, f"bare/{args.run}/agent/{args.id}/input")
     _, input_bytes, estimate_bytes = sizes(args.n)
     payload, est = b"x" * input_bytes, b"e" * estimate_bytes
     q = queue.SimpleQueue()
@@ -45,14 +45,14 @@ def agent(args):
     heard = [0]
     owed = [0.0]  # estimates due so far (a fraction P of the ticks), minus those sent
     if args.estimates:
-        pub_est = wire.reliable_publisher(s, f"bare/{args.run}/agent/{args.id}/estimate")
+        pub_est = transport.reliable_publisher(s, f"bare/{args.run}/agent/{args.id}/estimate")
         before = (args.id - 2) % args.n + 1  # the ring: robot i hears robot i-1
 
         def on_estimate(sample):
             sample.payload.to_bytes()  # (what a receiver does with each)
             heard[0] += 1
 
-        sub_est = wire.subscribe(s, f"bare/{args.run}/agent/{before}/estimate", on_estimate)  # noqa: F841
+        sub_est = transport.subscribe(s, f"bare/{args.run}/agent/{before}/estimate", on_estimate)  # noqa: F841
 
     def tick():
         if args.estimates:
@@ -76,8 +76,8 @@ def agent(args):
 
         sub = s.declare_subscriber(f"bare/{args.run}/plant/{args.id}/state", zenoh.handlers.FifoChannel(256))
     else:
-        sub = wire.subscribe(s, f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
-    while not wire.has_subscriber(pub):
+        sub = transport.subscribe(s, f"bare/{args.run}/plant/{args.id}/state", on_state)  # noqa: F841
+    while not transport.has_subscriber(pub):
         time.sleep(0.01)
     tok = s.liveliness().declare_token(f"bare/{args.run}/alive/{args.id}")  # noqa: F841
     while args.mode == "channel":
@@ -100,8 +100,8 @@ def agent(args):
 
 
 def plant(args):
-    s = wire.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port}"])
-    pubs = [wire.reliable_publisher(s, f"bare/{args.run}/plant/{i}/state") for i in range(1, args.n + 1)]
+    s = transport.open_session(procargs.DEFAULT_SESSION, listen=[f"tcp/127.0.0.1:{args.port}"])
+    pubs = [transport.reliable_publisher(s, f"bare/{args.run}/plant/{i}/state") for i in range(1, args.n + 1)]
     lock = threading.Lock()
     got = [0]
     done = threading.Event()
@@ -121,14 +121,14 @@ def plant(args):
 
         sub = s.declare_subscriber(f"bare/{args.run}/agent/*/input", zenoh.handlers.FifoChannel(256))
     else:
-        sub = wire.subscribe(s, f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
+        sub = transport.subscribe(s, f"bare/{args.run}/agent/*/input", on_input)  # noqa: F841
     lsub = s.liveliness().declare_subscriber(f"bare/{args.run}/alive/*", on_alive, history=True)  # noqa: F841
     env = dict(os.environ)
     procs = [subprocess.Popen([sys.executable, __file__, "--role", "agent", "--id", str(i), "--port", str(args.port),
                                "--run", args.run, "--mode", args.mode, "--estimates", str(args.estimates)], env=env)
              for i in range(1, args.n + 1)]
     try:
-        while len(alive) < args.n or not all(wire.has_subscriber(p) for p in pubs):
+        while len(alive) < args.n or not all(transport.has_subscriber(p) for p in pubs):
             time.sleep(0.01)
         payload = b"s" * sizes(args.n)[0]
         c0 = time.process_time()

@@ -93,7 +93,7 @@ class _Session:
 
 def one_run(n, duration):
     q = Queue()
-    wire.reliable_publisher, wire.subscribe = q.publisher, q.subscribe  # the transport, replaced
+    transport.reliable_publisher, transport.subscribe = q.publisher, q.subscribe  # the transport, replaced
     from agent import robot
     from sim_server import plant as plant_mod
 

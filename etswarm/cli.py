@@ -42,43 +42,29 @@ def _load(args, **kw):
                          tasks=args.tasks, **kw)
 
 
-def headline(run_dir, summary: dict) -> str:
-    """The last line of a run: where its folder is and its headline figures (``-`` for a run that never
-    stepped, e.g. one interrupted during start-up)."""
-    f = summary.get("final") or {}
-    est = max(f["estimation_error"]) if f.get("estimation_error") else None
-    state = "" if summary.get("complete", True) else " [INCOMPLETE]"
-    ratio = summary.get("broadcast_ratio")
-    share = f"{100 * ratio:.1f} %" if ratio is not None else "-"
-    return (f"run folder: {run_dir}{state} | broadcasts {summary.get('broadcasts_total', '-')} "
-            f"({share} of robot-steps) | final errors [m]: "
-            f"estimation {_g(est)}, centroid {_g(f.get('centroid_error'))}, formation {_g(f.get('formation_error'))}")
-
-
-def _g(v) -> str:
-    return "-" if v is None else f"{v:.3g}"
-
-
 def cmd_simulate(args) -> int:
-    from etswarm import batch, runfolder
+    from etswarm import batch, launch, procargs, runfolder
     from etswarm.progress import Progress
 
-    from viz import rerun_log
-
     scn = _load(args)
-    every = rerun_log.rerun_every(args, scn.dt)
+    every = procargs.rerun_every(args, scn.dt)
     out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}")
     engine = batch.BatchEngine(scn, record_every=every)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
     res = engine.run(progress=bar)
     bar.close()
-    summary = runfolder.write(res, out, plots=not args.no_plots)
-    rec = None if args.no_rerun else rerun_log.open_stream(
-        out.name, n_robots=scn.n_robots, save=args.save or str(out / "recording.rrd"), connect=args.rerun_connect,
-        spawn=args.spawn, serve=args.serve, headless=args.headless)
-    if rec is not None:
-        rerun_log.log_batch(res, rec, every=every)
-    print(headline(out, summary))
+    recording = []  # the recording is made from the written data by a process of its own, while plots are drawn
+
+    def record(run_dir):
+        if not args.no_rerun:
+            recording.append(launch.record_run(run_dir, save=args.save or str(out / "recording.rrd"),
+                                               connect=args.rerun_connect, spawn=args.spawn, serve=args.serve,
+                                               headless=args.headless, every=every))
+
+    summary = runfolder.write(res, out, plots=not args.no_plots, on_data=record)
+    for proc in recording:
+        proc.wait()
+    print(runfolder.headline(out, summary))
     return 0 if res.complete else EXIT_INTERRUPTED
 
 
@@ -140,18 +126,13 @@ def cmd_launch(args) -> int:
         plant_args.append("--quiet")
     if args.no_plots:
         plant_args.append("--no-plots")
-    from viz import rerun_log
-
     every = args.rerun_every
     if every is not None and every < 1:
         raise EtswarmError(f"--rerun-every must be >= 1, got {every}")
     url = args.rerun_connect
     if args.spawn and not args.print_plan:
-        import rerun as rr
-
-        rr.spawn(connect=False, hide_welcome_screen=True)  # one viewer for every process of the run
         url = url or "default"
-        if not rerun_log.viewer_reachable(rerun_log.DEFAULT_URL if url == "default" else url, wait_s=15.0):
+        if not launch.spawn_viewer():  # one viewer for every process of the run
             print("etswarm: the rerun viewer did not start; the run goes on without it", file=sys.stderr)
             url = None
     signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -160,7 +141,7 @@ def cmd_launch(args) -> int:
         plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
                                 out=out, run_id=args.run, port=args.port, port_start=start, plant_args=plant_args,
                                 connect=args.connect, rerun_url=None if url is None else
-                                (rerun_log.DEFAULT_URL if url == "default" else url),
+                                (launch.VIEWER_URL if url == "default" else url),
                                 rerun_serve=args.serve, rerun_save=args.save, rerun_every=every,
                                 rerun_off=args.no_rerun, mode=args.mode)
         if args.print_plan:
@@ -237,23 +218,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    from viz import rerun_log
+    from etswarm import procargs
 
     s = sub.add_parser("simulate", help="run a scenario in the batch engine and write a run folder")
     _scenario_args(s)
     s.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="skip drawing plots (etswarm report draws them later)")
-    rerun_log.add_args(s)
+    procargs.add_viewer(s)
     s.set_defaults(func=cmd_simulate)
 
     a = sub.add_parser("analyze", help="design-time analysis: connectivity, spectra, lambda_M, mu")
     _scenario_args(a)
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=cmd_analyze)
-
-    from viz import rerun_log
 
     la = sub.add_parser("launch", help="run a scenario as real processes over Zenoh (plant + one agent per robot)")
     _scenario_args(la)
@@ -266,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
-    rerun_log.add_args(la, zenoh=True)
+    procargs.add_viewer(la, zenoh=True)
     la.set_defaults(func=cmd_launch)
 
     sw = sub.add_parser("sweep", help="sweep parameters in the batch engine: messages against error")

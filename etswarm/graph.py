@@ -8,6 +8,7 @@ Robots are numbered 1..N in config files and messages; every array here is
 from __future__ import annotations
 
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
@@ -95,3 +96,24 @@ def unreachable_pair(adjacency: np.ndarray) -> tuple[int, int] | None:
 def is_strongly_connected(adjacency: np.ndarray) -> bool:
     """Whether every robot's information reaches every other robot."""
     return unreachable_pair(adjacency) is None
+
+
+class Topology(NamedTuple):
+    """The graph as the kernels index it: links ordered as :func:`links`, CSR pointers both ways (0-based)."""
+
+    links: np.ndarray  # (E, 2) int64 (sender, receiver), by receiver then sender
+    link_src: np.ndarray  # (E,) int64 sender of each link
+    link_dst: np.ndarray  # (E,) int64 receiver of each link
+    in_ptr: np.ndarray  # (N+1,) int64: robot i's in-links are rows in_ptr[i]:in_ptr[i+1]
+    out_links: np.ndarray  # (E,) int64 link indices ordered by sender
+    out_ptr: np.ndarray  # (N+1,) int64: robot j's out-links are out_links[out_ptr[j]:out_ptr[j+1]]
+
+
+def topology(adjacency: np.ndarray) -> Topology:
+    """The :class:`Topology` of an adjacency matrix (2.11)."""
+    lk = links(adjacency)
+    n_robots = np.asarray(adjacency).shape[0]
+    in_ptr = np.searchsorted(lk[:, 1], np.arange(n_robots + 1)).astype(np.int64)
+    order = np.argsort(lk[:, 0], kind="stable").astype(np.int64)
+    out_ptr = np.searchsorted(lk[order, 0], np.arange(n_robots + 1)).astype(np.int64)
+    return Topology(lk, np.ascontiguousarray(lk[:, 0]), np.ascontiguousarray(lk[:, 1]), in_ptr, order, out_ptr)

@@ -144,6 +144,25 @@ class Plan:
 
 
 EXIT_PORT_TAKEN = 98  # sim_server's status when its listen port was taken after the plan chose it
+VIEWER_URL = procargs.VIEWER_URL
+
+
+def spawn_viewer() -> bool:
+    """Start a rerun viewer for this machine's runs (``python -m viz spawn``); True once it accepts
+    connections."""
+    return subprocess.run([sys.executable, "-m", "viz", "spawn"], env=procargs.child_env()).returncode == 0
+
+
+def record_run(run_dir, *, save: str, connect: str | None = None, spawn: bool = False, serve: bool = False,
+               headless: bool = False, every: int | None = None) -> subprocess.Popen:
+    """Start the process that makes a batch run's recording from its run folder (``python -m viz record``)."""
+    cmd = [sys.executable, "-m", "viz", "record", str(run_dir), "--save", str(save)]
+    if connect:
+        cmd += ["--connect", VIEWER_URL if connect == "default" else connect]
+    cmd += ["--spawn"] * spawn + ["--serve"] * serve + ["--headless"] * headless
+    if every:
+        cmd += ["--rerun-every", str(every)]
+    return subprocess.Popen(cmd, env=procargs.child_env())
 
 
 def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, port_start=None,

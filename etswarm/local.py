@@ -11,9 +11,9 @@ import numpy as np
 from numba import njit
 
 from etswarm import graph as graphs
+from etswarm.network import accounting, links as netlinks
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
-from etswarm.batch import _deliver, _send, link_accounting
 from etswarm.observer import advance
 
 
@@ -27,7 +27,7 @@ def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_d
     the trigger of k+1 sees the position the plant will send.
     """
     if deliver:
-        _deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
+        netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
     advance(xhat, ids, x_own, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
     _, nr, dims = xhat.shape
     for d in range(dims):
@@ -73,53 +73,28 @@ class LocalAgent:
         self._bind()
 
     def _bind(self):
-        """What _tick takes besides (k, deliver), and _send besides the message: the arrays are updated in
+        """What _tick takes besides (k, deliver), and send besides the message: the arrays are updated in
         place, never rebound."""
-        scn = self.scn
+        scn, ls = self.scn, self.links
         self._x_own_bytes = memoryview(self.x_own).cast("B")
-        self._send_args = (self.link_delay, self.link_jitter, self.link_loss, self.link_burst, self.link_has_burst,
-                           self.ge_bad, self.link_blocked, self.link_uni, self.link_dst, self.up, self.up, self.held,
-                           self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable, self.link_counters,
-                           self.delay_sum, self.delay_max)
+        self._send_args = (ls.delay, ls.jitter, ls.loss, ls.burst, ls.has_burst, ls.ge_bad, ls.blocked, ls.uni,
+                           ls.link_dst, ls.down, ls.restart, self.held, self.held_stamp, ls.pend_val, ls.pend_stamp,
+                           ls.pend_usable, ls.counters, ls.delay_sum, ls.delay_max)
+        self._deliver_args = (self.held, self.held_stamp, ls.pend_val, ls.pend_stamp, ls.pend_usable, ls.counters,
+                              ls.delay_sum, ls.delay_max)
         self._tick_args = (scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1),
                            float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat,
                            self.last, self.held, self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr,
-                           self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable, self.link_counters,
-                           self.delay_sum, self.delay_max)
+                           *self._deliver_args[1:])
 
     def _init_links(self, scn, robot):
-        """The network model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
+        """The link model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
         lk = graphs.links(scn.adjacency)
         mine = np.flatnonzero(lk[:, 1] == robot)  # sender order, like self.in_neighbours
-        net = scn.network
-        deg, n_robots, dims, k1 = len(mine), scn.n_robots, scn.dims, scn.steps + 1
-        self.net_active = net is not None and net.active
-        if self.net_active:
-            self.link_delay, self.link_jitter = net.delay[mine].copy(), net.jitter[mine].copy()
-            self.link_loss, self.link_burst = net.loss[mine].copy(), net.burst[mine].copy()
-            self.link_has_burst = net.has_burst[mine].copy()
-            self.link_blocked = np.ascontiguousarray(net.blocked[mine])
-            self.link_uni = np.ascontiguousarray(net.uniforms(k1)[mine])
-            slots = net.max_delay + 2
-        else:
-            self.link_delay = np.zeros(deg, dtype=np.int64)
-            self.link_jitter = np.zeros(deg, dtype=np.int64)
-            self.link_loss, self.link_burst = np.zeros(deg), np.zeros((deg, 3))
-            self.link_has_burst = np.zeros(deg, dtype=np.bool_)
-            self.link_blocked = np.zeros((deg, k1), dtype=np.bool_)
-            self.link_uni = np.zeros((deg, k1, 3))
-            slots = 2
+        self.net_active = scn.network is not None and scn.network.active
         self.links_in = lk[mine]
-        self.ge_bad = np.zeros(deg, dtype=np.bool_)
-        self.up = np.zeros((1, k1), dtype=np.bool_)  # "down" of the receiver: an agent that runs is up
-        self.link_dst = np.zeros(deg, dtype=np.int64)
-        self.held_stamp = np.full(deg, -1, dtype=np.int64)
-        self.pend_val = np.zeros((deg, slots, n_robots, dims))
-        self.pend_stamp = np.full((deg, slots), -1, dtype=np.int64)
-        self.pend_usable = np.zeros((deg, slots), dtype=np.int64)
-        self.link_counters = np.zeros((deg, 6), dtype=np.int64)
-        self.delay_sum = np.zeros(deg)
-        self.delay_max = np.zeros(deg, dtype=np.int64)
+        self.links = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, lk, rows=mine)
+        self.held_stamp = np.full(len(mine), -1, dtype=np.int64)
 
     def receive(self, sender: int, stamp: int, seq: int, value) -> None:
         """A broadcast of 0-based in-neighbour ``sender`` (its ``seq``-th, stamped ``stamp``) has arrived:
@@ -127,36 +102,33 @@ class LocalAgent:
         net = self.scn.network
         if net is not None and stamp < net.down.shape[1] and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
             return  # sent while this robot's agent is (scheduled to be) gone: the plant counts it as dropped
-        _send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, *self._send_args)
+        netlinks.send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, *self._send_args)
 
     def deliver(self, k: int) -> None:
         """Sub-step 2 at step k: the newest broadcast usable now on each in-link becomes the held value."""
-        _deliver(k, self.held, self.held_stamp, self.pend_val, self.pend_stamp, self.pend_usable,
-                 self.link_counters, self.delay_sum, self.delay_max)
+        netlinks.deliver(k, *self._deliver_args)
 
     def missed(self) -> int:
         """Messages on this agent's in-links that did not get through so far: lost, cut or dropped."""
         if not self.net_active:
             return 0  # a perfect network loses nothing (and this runs every tick)
-        c = self.link_counters
-        return int(c[:, 2].sum() + c[:, 3].sum() + c[:, 5].sum())
+        return int(netlinks.missed(self.links.counters))
 
     def link_report(self, *, in_flight: str | None = None) -> dict:
         """Per in-link accounting, ``"j->i"`` (robots 1..N), as the batch engine's ``network.links``.
 
         ``in_flight="dropped"``: the agent is about to die, what it still holds in flight is lost with it.
         """
+        ls = self.links
         if in_flight == "dropped":
-            for e in range(self.pend_stamp.shape[0]):
-                waiting = int((self.pend_stamp[e] >= 0).sum())
-                self.link_counters[e, 5] += waiting
-                self.pend_stamp[e] = -1
-        return link_accounting(self.links_in, self.link_counters, self.delay_sum, self.delay_max)["links"]
+            netlinks.drop_in_flight(0, len(self.links_in), ls.pend_stamp, ls.counters)
+        return accounting.link_accounting(self.links_in, ls.counters, ls.delay_sum, ls.delay_max)["links"]
 
     def warm_up(self) -> None:
         """Load the compiled kernels now (numba loads each from its cache on first call, which takes a while)."""
         probe = LocalAgent.__new__(LocalAgent)
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        probe.links = netlinks.LinkState(*(v.copy() if isinstance(v, np.ndarray) else v for v in self.links))
         probe._bind()  # its own copies
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])

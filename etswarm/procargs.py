@@ -1,4 +1,4 @@
-"""Command-line arguments shared by the plant and agent processes (no I/O)."""
+"""Command-line arguments shared by the command line and the processes of a run (argparse only, no I/O)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 DEFAULT_PORT = 7447
+VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where a local rerun viewer listens
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SESSION = ROOT / "config" / "zenoh-session.json5"
 
@@ -34,18 +35,51 @@ def add_transport(p: argparse.ArgumentParser) -> None:
                    help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
     p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
-    from viz import rerun_log  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
-
-    rerun_log.add_args(p, zenoh=True)
+    add_viewer(p, zenoh=True)  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
 
 
-def rerun_stream(args, run_id: str, n_robots: int):
-    """This process's recording stream: a live viewer if asked, its part file if given, else none."""
-    from viz import rerun_log
+class ConnectAction(argparse.Action):
+    """``--connect [URL]``: rerun's viewer URL, or (where the process also speaks Zenoh) a Zenoh endpoint.
 
-    live = bool(args.rerun_connect or args.spawn or args.serve)
-    save = args.rerun_part or (args.save if live else None)
-    if not (live or save):
-        return None
-    return rerun_log.open_stream(run_id, n_robots=n_robots, save=save, connect=args.rerun_connect,
-                                 spawn=args.spawn, serve=args.serve, headless=args.headless)
+    With no value, or a value that starts with ``rerun`` or ``http``, it is
+    rerun's ``--connect``; anything else (``tcp/127.0.0.1:7447``) is appended
+    to the Zenoh ``--connect`` endpoints.
+    """
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        if value is None or str(value).startswith(("rerun", "http")):
+            namespace.rerun_connect = value or "default"
+        elif getattr(namespace, "zenoh_endpoints_allowed", False):
+            namespace.connect = list(getattr(namespace, "connect", None) or []) + [value]
+        else:
+            parser.error(f"--connect {value}: not a rerun URL (rerun+http://...)")
+
+
+def add_viewer(p: argparse.ArgumentParser, *, zenoh: bool = False) -> None:
+    """rerun's own flags (as ``rr.script_add_args``: --connect, --save, --serve, --headless) plus --spawn,
+    --rerun-every and --no-rerun. With ``zenoh``, ``--connect ENDPOINT`` also keeps meaning a Zenoh endpoint."""
+    g = p.add_argument_group("rerun viewer")
+    g.add_argument("--connect", nargs="?", action=ConnectAction, dest="connect", default=[], metavar="URL",
+                   help="stream to a running rerun viewer (default rerun+http://127.0.0.1:9876/proxy)"
+                   + ("; a Zenoh endpoint (tcp/HOST:PORT) is a Zenoh peer to connect to" if zenoh else ""))
+    g.add_argument("--save", metavar="PATH", help="save the recording to PATH (default: RUN/recording.rrd)")
+    g.add_argument("--serve", action="store_true", help="serve the recording to web viewers (gRPC)")
+    g.add_argument("--headless", action="store_true", help="do not open a viewer (with --serve)")
+    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
+    g.add_argument("--rerun-every", type=int, default=None, metavar="K",
+                   help="log every K-th step (default: about 100 Hz of simulated time)")
+    g.add_argument("--no-rerun", action="store_true", help="no recording at all (not even RUN/recording.rrd)")
+    p.set_defaults(rerun_connect=None, zenoh_endpoints_allowed=zenoh)
+
+
+VIEWER_FRAME_S = 0.01  # default frame period of a recording [s of simulated time]
+
+
+def rerun_every(args, dt: float) -> int:
+    """The recording's frame period [steps]: ``--rerun-every``, or about :data:`VIEWER_FRAME_S`."""
+    k = getattr(args, "rerun_every", None)
+    if k is not None and k < 1:
+        from etswarm.errors import EtswarmError
+
+        raise EtswarmError(f"--rerun-every must be >= 1, got {k}")
+    return k or max(1, int(round(VIEWER_FRAME_S / dt)))

@@ -257,10 +257,11 @@ class PlotHelper:
 
 
 def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True,
-          extra_series: dict | None = None) -> dict:
+          extra_series: dict | None = None, on_data=None) -> dict:
     """Write a complete run folder for ``res``; returns the summary.
 
-    ``extra_series``: more arrays for ``timeseries.npz`` (a realtime run's latency samples).
+    ``extra_series``: more arrays for ``timeseries.npz`` (a realtime run's latency samples);
+    ``on_data(out_dir)`` is called once the data is written, before the plots are drawn.
 
     Data first (config, time series, events, summary), plots last, so a run
     interrupted while drawing still leaves a readable folder. The plots are
@@ -268,13 +269,13 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     """
     helper = PlotHelper.start(out_dir) if plots else None
     try:
-        return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper)
+        return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper, on_data)
     finally:
         if helper is not None:
             helper.close()
 
 
-def _write(res, out: Path, extra_summary, plots, extra_series, helper) -> dict:
+def _write(res, out: Path, extra_summary, plots, extra_series, helper, on_data) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.toml").write_text(
         f"# resolved scenario (from {res.scenario.source})\n" + tomli_w.dumps(res.scenario.to_dict())
@@ -284,11 +285,30 @@ def _write(res, out: Path, extra_summary, plots, extra_series, helper) -> dict:
     write_events(out / "events.csv", res)
     summary = summarize(res, extra=extra_summary)
     _atomic_json(out / "summary.json", summary)
+    if on_data is not None:
+        on_data(out)
     if plots:
         from etswarm import plots as plotting
 
         plotting.draw_all(ts, summary, out / "plots", helper=helper)
     return summary
+
+
+def headline(run_dir, summary: dict) -> str:
+    """The last line of a run: where its folder is and its headline figures (``-`` for a run that never
+    stepped, e.g. one interrupted during start-up)."""
+    f = summary.get("final") or {}
+    est = max(f["estimation_error"]) if f.get("estimation_error") else None
+    state = "" if summary.get("complete", True) else " [INCOMPLETE]"
+    ratio = summary.get("broadcast_ratio")
+    share = f"{100 * ratio:.1f} %" if ratio is not None else "-"
+    return (f"run folder: {run_dir}{state} | broadcasts {summary.get('broadcasts_total', '-')} "
+            f"({share} of robot-steps) | final errors [m]: "
+            f"estimation {_g(est)}, centroid {_g(f.get('centroid_error'))}, formation {_g(f.get('formation_error'))}")
+
+
+def _g(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
 
 
 def update_summary(out_dir: str | Path, **fields) -> dict:

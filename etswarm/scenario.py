@@ -194,7 +194,7 @@ class Scenario:
     k1: float
     k2: float
     trigger: TriggerModel
-    network: object = None  # etswarm.network.Network: the link model and the fault schedule
+    network: object = None  # etswarm.network.schedule.Network: the link model and the fault schedule
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -420,7 +420,7 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     steps = int(round(m.duration / m.dt))
     if steps < 1:
         fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
-    from etswarm import network as networks
+    from etswarm.network import schedule as networks
 
     key = (m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(), n_robots, m.dt,
            steps, m.seed)

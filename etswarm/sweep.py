@@ -3,7 +3,7 @@
 A sweep is the grid of every ``--param KEY=SPEC``. Points that differ only in
 numbers (gains, trigger parameters, initial conditions ...) share a structure
 and run together in one compiled call of the batch engine with a batch
-dimension (:func:`etswarm.batch._run_points`); ``jobs`` spreads chunks of
+dimension (:func:`etswarm.points.run_points`); ``jobs`` spreads chunks of
 points over processes, or over a Ray cluster. Each row holds the same figures
 as the ``summary.json`` of ``etswarm simulate`` for that point alone.
 """
@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from etswarm import batch, scenario, trigger as triggers
+from etswarm import batch, graph as graphs, points as point_kernel, scenario, trigger as triggers
 from etswarm.analysis import design
 from etswarm.errors import ScenarioError
 from etswarm.metrics import N_AGG
+from etswarm.record import RunResult
 
 logger = logging.getLogger(__name__)
 
@@ -138,15 +139,16 @@ def _structure(scn):
 def pack(points: list[Point]) -> dict:
     """Arrays of one chunk of same-structure points, ready for :func:`run_packed` (plain numpy: picklable)."""
     scn0 = points[0].scn
-    eng = batch.BatchEngine(scn0, dsg=points[0].dsg, keep_history=False)
+    topo = graphs.topology(scn0.adjacency)
+    t = scn0.times()
     paths, path_idx = [], []
     for p in points:
         key = (p.scn.path_kind, p.scn.path_start.tobytes(), p.scn.path_goal.tobytes(), p.scn.path_duration)
         if key not in [k for k, _ in paths]:
-            paths.append((key, p.scn.desired_centroid(eng.t)))
+            paths.append((key, p.scn.desired_centroid(t)))
         path_idx.append([k for k, _ in paths].index(key))
     return {
-        "n_steps": scn0.steps, "dt": scn0.dt, "kind": eng.kind, "s1": float(scn0.s1), "s2": float(scn0.s2),
+        "n_steps": scn0.steps, "dt": scn0.dt, "kind": triggers.KIND_CODES[scn0.trigger.kind], "s1": float(scn0.s1), "s2": float(scn0.s2),
         "params": np.stack([triggers.parameters(p.scn.trigger, lambda_m=p.dsg.lambda_M, mu=p.dsg.mu) for p in points]),
         "gains": np.array([[p.scn.ko, p.scn.k1, p.scn.k2] for p in points]),
         "path_idx": np.array(path_idx, dtype=np.int64),
@@ -155,8 +157,8 @@ def pack(points: list[Point]) -> dict:
         "offsets": np.stack([p.scn.offsets for p in points]),
         "x0": np.stack([p.scn.x0 for p in points]),
         "xhat0": np.stack([p.scn.xhat0 for p in points]),
-        "ids": eng.ids, "in_ptr": eng.in_ptr, "link_src": eng.link_src, "out_ptr": eng.out_ptr,
-        "out_links": eng.out_links,
+        "ids": np.arange(scn0.n_robots, dtype=np.int64), "in_ptr": topo.in_ptr, "link_src": topo.link_src,
+        "out_ptr": topo.out_ptr, "out_links": topo.out_links,
         # points with a network model run one by one through the engine (their draws and faults differ)
         "scenarios": [(p.scn, p.dsg) for p in points] if any(p.scn.network.active for p in points) else None,
     }
@@ -177,7 +179,7 @@ def run_packed(a: dict) -> dict:
             out["final_est"][p], out["final_c"][p], out["final_f"][p] = (
                 res.estimation_error[-1], res.centroid_error[-1], res.formation_error[-1])
     else:
-        batch._run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"],
+        point_kernel.run_points(a["n_steps"], a["dt"], a["kind"], a["params"], a["gains"], a["s1"], a["s2"],
                           a["path_idx"], a["s1d_u"], a["s1d_dot_u"], a["offsets"], a["x0"], a["xhat0"], a["ids"],
                           a["in_ptr"], a["link_src"], a["out_ptr"], a["out_links"], out["counts"], out["agg"],
                           out["final_est"], out["final_c"], out["final_f"])
@@ -199,7 +201,7 @@ def _row(point: Point, out: dict, j: int) -> dict:
 
     scn = point.scn
     t = scn.times()
-    res = batch.RunResult(
+    res = RunResult(
         scenario=scn, design=point.dsg, t=t, x=np.zeros((1, scn.n_robots, scn.dims)),
         estimation_error=out["final_est"][j:j + 1], centroid_error=out["final_c"][j:j + 1],
         formation_error=out["final_f"][j:j + 1], fired=np.zeros((1, scn.n_robots), bool),

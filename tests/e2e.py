@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from etswarm import launch, wire
+from etswarm import launch, transport, wire
 
 ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "config" / "thesis.toml"
@@ -70,7 +70,7 @@ class Observer:
     def __init__(self, port):
         self.port = port
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.session = wire.open_session(str(SESSION), listen=[self.endpoint])
+        self.session = transport.open_session(str(SESSION), listen=[self.endpoint])
         self.counts = Counter()
         self.lock = threading.Lock()
         self.sub = self.session.declare_subscriber("etswarm/**", self._on)

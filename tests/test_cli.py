@@ -139,7 +139,7 @@ def test_analyze_reports_a_graph_that_is_not_strongly_connected():
 
 
 def test_headline_of_a_run_that_never_stepped():
-    from etswarm.cli import headline
+    from etswarm.runfolder import headline
 
     line = headline("runs/x", {"complete": False, "broadcasts_total": 0, "broadcast_ratio": None,
                                "final": {"estimation_error": [], "centroid_error": None, "formation_error": None}})

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from etswarm import batch
+from etswarm.network import accounting
 from etswarm import graph as graphs
 from etswarm.analysis import design
 from etswarm.local import LocalAgent
@@ -95,4 +96,4 @@ def test_agents_applying_the_network_model_on_receipt_equal_the_batch_engine(net
     merged = {}
     for a in agents:
         merged.update(a.link_report())
-    assert batch.merge_accounting([merged], graphs.links(scn.adjacency))["links"] == res.network["links"]
+    assert accounting.merge_accounting([merged], graphs.links(scn.adjacency))["links"] == res.network["links"]

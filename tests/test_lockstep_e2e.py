@@ -103,14 +103,14 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
     """Garbage on a neighbour's key: dropped, counted in summary.json, and the run still equals batch."""
     import msgpack
 
-    from etswarm import keys, wire
+    from etswarm import keys, layout, transport, wire
 
     obs = e2e.Observer(e2e.free_port(1))
     proc = None
     try:
         proc = e2e.start_observed_launch(tmp_path / "run", run_id, obs, 3.0, min_ticks=400)
         key = keys.estimate(run_id, 4)  # robot 1 listens to robot 4
-        pub = wire.reliable_publisher(obs.session, key)
+        pub = transport.reliable_publisher(obs.session, key)
         bad_nan = np.zeros((4, 2))
         bad_nan[0, 0] = np.nan
         rogue = [b"not msgpack at all", msgpack.packb({"v": 7, "kind": "estimate", "from": 4, "step": 1, "seq": 10**6}),
@@ -118,13 +118,13 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
                  wire.encode("estimate", 4, 1, 10**6, {"xhat": np.zeros((3, 2))}),
                  wire.encode("estimate", 3, 1, 10**6, {"xhat": np.zeros((4, 2))}),
                  wire.encode("estimate", 4, 1, 0, {"xhat": np.zeros((4, 2))}),
-                 wire.estimate_layout(4, 2).encode(3, 1, 10**6, np.zeros((4, 2)))]  # fixed width, wrong sender
+                 layout.estimate_layout(4, 2).encode(3, 1, 10**6, np.zeros((4, 2)))]  # fixed width, wrong sender
         for payload in rogue:
             pub.put(payload)
         # and on the plant's input key of robot 1: fixed-width reports of another robot and of a step long
         # past, and a general-width one whose count is not a number
-        pub_in = wire.reliable_publisher(obs.session, keys.input_(run_id, 1))
-        report = wire.input_layout("input", 4, 2)
+        pub_in = transport.reliable_publisher(obs.session, keys.input_(run_id, 1))
+        report = layout.input_layout("input", 4, 2)
         for payload in [report.encode(2, 5, 5, np.zeros(2), np.zeros((4, 2)), 0, False, 0, 0.0, 0.0),
                         report.encode(1, 10**6, 5, np.zeros(2), np.zeros((4, 2)), 0, False, 0, 0.0, 0.0),
                         wire.encode("input", 1, 10**6, 5, {"u": np.zeros(2), "xhat": np.zeros((4, 2))}, count="x")]:

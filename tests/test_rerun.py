@@ -123,11 +123,11 @@ def test_no_rerun_means_no_recording(tmp_path):
 def test_connect_tells_rerun_urls_from_zenoh_endpoints():
     import argparse
 
-    from viz import rerun_log
+    from etswarm import procargs
 
     p = argparse.ArgumentParser()
     p.add_argument("--listen", action="append", default=[])
-    rerun_log.add_args(p, zenoh=True)
+    procargs.add_viewer(p, zenoh=True)
     a = p.parse_args(["--connect", "tcp/127.0.0.1:7447", "--connect", "rerun+http://127.0.0.1:9876/proxy",
                       "--connect", "tcp/10.0.0.2:7447"])
     assert a.connect == ["tcp/127.0.0.1:7447", "tcp/10.0.0.2:7447"]
@@ -135,6 +135,6 @@ def test_connect_tells_rerun_urls_from_zenoh_endpoints():
     a = p.parse_args(["--connect"])
     assert a.rerun_connect == "default" and a.connect == []
     q = argparse.ArgumentParser()
-    rerun_log.add_args(q)
+    procargs.add_viewer(q)
     with pytest.raises(SystemExit):
         q.parse_args(["--connect", "tcp/127.0.0.1:7447"])  # simulate speaks no Zenoh

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from etswarm import wire
-from etswarm.wire import EstimateInbox, WireError
+from etswarm import layout as layouts, transport
+from etswarm.inbox import EstimateInbox
+from etswarm.wire import WireError
 
 
 def _estimate(sender=1, seq=0, xhat=None, **kw):
@@ -98,7 +100,7 @@ def test_inbox_checks_senders_shapes_and_sequence_numbers():
 
 
 def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog):
-    """wire.subscribe on real loopback sessions: every sample, in order, on Zenoh's receiving thread (not the
+    """transport.subscribe on real loopback sessions: every sample, in order, on Zenoh's receiving thread (not the
     caller's), and a callback that raises is logged while the next samples still arrive."""
     import threading
     import time
@@ -106,8 +108,8 @@ def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog)
     import e2e
 
     port = e2e.free_port(2)
-    a = wire.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port}"])
-    b = wire.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port + 1}"], connect=[f"tcp/127.0.0.1:{port}"])
+    a = transport.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port}"])
+    b = transport.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{port + 1}"], connect=[f"tcp/127.0.0.1:{port}"])
     got, threads = [], set()
 
     def on(sample):
@@ -118,10 +120,10 @@ def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog)
         got.append(n)
 
     try:
-        sub = wire.subscribe(b, "test/direct", on)  # noqa: F841
-        pub = wire.reliable_publisher(a, "test/direct")
+        sub = transport.subscribe(b, "test/direct", on)  # noqa: F841
+        pub = transport.reliable_publisher(a, "test/direct")
         deadline = time.monotonic() + 10
-        while not wire.has_subscriber(pub) and time.monotonic() < deadline:
+        while not transport.has_subscriber(pub) and time.monotonic() < deadline:
             time.sleep(0.01)
         for n in range(200):
             pub.put(str(n).encode())
@@ -131,33 +133,33 @@ def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog)
         a.close()
         b.close()
     assert got == [n for n in range(200) if n != 3]
-    assert threading.get_ident() not in threads and len(threads) == 1  # one receiving thread (wire.RUNTIME)
+    assert threading.get_ident() not in threads and len(threads) == 1  # one receiving thread (transport.RUNTIME)
     assert any("boom" in r.getMessage() or (r.exc_info and "boom" in str(r.exc_info[1])) for r in caplog.records)
 
 
-# ----------------------------------------------------------------------------- fixed-width layouts (wire.Layout)
+# ----------------------------------------------------------------------------- fixed-width layouts (layouts.Layout)
 
 def _layouts():
     rng = np.random.default_rng(3)
     u, xhat, x = rng.normal(size=2), rng.normal(size=(4, 2)), rng.normal(size=2)
     return [
-        (wire.input_layout("input", 4, 2), (3, 17, 9, u, xhat, 5, True, 2, 0.25, 1.5),
+        (layouts.input_layout("input", 4, 2), (3, 17, 9, u, xhat, 5, True, 2, 0.25, 1.5),
          {"kind": "input", "from": 3, "step": 17, "seq": 9, "arrays": {"u": u, "xhat": xhat},
           "meta": {"count": 5, "fired": True, "missed": 2, "delta_norm": 0.25, "threshold": 1.5}}),
-        (wire.input_layout("init", 4, 2), (1, 0, 0, np.zeros(2), xhat, 0, False, 0, 0.0, 0.0),
+        (layouts.input_layout("init", 4, 2), (1, 0, 0, np.zeros(2), xhat, 0, False, 0, 0.0, 0.0),
          {"kind": "init", "from": 1, "step": 0, "seq": 0, "arrays": {"u": np.zeros(2), "xhat": xhat},
           "meta": {"count": 0, "fired": False, "missed": 0, "delta_norm": 0.0, "threshold": 0.0}}),
-        (wire.state_layout(2, 1), (0, 41, 41, x, [7]), {"kind": "state", "from": 0, "step": 41, "seq": 41,
+        (layouts.state_layout(2, 1), (0, 41, 41, x, [7]), {"kind": "state", "from": 0, "step": 41, "seq": 41,
                                                        "arrays": {"x": x}, "meta": {"counts": [7]}}),
-        (wire.state_layout(2, 3), (0, 2**40, 5, x, (1, 0, 2**33)),
+        (layouts.state_layout(2, 3), (0, 2**40, 5, x, (1, 0, 2**33)),
          {"kind": "state", "from": 0, "step": 2**40, "seq": 5, "arrays": {"x": x}, "meta": {"counts": [1, 0, 2**33]}}),
-        (wire.state_layout(2, 0), (0, 3, 3, x, []), {"kind": "state", "from": 0, "step": 3, "seq": 3, "arrays": {"x": x},
+        (layouts.state_layout(2, 0), (0, 3, 3, x, []), {"kind": "state", "from": 0, "step": 3, "seq": 3, "arrays": {"x": x},
                                                   "meta": {"counts": []}}),
-        (wire.state_layout(2, None), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3,
+        (layouts.state_layout(2, None), (0, 3, 3, x), {"kind": "state", "from": 0, "step": 3, "seq": 3,
                                                      "arrays": {"x": x}}),
-        (wire.estimate_layout(4, 2), (2, 8, 0, xhat), {"kind": "estimate", "from": 2, "step": 8, "seq": 0,
+        (layouts.estimate_layout(4, 2), (2, 8, 0, xhat), {"kind": "estimate", "from": 2, "step": 8, "seq": 0,
                                                         "arrays": {"xhat": xhat}}),
-        (wire.estimate_layout(4, 2, stamped=True), (2, 8, -1, xhat, 1.7e9),
+        (layouts.estimate_layout(4, 2, stamped=True), (2, 8, -1, xhat, 1.7e9),
          {"kind": "estimate", "from": 2, "step": 8, "seq": -1, "arrays": {"xhat": xhat}, "meta": {"t": 1.7e9}}),
     ]
 
@@ -236,7 +238,7 @@ def test_a_layout_matches_nothing_but_its_own_valid_messages():
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_a_layout_never_passes_a_non_finite_value(bad):
-    layout = wire.estimate_layout(4, 2)
+    layout = layouts.estimate_layout(4, 2)
     a = np.zeros((4, 2))
     a[3, 0] = bad
     payload = layout.encode(1, 2, 3, a)
@@ -249,7 +251,7 @@ def test_a_layout_never_passes_a_non_finite_value(bad):
 
 
 def test_a_layout_takes_any_float_array_of_its_shape_and_refuses_others():
-    layout = wire.estimate_layout(2, 4)
+    layout = layouts.estimate_layout(2, 4)
     a = np.arange(8.0).reshape(4, 2)
     for view in (a.T, np.asfortranarray(a.T), a.T.astype(np.float32), a.T.tolist()):
         m = wire.decode(layout.encode(1, 0, 0, view))
@@ -260,7 +262,7 @@ def test_a_layout_takes_any_float_array_of_its_shape_and_refuses_others():
     with pytest.raises(TypeError):
         layout.encode(1, 0, 0)  # a value missing
     with pytest.raises(ValueError, match="counts"):
-        wire.state_layout(2, 2).encode(0, 1, 1, np.zeros(2), [3])  # a list of the wrong length
+        layouts.state_layout(2, 2).encode(0, 1, 1, np.zeros(2), [3])  # a list of the wrong length
 
 
 @pytest.mark.parametrize("case", range(8))
@@ -272,7 +274,7 @@ def test_a_layouts_values_of_a_decoded_message_are_what_it_matches(case):
 
 
 def test_a_layouts_values_take_a_minimal_encoding_and_refuse_what_is_not_of_its_types():
-    layout = wire.input_layout("input", 2, 2)
+    layout = layouts.input_layout("input", 2, 2)
     u, xhat = np.array([0.5, -1.0]), np.arange(4.0).reshape(2, 2)
     minimal = wire.encode("input", 2, 9, 9, {"u": u, "xhat": xhat}, count=3, fired=True, missed=0,
                           delta_norm=0.25, threshold=1)  # small ints, an int threshold: other bytes
@@ -290,7 +292,7 @@ def test_a_layouts_values_take_a_minimal_encoding_and_refuse_what_is_not_of_its_
 
 
 def test_a_minimal_encoding_of_the_same_message_is_decoded_the_general_way():
-    layout = wire.estimate_layout(4, 2)
+    layout = layouts.estimate_layout(4, 2)
     payload = wire.encode("estimate", 2, 8, 0, {"xhat": np.ones((4, 2))})  # small ints: other bytes
     assert layout.match(payload) is None
     m = wire.decode(payload, layouts=(layout,))

@@ -17,7 +17,6 @@ failure is reported once and logging stops, the run goes on.
 
 from __future__ import annotations
 
-import argparse
 import logging
 from pathlib import Path
 
@@ -39,52 +38,6 @@ def colours(n: int) -> np.ndarray:
     cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
     rgba = np.array([cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)])
     return (rgba * 255).astype(np.uint8)
-
-
-# ----------------------------------------------------------------------------- command line
-
-
-class ConnectAction(argparse.Action):
-    """``--connect [URL]``: rerun's viewer URL, or (where the process also speaks Zenoh) a Zenoh endpoint.
-
-    With no value, or a value that starts with ``rerun`` or ``http``, it is
-    rerun's ``--connect``; anything else (``tcp/127.0.0.1:7447``) is appended
-    to the Zenoh ``--connect`` endpoints.
-    """
-
-    def __call__(self, parser, namespace, value, option_string=None):
-        if value is None or str(value).startswith(("rerun", "http")):
-            namespace.rerun_connect = value or "default"
-        elif getattr(namespace, "zenoh_endpoints_allowed", False):
-            namespace.connect = list(getattr(namespace, "connect", None) or []) + [value]
-        else:
-            parser.error(f"--connect {value}: not a rerun URL (rerun+http://...)")
-
-
-def add_args(p: argparse.ArgumentParser, *, zenoh: bool = False) -> None:
-    """rerun's own flags (as ``rr.script_add_args``: --connect, --save, --serve, --headless) plus --spawn
-    and --rerun-every. With ``zenoh``, ``--connect ENDPOINT`` also keeps meaning a Zenoh endpoint."""
-    g = p.add_argument_group("rerun viewer")
-    g.add_argument("--connect", nargs="?", action=ConnectAction, dest="connect", default=[], metavar="URL",
-                   help="stream to a running rerun viewer (default rerun+http://127.0.0.1:9876/proxy)"
-                   + ("; a Zenoh endpoint (tcp/HOST:PORT) is a Zenoh peer to connect to" if zenoh else ""))
-    g.add_argument("--save", metavar="PATH", help="save the recording to PATH (default: RUN/recording.rrd)")
-    g.add_argument("--serve", action="store_true", help="serve the recording to web viewers (gRPC)")
-    g.add_argument("--headless", action="store_true", help="do not open a viewer (with --serve)")
-    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
-    g.add_argument("--rerun-every", type=int, default=None, metavar="K",
-                   help="log every K-th step (default: about 100 Hz of simulated time)")
-    g.add_argument("--no-rerun", action="store_true", help="no recording at all (not even RUN/recording.rrd)")
-    p.set_defaults(rerun_connect=None, zenoh_endpoints_allowed=zenoh)
-
-
-def rerun_every(args, dt: float) -> int:
-    k = getattr(args, "rerun_every", None)
-    if k is not None and k < 1:
-        from etswarm.errors import EtswarmError
-
-        raise EtswarmError(f"--rerun-every must be >= 1, got {k}")
-    return k or max(1, int(round(0.01 / dt)))
 
 
 # ----------------------------------------------------------------------------- streams
@@ -110,7 +63,6 @@ def blueprint(n_robots: int):
     )
 
 
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 
 def viewer_reachable(url: str, *, wait_s: float = 1.0) -> bool:
@@ -139,6 +91,8 @@ def open_stream(run_id: str, *, n_robots: int, save: str | None = None, connect:
     Sinks: a file (``save``), a viewer (``connect`` URL, or one ``spawn`` starts on loopback), or a gRPC
     server for web viewers (``serve``). A viewer that is not there is reported once; the run goes on.
     """
+    from etswarm import procargs
+
     try:
         import rerun as rr
 
@@ -152,7 +106,7 @@ def open_stream(run_id: str, *, n_robots: int, save: str | None = None, connect:
             rr.spawn(connect=False, hide_welcome_screen=True)
             connect = connect or "default"
         if connect:
-            url = DEFAULT_URL if connect == "default" else connect
+            url = procargs.VIEWER_URL if connect == "default" else connect
             if viewer_reachable(url, wait_s=10.0 if spawn else 1.0):
                 sinks.append(rr.GrpcSink(url))
             else:
@@ -171,6 +125,20 @@ def open_stream(run_id: str, *, n_robots: int, save: str | None = None, connect:
     except Exception as exc:  # a viewer that is not there must never stop the run
         logger.warning("rerun: cannot open the recording (%s); the run goes on without it", exc)
         return None
+
+
+def process_logger(args, run_id: str, scn):
+    """The :class:`RunLogger` of a run process (plant or agent) from its command line: a live viewer if
+    asked, its part file if given; None if neither."""
+    from etswarm import procargs
+
+    live = bool(args.rerun_connect or args.spawn or args.serve)
+    save = args.rerun_part or (args.save if live else None)
+    if not (live or save):
+        return None
+    rec = open_stream(run_id, n_robots=scn.n_robots, save=save, connect=args.rerun_connect, spawn=args.spawn,
+                      serve=args.serve, headless=args.headless)
+    return RunLogger(rec, scn, every=procargs.rerun_every(args, scn.dt)) if rec is not None else None
 
 
 def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int) -> Path | None:
@@ -337,25 +305,26 @@ class RunLogger:
             self.ok = False  # nothing is logged after the end
 
 
-def log_batch(res, rec, *, every: int) -> None:
-    """A batch run's recording: the same entities the plant and the agents log live."""
-    scn = res.scenario
+def log_run(scn, ts: dict, rec, *, every: int) -> None:
+    """A batch run's recording from its run folder's arrays (``timeseries.npz``): the same entities the
+    plant and the agents log live."""
     lg = RunLogger(rec, scn, every=every)
     lg.static()
-    n = res.steps_done
-    s1d, _ = scn.desired_centroid(res.t[:n])
-    fired = res.fired[:n]
+    t = ts["t"]
+    n = t.size
+    s1d, _ = scn.desired_centroid(t)
+    fired = ts["fired"]
     cum = np.cumsum(fired.sum(axis=1))
     window = max(1, every)
-    xh_every = res.rec_every
+    xh_every, xhat = int(ts["xhat_every"]), ts["xhat"]
     for k in range(0, n, every):
         k0 = max(0, k - window)
         rate = (cum[k] - cum[k0]) / (max(k - k0, 1) * scn.dt)
-        lg.plant_frame(k, res.x[k], s1d[k], res.centroid_error[k], res.formation_error[k],
-                       res.estimation_error[k], rate)
-        if xh_every and k % xh_every == 0 and k // xh_every < len(res.xhat_rec):
+        lg.plant_frame(k, ts["x"][k], s1d[k], ts["centroid_error"][k], ts["formation_error"][k],
+                       ts["estimation_error"][k], rate)
+        if xh_every and k % xh_every == 0 and k // xh_every < len(xhat):
             for i in range(scn.n_robots):
-                lg.agent_frame(i + 1, k, res.xhat_rec[k // xh_every, i])
+                lg.agent_frame(i + 1, k, xhat[k // xh_every, i])
     steps, robots = np.nonzero(fired)
     for k, i in zip(steps.tolist(), robots.tolist()):
         lg.event(i + 1, k)

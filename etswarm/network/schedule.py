@@ -1,4 +1,4 @@
-"""The network model and the fault schedule (SPEC §7), as plain arrays both engines use.
+"""The scenario's link model and fault schedule, resolved into arrays (SPEC §7); numpy only.
 
 Per link j -> i (robots 1..N in files; links ordered as :func:`etswarm.graph.links`):
 a fixed delay, a jitter drawn uniformly from 0..jitter_steps, an independent
@@ -23,10 +23,6 @@ import numpy as np
 
 from etswarm import graph as graphs
 from etswarm.errors import ScenarioError
-
-# columns of the per-link counters
-SENT, DELIVERED, LOST, CUT, STALE, DROPPED = range(6)
-COUNTER_NAMES = ("sent", "delivered", "lost", "cut", "stale", "dropped")
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,92 @@
+"""The Zenoh transport of a distributed run: sessions, publishers and subscriptions (SPEC §6).
+
+The only module of the library that imports zenoh. Transport settings stay
+in the JSON5 session file plus ``--listen``/``--connect`` overrides.
+"""
+
+from __future__ import annotations
+
+import logging
+from threading import get_ident
+
+
+def session_config(config_path: str | None, *, listen=(), connect=()):
+    """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(config_path)) if config_path else zenoh.Config()
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def open_session(config_path: str | None, *, listen=(), connect=()):
+    """Open a Zenoh session (peer, loopback, multicast scouting off by the session file).
+
+    Zenoh's receiving runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment sets it):
+    every subscriber callback of the process then runs on that one thread, so callbacks never contend for
+    the interpreter lock.
+    """
+    import os
+
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
+    import zenoh
+
+    return zenoh.open(session_config(config_path, listen=listen, connect=connect))
+
+
+RUNTIME = "(rx: (worker_threads: 1))"  # Zenoh's runtime settings (RON), see open_session
+
+
+def reliable_publisher(session, key: str):
+    """A publisher that never drops under load (congestion control BLOCK, reliable).
+
+    Loss is the network model's job, never the transport's.
+    """
+    import zenoh
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def has_subscriber(publisher) -> bool:
+    """Whether a publisher currently reaches at least one subscriber."""
+    return bool(publisher.matching_status.matching)
+
+
+def subscribe(session, key: str, callback):
+    """Subscribe ``callback`` to ``key``; it runs on Zenoh's receiving thread itself.
+
+    zenoh-python's default ("indirect") callbacks hand each sample to one extra
+    Python thread per subscriber: a thread switch per message. A direct
+    callback skips it, but the Rust thread then gets a fresh Python thread
+    state for every call (an mmap/munmap of its frame stack each time), unless
+    the thread's state is kept: the first call on each receiving thread takes
+    a lasting reference to it (``PyGILState_Ensure`` without its release).
+    """
+    import zenoh
+
+    def direct(sample):
+        if get_ident() not in _PINNED:
+            _keep_thread_state()
+        try:
+            callback(sample)
+        except Exception:  # zenoh-python drops what a direct callback raises: say it
+            _logger.exception("the callback of %s failed", key)
+
+    return session.declare_subscriber(key, zenoh.handlers.Callback(direct, indirect=False))
+
+
+_logger = logging.getLogger(__name__)
+_PINNED: set = set()  # idents of the receiving threads whose Python thread state is kept
+
+
+def _keep_thread_state():
+    import ctypes
+
+    ctypes.pythonapi.PyGILState_Ensure()  # the GIL is held here: this only raises the thread's count
+    _PINNED.add(get_ident())

@@ -1,0 +1,106 @@
+"""The lockstep clock (SPEC §6): a step ends when every agent present has reported it; then the plant integrates.
+
+Each tick runs in the callback of the report that completes it (under the
+run's lock, no thread hand-off): integrate with the crash policy, send the
+next tick (or the stop), record the step. At a crash fault's restart step
+simulated time pauses while the main thread brings the fresh agent in.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from etswarm.network import links as netlinks
+
+PROGRESS_EVERY = 256  # ticks between progress-bar updates
+
+
+class LockstepClock:
+    """Steps a distributed run in lockstep; the plant's parts it drives are handed in."""
+
+    def __init__(self, scn, run, reports, steps, outbox, presence, supervisor, intake, bar=None):
+        self.scn, self.run, self.reports, self.steps = scn, run, reports, steps
+        self.outbox, self.presence, self.sup, self.intake, self.bar = outbox, presence, supervisor, intake, bar
+        self.restarting = None  # robot whose fresh agent is joining (main thread)
+        self.restart_queue: list = []
+        self.resume = threading.Event()  # that agent's init report is in
+
+    def on_report(self, kind: str, report) -> None:
+        """A report (values of :func:`etswarm.layout.input_layout`) of ``kind`` init or input (lock held)."""
+        run = self.run
+        sender, step = report[0], report[1]
+        if run.phase == "restart":
+            if kind == "init" and sender == self.restarting:
+                self.reports.take(report)
+                self.resume.set()
+            return  # simulated time is paused
+        if kind != run.phase or step != run.step:
+            self.intake.reject("stale")
+            return
+        expected = self.presence.expected(step)
+        if sender not in expected:
+            self.intake.reject("stale")
+            return
+        self.reports.take(report)
+        if len(self.reports.got) == len(expected):
+            self.tick()
+
+    def tick(self) -> None:
+        """Every report of ``run.step`` is in: integrate, send the next tick, then record (lock held)."""
+        run, rep, pr = self.run, self.reports, self.presence
+        rep.next_step()
+        run.last_progress = time.monotonic()
+        if run.phase == "init":
+            run.phase = "input"
+            run.loop_started()
+            k = 0
+        else:
+            u = rep.u
+            if pr.any_down:  # a crashed robot follows the crash policy; its agent broadcasts nothing
+                gone = pr.gone(run.step)
+                u = rep.u.copy()
+                netlinks.apply_crash_policy(u, gone, pr.hold_last, rep.u)
+                rep.silence(gone)
+            run.x += self.scn.dt * u
+            run.step = k = run.step + 1
+            back = pr.back_at(k)
+            if back:
+                self.restarting = back[0]
+                self.restart_queue = back
+                run.phase = "restart"  # simulated time pauses while the main thread brings a fresh agent
+                run.wake.set()
+                return
+        self.advance_to(k)
+        if self.bar is not None and k % PROGRESS_EVERY == 0:
+            self.bar(k + 1, self.scn.steps + 1)
+
+    def advance_to(self, k: int) -> None:
+        """Send tick k (or, at the last step, the stop) and record step k (lock held)."""
+        run = self.run
+        if k < self.scn.steps:
+            self.outbox.send("state", k, run.x, self.reports.counts)
+        else:
+            run.loop_ended()
+            run.phase = "bye"
+            self.outbox.stop(k, self.reports.counts)
+            run.bye_deadline = time.monotonic() + 5.0
+        self.steps.record(k, run.x)
+
+    def restart(self) -> None:
+        """Main thread, simulated time paused: bring back each robot due at this step, then go on."""
+        run = self.run
+        k = run.step
+        for robot in self.restart_queue:
+            with run.lock:
+                self.restarting = robot
+                self.resume.clear()
+            if not self.sup.bring_back(robot, k, self.resume):
+                return
+        with run.lock:
+            self.restarting = None
+            self.restart_queue = []
+            run.phase = "input"
+            self.reports.next_step()
+            run.last_progress = time.monotonic()
+            self.advance_to(k)

@@ -1,0 +1,262 @@
+"""The plant's agent supervisor: who is there, who went silent, and fresh agents for crash faults (SPEC §6, §9).
+
+It keeps the agents' presence (liveliness), reads the crash schedule
+(:attr:`etswarm.network.schedule.Network.down` / ``restart``), decides when a missing
+agent ends the run and whom to blame, and brings back a crashed robot's
+agent: started ahead of time asleep (``--standby``), woken when the crash is
+seen, joined once it hears its in-neighbours. Process start-up is injected
+(``popen``), so its decisions are testable without processes or Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import time
+
+import numpy as np
+
+from etswarm import stopping
+
+logger = logging.getLogger(__name__)
+
+
+class Presence:
+    """Who should be there at each step: the crash schedule, and (realtime) the fresh agents not yet back.
+
+    Read by the outbox (whom to send to), the clocks (whose report a step waits for, the crash policy)
+    and the supervisor; ``awaiting`` and ``joining`` are the supervisor's to change.
+    """
+
+    def __init__(self, scn):
+        self.n = scn.n_robots
+        self.steps = scn.steps
+        net = scn.network
+        self.down, self.restart_at, self.hold_last = net.down, net.restart, net.hold_last
+        self.any_down = bool(net.down.any())
+        self.restart_steps = set(np.flatnonzero(net.restart.any(axis=0)).tolist())
+        self.every_robot = list(range(1, self.n + 1))
+        self.awaiting: set = set()  # realtime: robots due back whose fresh agent has not joined yet
+        self.joining: dict = {}  # realtime: robot -> monotonic time its fresh agent was sent init
+
+    def expected(self, k: int) -> list:
+        """Robots (1-based) whose agent reports at step k (not crashed then)."""
+        if not self.any_down:
+            return self.every_robot
+        return [i for i in range(1, self.n + 1) if not self.down[i - 1, k]]
+
+    def scheduled_down(self, robot: int, k: int) -> bool:
+        """Whether 1-based ``robot``'s agent is scheduled to be gone at step k or k+1."""
+        row = self.down[robot - 1]
+        return bool(row[min(k, row.size - 1)] or row[min(k + 1, row.size - 1)])
+
+    def absent(self, i: int, step: int) -> bool:
+        """Whether 0-based robot ``i`` has no agent at ``step``: crashed, or (realtime) not rejoined yet."""
+        return bool(self.down[i, step]) or (i + 1) in self.awaiting
+
+    def gone(self, k: int) -> np.ndarray:
+        """Mask of robots without an agent at step k, for the crash policy (lockstep)."""
+        return self.down[:, k]
+
+    def back_at(self, k: int) -> list:
+        """Robots (1-based) whose fresh agent is due at step k."""
+        if k not in self.restart_steps or k > self.steps:
+            return []
+        return [i + 1 for i in range(self.n) if self.restart_at[i, k]]
+
+
+class Supervisor:
+    """Presence and restarts of the agents of ``scn`` (robots 1..N); methods marked *lock held* expect
+    ``run.lock``."""
+
+    def __init__(self, scn, run, presence, outbox, counts, *, agent_timeout: float, startup_timeout: float,
+                 commands: str | None = None, popen=subprocess.Popen):
+        self.scn, self.run, self.presence, self.outbox = scn, run, presence, outbox
+        self.counts = counts  # broadcasts per robot so far, as reported (updated in place by the plant)
+        self.n = scn.n_robots
+        self.agent_timeout, self.startup_timeout = agent_timeout, startup_timeout
+        self.commands = json.loads(commands) if commands else {}  # robot -> argv of its fresh agent
+        self.popen = popen
+        self.alive: set = set()  # robots whose liveliness token is up
+        self.crash_seen: dict = {}  # robot -> step at which its token vanished (a scheduled crash)
+        self.rejoined: dict = {}  # robot -> step at which a fresh agent rejoined
+        self.rejoin_s: dict = {}  # robot -> wall time from starting its fresh agent to resuming [s]
+        self.spawn_queue: list = []  # robots whose fresh agent should be started now (main thread)
+        self.standby: dict = {}  # robot -> its fresh agent's process, woken or started for the restart
+        self.standby_t: dict = {}  # robot -> monotonic time that agent was woken or started
+        self.sleeping: dict = {}  # robot -> an agent started ahead of its crash, waiting on stdin
+        self.children: list = []  # every agent process this plant started
+
+    # ------------------------------------------------------------------ presence (lock held)
+    def on_alive(self, robot: int, present: bool) -> None:
+        """A liveliness token appeared or vanished: a vanished one is a scheduled crash (its successor is
+        started now) or a dead agent, which ends the run."""
+        if present:
+            self.alive.add(robot)
+            return
+        if robot not in self.alive:
+            return
+        self.alive.discard(robot)
+        run = self.run
+        if self.presence.scheduled_down(robot, run.step):
+            self.crash_seen.setdefault(robot, run.step)
+            if self.presence.restart_at[robot - 1, run.step:].any() and robot not in self.standby:
+                self.spawn_queue.append(robot)  # start its successor now, so the restart is quick
+                run.wake.set()
+        elif run.phase in ("init", "input", "running"):
+            run.fail(f"agent {robot} died (its liveliness token vanished)", [robot])
+
+    def all_present(self) -> bool:
+        return len(self.alive) == self.n
+
+    def never_joined(self) -> list:
+        return sorted(set(self.presence.every_robot) - self.alive)
+
+    def check_lockstep(self, now: float, got, finals) -> None:
+        """Lockstep supervision: an agent silent for ``agent_timeout`` ends the run (``got``: the robots whose
+        report of this step is in); final reports (``finals``) that do not come end the wait for them."""
+        run = self.run
+        if run.phase in ("init", "input") and now - run.last_progress > self.agent_timeout:
+            missing = sorted(set(self.presence.expected(run.step)) - set(got))
+            run.fail(f"agents {missing} stopped answering at step {run.step} "
+                     f"(no input for {self.agent_timeout} s)", missing)
+        elif run.phase == "bye" and now > run.bye_deadline:
+            logger.warning("agents %s sent no final report",
+                           sorted(set(self.presence.expected(self.scn.steps)) - set(finals)))
+            run.finish()
+
+    def check_realtime(self, k: int, now: float, last_input) -> None:
+        """Realtime supervision at step k: silent agents end the run; fresh agents join when ready."""
+        run, pr = self.run, self.presence
+        if run.phase != "running":
+            return
+        for i in range(self.n):
+            r = i + 1
+            if pr.absent(i, k) or r in pr.joining or pr.down[i, min(k + 1, self.scn.steps)]:
+                continue
+            if now - last_input[i] > self.agent_timeout:
+                run.fail(f"agent {r} stopped answering at step {k} (no input for {self.agent_timeout} s)", [r])
+                return
+        for r in sorted(pr.awaiting | (set(self.standby) - set(pr.joining))):
+            if r in pr.awaiting and str(r) not in self.commands:
+                self.no_command(r, k)
+                return
+            if self.ready_to_join(r):
+                if r in pr.awaiting:  # ready, and due: it joins at this step
+                    pr.awaiting.discard(r)
+                    pr.joining[r] = now
+                    self.outbox.send("init", k, run.x, self.counts, only=r)
+            else:
+                self.ask_hellos(r, k)
+        for r, t in list(pr.joining.items()):
+            if now - t > self.startup_timeout:
+                run.fail(f"the fresh agent of robot {r} never reported", [r])
+                return
+
+    # ------------------------------------------------------------------ fresh agents
+    def ready_to_join(self, robot: int) -> bool:
+        """A fresh agent is ready: its liveliness token is up and its state key reaches it (lock held)."""
+        return robot in self.alive and self.outbox.port.reaches(robot - 1)
+
+    def ask_hellos(self, robot: int, k: int) -> None:
+        """The fresh agent of ``robot`` waits to hear each in-neighbour: ask those present for a hello."""
+        for j in self.outbox.in_nb[robot - 1]:
+            if not self.presence.absent(j, k):
+                self.outbox.ask_hello(j + 1, k)
+
+    def no_command(self, robot: int, k: int) -> None:
+        self.run.fail(f"robot {robot} is due back at step {k} but the plant has no command to start it "
+                      "(launch it with etswarm launch)", [robot])
+
+    def prepare_standbys(self) -> None:
+        """Start, ahead of time, a sleeping agent for every robot a crash fault restarts: it imports, loads
+        the scenario and the compiled kernels, then waits on its stdin, so waking it costs only the join."""
+        for i in range(self.n):
+            cmd = self.commands.get(str(i + 1))
+            if cmd is not None and self.presence.restart_at[i].any():
+                proc = self.popen([*cmd, "--standby"], stdin=subprocess.PIPE, start_new_session=True)
+                self.sleeping[i + 1] = proc
+                self.children.append(proc)
+
+    def spawn(self, robot: int) -> None:
+        """Start the fresh agent of ``robot`` (wake its sleeping one): it joins when the plant sends init."""
+        cmd = self.commands.get(str(robot))
+        if cmd is None or robot in self.standby:
+            return
+        proc = self.sleeping.pop(robot, None)
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.stdin.write(b"go\n")
+                proc.stdin.close()
+            except OSError:
+                proc = None
+        else:
+            proc = None
+        if proc is None:  # none sleeping (or it died): a fresh process, which takes longer
+            proc = self.popen(cmd, start_new_session=True)
+            self.children.append(proc)
+        self.standby[robot] = proc
+        self.standby_t[robot] = time.monotonic()
+
+    def start_queued(self) -> None:
+        """Start the fresh agents the callbacks asked for (main thread; starting a process takes a while)."""
+        with self.run.lock:
+            spawn, self.spawn_queue = self.spawn_queue, []
+            spawn += [r for r in self.presence.awaiting if r not in self.standby]
+        for robot in spawn:
+            self.spawn(robot)
+
+    def bring_back(self, robot: int, k: int, resume) -> bool:
+        """Lockstep, main thread, simulated time paused at step k: start (or wake) the fresh agent of
+        ``robot``, have its in-neighbours say hello until it is ready, send it init and wait for its report
+        (``resume`` is set when that report is in). False if the run failed meanwhile."""
+        run = self.run
+        if str(robot) not in self.commands:
+            with run.lock:
+                self.no_command(robot, k)
+            return False
+        t_spawn = time.monotonic()
+        if robot not in self.standby:
+            self.spawn(robot)
+        deadline = time.monotonic() + self.startup_timeout
+        while True:  # its in-neighbours say hello until the fresh agent has heard each (per-link confirmation)
+            with run.lock:
+                if self.ready_to_join(robot):
+                    break
+                if time.monotonic() > deadline:
+                    run.fail(f"the fresh agent of robot {robot} never joined", [robot])
+                    return False
+                self.ask_hellos(robot, k)
+            time.sleep(0.02)
+            stopping.check()
+        with run.lock:
+            self.outbox.send("init", k, run.x, self.counts, only=robot)
+        if not stopping.wait(resume, self.agent_timeout):
+            with run.lock:
+                run.fail(f"the fresh agent of robot {robot} did not report", [robot])
+            return False
+        self.rejoined[robot] = k
+        self.rejoin_s[robot] = time.monotonic() - t_spawn  # how long simulated time stood still
+        self.standby.pop(robot, None)
+        return True
+
+    def joined(self, robot: int, step: int) -> None:
+        """Realtime: the fresh agent of ``robot`` sent its init report at ``step`` (lock held)."""
+        t_sent = self.presence.joining.pop(robot)
+        self.rejoined[robot] = step
+        self.rejoin_s[robot] = time.monotonic() - self.standby_t.pop(robot, t_sent)
+        self.standby.pop(robot, None)
+
+    def release(self) -> None:
+        """At the end: sleeping agents never woken leave on end of input; fresh agents are waited for."""
+        for proc in self.sleeping.values():
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
+        for child in self.children:
+            try:
+                child.wait(5)
+            except subprocess.TimeoutExpired:
+                child.kill()
