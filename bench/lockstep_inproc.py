@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import numpy as np  # noqa: E402
 from common import THESIS, ring_team_overrides  # noqa: E402
 
-from etswarm import batch, scenario, wire  # noqa: E402
+from etswarm import batch, scenario, transport  # noqa: E402
 from etswarm.analysis import design  # noqa: E402
 
 
@@ -100,8 +100,7 @@ def one_run(n, duration):
     sets = [f"duration={duration}"] + (ring_team_overrides(n) if n != 4 else [])
     scn = scenario.load(THESIS, overrides=sets)
     dsg = design(scn)
-    eng = batch.BatchEngine(scn, dsg=dsg)
-    plant = plant_mod.Plant(plant_mod.parse_args([str(THESIS), "--run", "bench", "--quiet"]), scn, eng, None)
+    plant = plant_mod.Plant(plant_mod.parse_args([str(THESIS), "--run", "bench", "--quiet"]), scn, dsg, None)
     session = _Session()
     plant.open(session)
     agents = []
@@ -111,16 +110,16 @@ def one_run(n, duration):
         a.open(session)
         a.heard = set(a.in_nb)
         agents.append(a)
-    plant.alive = set(range(1, n + 1))
-    with plant.lock:
-        plant.phase = "init"
-        plant._send("init", 0, plant.x)
+    for i in range(1, n + 1):
+        plant.sup.on_alive(i, True)
+    with plant.run.lock:
+        plant.run.phase = "init"
+        plant.outbox.send("init", 0, plant.run.x, plant.reports.counts)
     c0 = time.process_time()
     q.run()
     cpu = time.process_time() - c0
-    with plant.lock:
-        plant.flush_record()
-    res = eng.result(complete=plant.phase == "done")
+    done = plant.run.phase == "done"
+    res, _, _ = plant.close(complete=done, wall_s=0.0)
     ref = batch.simulate(scn, dsg=dsg)
     equal = bool(res.complete and np.array_equal(res.x, ref.x) and np.array_equal(res.fired, ref.fired))
     per_tick = {k: 1e6 * v / scn.steps for k, v in q.cpu.items()}

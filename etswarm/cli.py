@@ -178,16 +178,21 @@ def cmd_sweep(args) -> int:
     keys_ = [k for k, _ in params]
     out = Path(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{points[0].scn.name}-sweep")
     out.mkdir(parents=True, exist_ok=True)
-    bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
-    rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
-    bar.close()
-    sweep.write_csv(out / "sweep.csv", rows, keys_)
-    best = sweep.best_point(rows)
-    if best is not None:
-        sweep.write_best(out / "best.toml", points[best])
-    sweep.plot_pareto(out / "pareto.png", rows, keys_, error_key=args.objective,
-                      title=f"{points[0].scn.name}: {len(rows)} points, trigger {points[0].scn.trigger.kind}, "
-                            f"tasks {points[0].scn.tasks_name}")
+    helper = runfolder.PlotHelper.start(out)  # its matplotlib import overlaps the runs
+    try:
+        bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
+        rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
+        bar.close()
+        sweep.write_csv(out / "sweep.csv", rows, keys_)
+        best = sweep.best_point(rows)
+        if best is not None:
+            sweep.write_best(out / "best.toml", points[best])
+        sweep.plot_pareto(out / "pareto.png", rows, keys_, error_key=args.objective, helper=helper,
+                          title=f"{points[0].scn.name}: {len(rows)} points, trigger {points[0].scn.trigger.kind}, "
+                                f"tasks {points[0].scn.tasks_name}")
+    finally:
+        if helper is not None:
+            helper.close()
     n_conv = sum(r["converged"] for r in rows)
     best_txt = ("no point converged (no best.toml)" if best is None else
                 "best: " + ", ".join(f"{k} = {rows[best][k]!r}" for k in keys_)
@@ -292,11 +297,14 @@ FAST_EXIT = {"sweep", "simulate", "report", "compare", "launch"}  # commands who
 
 def entry() -> None:
     """The console script: :func:`main`, then, for :data:`FAST_EXIT` commands, exit without the interpreter's
-    teardown (unloading numba's compiled code and matplotlib takes ~0.4 s; every file is closed by then)."""
-    code = main()
-    if len(sys.argv) > 1 and sys.argv[1] in FAST_EXIT:
-        from etswarm import stopping
+    teardown (unloading numba's compiled code and matplotlib is slow; every file is closed by then)."""
+    from etswarm import stopping
 
+    fast = len(sys.argv) > 1 and sys.argv[1] in FAST_EXIT
+    if fast:
+        stopping.arm_fast_exit()
+    code = main()
+    if fast:
         stopping.exit_now(code)
     sys.exit(code)
 

@@ -104,8 +104,8 @@ def record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
 def record_steps(k0, count, dt, xs, xhats, fireds, dnorms, thrs, last_time, s1d, offsets,
                  x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg):
     """:func:`record_step` for steps ``k0 .. k0 + count - 1``, whose inputs are rows ``0 .. count - 1`` of
-    ``xs``, ``xhats``, ``fireds``, ``dnorms`` and ``thrs`` (the plant server records a chunk of ticks per call:
-    one call of :func:`record_step` per tick, twenty-two arguments checked each time, cost it ~90 µs a tick)."""
+    ``xs``, ``xhats``, ``fireds``, ``dnorms`` and ``thrs``: the plant server records a chunk of ticks per call,
+    because each call of a compiled function checks its many arguments."""
     for r in range(count):
         k = k0 + r
         record_step(k, k, k * dt, xs[r], xhats[r], fireds[r], dnorms[r], thrs[r], last_time, s1d, offsets,

@@ -5,9 +5,7 @@ Every function takes the arrays of ``timeseries.npz`` (a dict) and writes PNGs.
 
 from __future__ import annotations
 
-import json
 import logging
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -245,23 +243,41 @@ def draw_all(ts: dict, summary: dict, out_dir: str | Path, *, helper=None) -> li
     return [written[name] for name in figs]
 
 
-def _helper(run_dir) -> int:
-    """``python -m etswarm.plots --helper RUN_DIR``: import, then draw what one JSON line on stdin names
-    (``{"out": PLOTS_DIR, "figures": [...]}``) from the run folder; end of input: nothing."""
-    line = sys.stdin.readline()
-    if not line.strip():
-        return 0
-    job = json.loads(line)
-    from etswarm import runfolder
-
-    summary, ts = runfolder.load(run_dir)
-    figs = figures(ts)
-    for name in job["figures"]:
-        figs[name](ts, summary, Path(job["out"]) / name)
-    return 0
+# ----------------------------------------------------------------------------- a sweep's figure
 
 
-if __name__ == "__main__":
-    from etswarm import stopping
+def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: str, front) -> Path:
+    """A sweep's broadcast ratio against its error, converged or not, the Pareto front (mask ``front``) marked
+    and (up to 12 of it) labelled. Points whose error is not finite (a diverged run) are on no axis: left out."""
+    x = np.array([r["broadcast_ratio"] for r in rows], dtype=float)
+    y = np.array([r[error_key] for r in rows], dtype=float)
+    conv = np.array([bool(r["converged"]) for r in rows])
+    front = np.asarray(front, dtype=bool)
+    shown = np.isfinite(x) & np.isfinite(y)
+    ylog = bool(np.all(y[shown] > 0)) and shown.any()
+    fig, ax = plt.subplots(figsize=(8.8, 6.0))
+    ax.scatter(x[conv & shown], y[conv & shown], s=14, color="tab:blue", alpha=0.6, label="converged", zorder=2)
+    ax.scatter(x[~conv & shown], y[~conv & shown], s=22, marker="x", color="0.5", alpha=0.7, label="not converged",
+               zorder=2)
+    on = front & shown
+    order = np.argsort(x[on], kind="stable")
+    ax.plot(x[on][order], y[on][order], "-o", color="tab:red", mfc="none", ms=7, lw=1.2, label="Pareto front",
+            zorder=3)
+    idx = np.flatnonzero(on)[order]
+    for i in idx[:: max(1, len(idx) // 12)]:
+        label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys)
+        ax.annotate(label, (x[i], y[i]), xytext=(4, 4), textcoords="offset points", fontsize=7, color="tab:red")
+    if ylog:
+        ax.set_yscale("log")
+    ylabel = {"integral_estimation_error": r"$\int \max_i \|x - {}^i\hat{x}\|\,dt$ [m·s]"}.get(error_key,
+                                                                                             f"{error_key} [m]")
+    ax.set_xlabel("broadcast ratio [broadcasts / (robots × steps)]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
 
-    stopping.exit_now(_helper(sys.argv[2]) if len(sys.argv) == 3 and sys.argv[1] == "--helper" else 2)
+
+def _short(v):
+    return f"{v:.3g}" if isinstance(v, float) else str(v)

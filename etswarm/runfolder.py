@@ -13,6 +13,7 @@ Only I/O lives here; the figures come from :func:`summarize` on plain arrays.
 
 from __future__ import annotations
 
+import csv
 import datetime as _dt
 import json
 import logging
@@ -168,11 +169,11 @@ def write_events(path: Path, res) -> None:
     """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N, floats exact (repr)."""
     n = res.steps_done
     steps, robots = np.nonzero(res.fired[:n])
-    t = res.t[steps].tolist()
-    dn = res.delta_norm[steps, robots].tolist()
-    thr = res.threshold[steps, robots].tolist()
-    rows = [f"{k},{tk!r},{i + 1},{d!r},{h!r}" for k, tk, i, d, h in zip(steps.tolist(), t, robots.tolist(), dn, thr)]
-    path.write_text("step,t,robot,delta_norm,threshold\n" + "".join(r + "\n" for r in rows))
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(("step", "t", "robot", "delta_norm", "threshold"))
+        w.writerows(zip(steps.tolist(), res.t[steps].tolist(), (robots + 1).tolist(),
+                        res.delta_norm[steps, robots].tolist(), res.threshold[steps, robots].tolist()))
 
 
 def _atomic_json(path: Path, data: dict) -> None:
@@ -192,11 +193,12 @@ def _json_default(o):
 
 
 class PlotHelper:
-    """A second process that draws some of a run's figures (:data:`etswarm.plots.HELPER_SHARE`) while this
-    one draws the others: matplotlib uses one core, a run's figures are independent, and drawing them is
-    most of the time a run folder takes to write. Started before the data is written, so that its imports
-    overlap; told what to draw once the folder holds the data, which it reads back. It prints nothing: a
-    figure it did not draw (it failed, or was slow) is drawn by the caller after all."""
+    """A second process (``python -m etswarm.plothelper FOLDER``) that draws figures while this one does
+    other work: some of a run's figures (:data:`etswarm.plots.HELPER_SHARE`) while this process draws the
+    others, or a sweep's figure while the sweep runs. matplotlib uses one core and its import is most of
+    what a small figure costs, so the helper is started early and its imports overlap; it is told what to
+    draw once the data is written, which it reads back. It prints nothing: a figure it did not draw (it
+    failed, or was slow) is drawn by the caller after all."""
 
     TIMEOUT_S = 60.0
 
@@ -208,7 +210,7 @@ class PlotHelper:
 
         env = procargs.child_env()
         stopping.single_threaded_maths(env)
-        self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plots", "--helper", str(run_dir)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.plothelper", str(run_dir)],
                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
 
     @staticmethod
@@ -227,10 +229,14 @@ class PlotHelper:
             return None
 
     def draw(self, out_dir, figures) -> bool:
-        """Hand the helper its figures, to draw into ``out_dir``; False if it cannot take them (the caller draws
-        them)."""
+        """Hand the helper a run's figures, to draw into ``out_dir``; False if it cannot take them (the caller
+        draws them)."""
+        return self.send({"out": str(out_dir), "figures": list(figures)})
+
+    def send(self, job: dict) -> bool:
+        """Hand the helper its one job (:mod:`etswarm.plothelper`); False if it cannot take it."""
         try:
-            self.proc.stdin.write((json.dumps({"out": str(out_dir), "figures": list(figures)}) + "\n").encode())
+            self.proc.stdin.write((json.dumps(job) + "\n").encode())
             self.proc.stdin.close()
             return True
         except OSError:

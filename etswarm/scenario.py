@@ -29,7 +29,7 @@ TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=False, frozen=True, ser_json_inf_nan="constants")
 
 
 class RobotsModel(_Strict):
@@ -112,7 +112,7 @@ class LinkParams(_Strict):
 class LinkOverride(LinkParams):
     from_: int = Field(alias="from", ge=1)
     to: int = Field(ge=1)
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, ser_json_inf_nan="constants")
     jitter_steps: int | None = Field(default=None, ge=0)
     loss: float | None = Field(default=None, ge=0, le=1)
 
@@ -132,7 +132,7 @@ class FaultModel(_Strict):
     at: float | None = Field(default=None, ge=0)
     restart: float | None = Field(default=None, ge=0)
     policy: Literal["hold", "last"] = "hold"
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, ser_json_inf_nan="constants")
 
 
 class ScenarioModel(_Strict):
@@ -251,7 +251,8 @@ def apply_override(data: dict, assignment: str) -> None:
 
 
 def copy_tree(v):
-    """A deep copy of parsed TOML (dicts, lists, scalars), several times faster than ``copy.deepcopy``."""
+    """A deep copy of parsed TOML (dicts, lists, scalars): faster than ``copy.deepcopy``, which a sweep's
+    thousands of points would feel."""
     if isinstance(v, dict):
         return {k: copy_tree(x) for k, x in v.items()}
     if isinstance(v, list):
@@ -353,7 +354,17 @@ def _array(value, shape, what) -> np.ndarray:
     return arr
 
 
-_NETWORKS: dict = {}  # resolved networks by their inputs (a Network is immutable: its arrays are only read)
+@functools.lru_cache(maxsize=64)
+def _network(net_json: str, faults_json: tuple, adjacency_bytes: bytes, n_robots: int, dt: float, steps: int,
+             seed: int):
+    """The resolved link model and fault schedule, once per distinct input: a sweep's points mostly share
+    one (a Network is immutable: its arrays are only read)."""
+    from etswarm.network import schedule
+
+    adjacency = np.frombuffer(adjacency_bytes).reshape(n_robots, n_robots)
+    return schedule.resolve(NetworkModel.model_validate_json(net_json),
+                            [FaultModel.model_validate_json(f) for f in faults_json], adjacency=adjacency, dt=dt,
+                            steps=steps, seed=seed)
 
 
 @functools.lru_cache(maxsize=64)
@@ -420,16 +431,9 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     steps = int(round(m.duration / m.dt))
     if steps < 1:
         fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
-    from etswarm.network import schedule as networks
-
-    key = (m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(), n_robots, m.dt,
-           steps, m.seed)
     try:
-        net = _NETWORKS.get(key)
-        if net is None:
-            net = networks.resolve(m.network, m.faults, adjacency=a, dt=m.dt, steps=steps, seed=m.seed)
-            if len(_NETWORKS) < 64:  # a sweep's points mostly share one network: resolve it once
-                _NETWORKS[key] = net
+        net = _network(m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(),
+                       n_robots, m.dt, steps, m.seed)
     except ScenarioError as exc:
         fail(str(exc))
 

@@ -2,9 +2,9 @@
 
 Python's default turns SIGINT into a ``KeyboardInterrupt`` raised wherever
 the main thread happens to be. Raised inside llvmlite's ctypes callbacks while
-numba loads a compiled kernel (seen here: about 1 start-up in 40), it is
-printed as an "Exception ignored" traceback and dropped, and the process goes
-on waiting for peers that were told to stop. So the signals here only set a
+numba loads a compiled kernel, it is printed as an "Exception ignored"
+traceback and dropped, and the process goes on waiting for peers that were
+told to stop. So the signals here only set a
 flag, and the processes' waiting loops call :func:`check`, which raises
 ``KeyboardInterrupt`` (or ``SystemExit`` for an agent's SIGTERM) in the main
 thread, at a point that handles it. Every wait of the main thread is a loop of
@@ -13,6 +13,7 @@ short waits that calls it. stdlib only, so it is cheap to import first.
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import sys
@@ -63,9 +64,9 @@ def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str
 
     Before the imports, the maths libraries are held to one thread each (unless the environment says
     otherwise): a process is one robot's small matrices, several of them share a few cores, and a BLAS
-    thread pool per process only spins (measured: 0.25 CPU-s more per process to start). After ``main``,
-    :func:`exit_now`."""
+    thread pool per process only spins. After ``main``, :func:`exit_now`."""
     single_threaded_maths()
+    arm_fast_exit()
     install(sigterm_exit=sigterm_exit)
     try:
         code = load_main()()
@@ -86,26 +87,41 @@ def single_threaded_maths(env=None) -> None:
         env.setdefault(var, "1")
 
 
-def exit_now(code) -> None:
-    """End the process with status ``code`` once its work is out, without the interpreter's teardown.
+_exit_code: list = [None]  # the status the last exit handler leaves with (set by exit_now; None: a normal exit)
+_armed = threading.Event()
 
-    Everything a normal exit does for the files still happens: the other (non-daemon) threads are waited
-    for, the ``atexit`` handlers run (rerun's closes its sinks, logging's flushes), stdout and stderr are
-    flushed. What is skipped is unloading the modules, numba's compiled code above all: 0.1 s of CPU per
-    process (0.4 s with matplotlib), spent while the rest of the run still needs the cores."""
-    import atexit
 
-    code = 0 if code is None else code
-    if not isinstance(code, int):  # (sys.exit's convention: a message means status 1)
-        print(code, file=sys.stderr)
-        code = 1
-    for t in threading.enumerate():
-        if t is not threading.main_thread() and not t.daemon:
-            t.join()
-    atexit._run_exitfuncs()
+def arm_fast_exit() -> None:
+    """Register the exit handler that ends the process without the interpreter's teardown. It must be the
+    first handler registered (handlers run last-registered first), so call this before the imports whose
+    handlers should still run (rerun's closes its sinks)."""
+    if not _armed.is_set():
+        _armed.set()
+        atexit.register(_leave)
+
+
+def _leave() -> None:
+    if _exit_code[0] is None:  # not exit_now's exit (argparse's, say): the interpreter ends it as usual
+        return
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):
             pass
-    os._exit(code)
+    os._exit(_exit_code[0])
+
+
+def exit_now(code) -> None:
+    """End the process with status ``code`` once its work is out, without the interpreter's teardown.
+
+    Everything a normal exit does for the files still happens: the other (non-daemon) threads are waited
+    for, the ``atexit`` handlers registered after :func:`arm_fast_exit` run (rerun's closes its sinks),
+    stdout and stderr are flushed. What is skipped is unloading the modules, numba's compiled code above
+    all, while the rest of the run may still need the cores."""
+    code = 0 if code is None else code
+    if not isinstance(code, int):  # (sys.exit's convention: a message means status 1)
+        print(code, file=sys.stderr)
+        code = 1
+    _exit_code[0] = code
+    arm_fast_exit()
+    sys.exit(code)

@@ -10,8 +10,8 @@ as the ``summary.json`` of ``etswarm simulate`` for that point alone.
 
 from __future__ import annotations
 
+import csv
 import itertools
-import json
 import logging
 import math
 import os
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from etswarm import batch, graph as graphs, points as point_kernel, scenario, trigger as triggers
 from etswarm.analysis import design
@@ -78,13 +79,8 @@ def parse_param(text: str) -> tuple[str, list]:
 
 
 def toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    if isinstance(v, str):
-        return json.dumps(v)
-    return json.dumps(v)
+    """``v`` written as a TOML value (what ``--set KEY=VALUE`` reads back)."""
+    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 
 @dataclass
@@ -299,55 +295,40 @@ def best_point(rows: list[dict]) -> int | None:
 
 
 def write_csv(path: Path, rows: list[dict], keys_: list[str]) -> None:
+    """``sweep.csv``: a column per swept key, then :data:`ROW_FIGURES`; booleans as true/false."""
     cols = list(keys_) + list(ROW_FIGURES)
 
     def fmt(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, float):
-            return repr(v)
-        return str(v)
+        return ("true" if v else "false") if isinstance(v, bool) else v
 
-    lines = [",".join(cols)] + [",".join(fmt(r[c]) for c in cols) for r in rows]
-    path.write_text("\n".join(lines) + "\n")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(cols)
+        w.writerows([fmt(r[c]) for c in cols] for r in rows)
 
 
 def write_best(path: Path, point: Point) -> None:
-    import tomli_w
-
     swept = ", ".join(f"{k} = {v!r}" for k, v in point.values.items())
     path.write_text(f"# best sweep point: fewest broadcasts among the converged ({swept})\n"
                     + tomli_w.dumps(point.scn.to_dict()))
 
 
-def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str) -> None:
-    """Broadcast ratio against error, converged or not, the Pareto front marked and (up to 12 of it) labelled.
+def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str, helper=None) -> None:
+    """``pareto.png``: broadcast ratio against error, the Pareto front marked (:func:`etswarm.plots.pareto`).
 
-    Drawn with :mod:`etswarm.quickplot` (Pillow): matplotlib's import alone outlasts a 256-point sweep.
+    ``helper``: a :class:`etswarm.runfolder.PlotHelper` started with the sweep (its matplotlib import
+    overlaps the runs) draws it; if it does not deliver, it is drawn here.
     """
-    from etswarm import quickplot as qp
+    x = [r["broadcast_ratio"] for r in rows]
+    front = pareto_front(x, [r[error_key] for r in rows]).tolist()
+    args = {"path": str(path), "rows": rows, "keys": list(keys_), "error_key": error_key, "title": title,
+            "front": front}
+    path = Path(path)
+    path.unlink(missing_ok=True)
+    if helper is not None and helper.send({"pareto": args}):
+        helper.wait()
+        if path.exists():
+            return
+    from etswarm import plots
 
-    x = np.array([r["broadcast_ratio"] for r in rows], dtype=float)
-    y = np.array([r[error_key] for r in rows], dtype=float)
-    conv = np.array([bool(r["converged"]) for r in rows])
-    front = pareto_front(x, y)
-    ylog = bool(np.all(y > 0))
-    fig = qp.Figure()
-    ax = fig.axes(qp.limits(x), qp.limits(y, log=ylog), ylog=ylog)
-    ylabel = {"integral_estimation_error": "∫ max_i ‖x − ⁱx̂‖ dt [m·s]"}.get(error_key, f"{error_key} [m]")
-    fig.frame(ax, xlabel="broadcast ratio [broadcasts / (robots × steps)]", ylabel=ylabel, title=title)
-    fig.dots(ax, x[conv], y[conv], qp.faded(qp.BLUE))
-    fig.crosses(ax, x[~conv], y[~conv], qp.faded(qp.GRAY))
-    order = np.argsort(x[front], kind="stable")
-    fig.line_with_circles(ax, x[front][order], y[front][order], qp.RED)
-    idx = np.flatnonzero(front)[order]
-    for i in idx[:: max(1, len(idx) // 12)]:
-        label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys_)
-        fig.annotate(ax, x[i], y[i], label, qp.RED)
-    fig.legend(ax, [("converged", "dot", qp.faded(qp.BLUE)), ("not converged", "cross", qp.faded(qp.GRAY)),
-                    ("Pareto front", "line", qp.RED)])
-    fig.save(path)
-
-
-def _short(v):
-    return f"{v:.3g}" if isinstance(v, float) else str(v)
+    plots.pareto(path, rows, list(keys_), error_key=error_key, title=title, front=front)

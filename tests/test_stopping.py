@@ -76,3 +76,10 @@ def test_a_process_entry_exits_with_its_status_once_its_work_is_out(tmp_path):
     assert (tmp_path / "thread").read_text() == "done"
     assert (tmp_path / "atexit").read_text() == "ran"
     assert (tmp_path / "env").read_text() == "1 2"
+
+
+def test_an_exit_that_is_not_exit_now_keeps_its_status(tmp_path):
+    """With the fast exit armed, a plain sys.exit (argparse's error, say) still leaves with its own status."""
+    code = "from etswarm import stopping\nstopping.arm_fast_exit()\nimport sys\nsys.exit(2)\n"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=30)
+    assert out.returncode == 2, out.stderr

@@ -81,4 +81,5 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     stopping.single_threaded_maths()  # (one of several processes at the end of a run)
+    stopping.arm_fast_exit()
     stopping.exit_now(main())
