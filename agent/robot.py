@@ -10,12 +10,18 @@ step (the plant's state, plus every in-neighbour broadcast the tick's counts
 announce), under one lock, so no thread hand-off sits in the loop. In the
 realtime mode it runs on each state as it arrives, with whatever estimates
 have arrived, and measures transport latency and information age.
+
+Every message is checked against the run (:mod:`etswarm.inbox`) before any
+of its values reaches the kernels; what fails is dropped, counted under
+``rejected`` and reported to the plant while the run goes on. The handlers
+take payload bytes and publish through a *port* (:class:`ZenohPort` here, a
+fake in the tests), so the whole path runs without Zenoh too.
 """
 
 from __future__ import annotations
 
-import argparse
 import array
+import collections
 import logging
 import sys
 import threading
@@ -33,38 +39,67 @@ logger = logging.getLogger("agent")
 
 HELLO_EVERY_S = 0.02
 EXIT_PLANT_GONE = 3
-_NO_META: dict = {}
 STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
+STATUS_EVERY_S = 0.5  # how often an agent tells the plant its rejection counts, when they changed [s]
+WAIT_REPORT_S = 1.0  # a wait for a neighbour's broadcast longer than this is in the agent's status [s]
+EARLY_KEPT = 256  # estimate-key messages kept from before init (hellos, a neighbour's first broadcast)
+CLOCK_SKEW_S = 3600.0  # a realtime send time further than this from the receiver's clock is not believed [s]
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m agent", description="One robot of an etswarm run as a Zenoh process.")
+    p = procargs.Parser("python -m agent", description="One robot of an etswarm run as a Zenoh process.")
     procargs.add_scenario(p)
     p.add_argument("--id", type=int, required=True, help="robot number, 1..N")
     procargs.add_transport(p)
     p.add_argument("--lambda-m", type=float, default=None, help="design-time lambda_M (computed if absent)")
     p.add_argument("--mu", type=float, default=None, help="design-time mu of the Lyapunov trigger (computed if absent)")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds without a message from the plant before exiting")
+    p.add_argument("--timeout", type=procargs.positive_seconds, default=20.0,
+                   help="seconds without a message from the plant before exiting (longer than the plant's "
+                        "--agent-timeout, so the plant is the one that decides who is missing)")
     p.add_argument("--standby", action="store_true",
                    help="get ready, then wait for 'go' on stdin before joining (the plant's fresh agent of a crash)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p.parse_args(argv)
 
 
+class ZenohPort:
+    """An agent's publishers: its estimate key and its input key (to the plant)."""
+
+    def open(self, session, run: str, rid: int) -> None:
+        self.est = transport.reliable_publisher(session, keys.estimate(run, rid))
+        self.inp = transport.reliable_publisher(session, keys.input_(run, rid))
+
+    def put_estimate(self, payload: bytes) -> None:
+        self.est.put(payload)
+
+    def put_input(self, payload: bytes) -> None:
+        self.inp.put(payload)
+
+    def reaches_plant(self) -> bool:
+        return transport.has_subscriber(self.inp)
+
+
 class Robot:
-    def __init__(self, args, scn, dsg: Design):
+    def __init__(self, args, scn, dsg: Design, port=None):
         self.args = args
         self.scn = scn
         self.rid = args.id  # 1-based on the wire
+        self.port = port if port is not None else ZenohPort()
         self.local = LocalAgent(scn, self.rid - 1, dsg)
         self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
         self.run = keys.check_run_id(args.run)
-        self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims))
-        self.received = {j: 0 for j in self.in_nb}
+        # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
+        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+        ahead = int(args.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
+        self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims), steps=scn.steps, ahead=ahead)
+        self.plant_inbox = inbox.PlantInbox(dims=scn.dims, in_degree=len(self.in_nb), steps=scn.steps,
+                                            realtime=self.realtime, down_row=scn.network.down[self.rid - 1])
         self.heard = set()
+        self.early = collections.deque(maxlen=EARLY_KEPT)  # estimate-key messages before init
         self.rejected = Counter()
         self.lock = threading.Lock()
         self.state = None  # the plant message waiting to be processed
+        self.step = -1  # the last step this agent computed (-1: not started)
         self.started = threading.Event()
         self.finished = threading.Event()
         self.exit_reason = None
@@ -73,81 +108,112 @@ class Robot:
         self.seq_input = 0
         self.t_start = time.monotonic()
         self.startup_s = None
-        self.x_shape = {"x": (scn.dims,)}
         self.zero_u = np.zeros(scn.dims)
         self.viz = None  # viz.rerun_log.RunLogger when this agent logs to rerun
         self.waiting = False
         self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
         self.wait_s = 0.0
-        # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
-        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
-        # the layouts of a tick's messages (layout.Layout: fixed width, cheap to write and to read)
-        self.lay_state = layout.state_layout(scn.dims, None if self.realtime else len(self.in_nb))
+        self.wait_t0 = 0.0
+        self.status_sent: dict = {}
+        # the layouts of a tick's messages (fixed width, cheap to write and to read)
         self.lay_report = {k: layout.input_layout(k, scn.n_robots, scn.dims) for k in ("init", "input")}
         self.lay_est = layout.estimate_layout(scn.n_robots, scn.dims, stamped=self.realtime)
         self.latency_ms = {j: array.array("d") for j in self.in_nb}
         self.age_ms = array.array("d")
         self.sent_t = np.zeros((len(self.in_nb), scn.steps + 2))  # per in-link: the send time of each stamp [s]
 
-    # ------------------------------------------------------------------ callbacks
-    def _on_state(self, sample):
-        payload = sample.payload.to_bytes()
+    # ------------------------------------------------------------------ message handlers (payload bytes)
+    def on_state(self, payload: bytes) -> None:
+        """A message on this agent's state key (the plant's)."""
         with self.lock:
             self.last_activity = time.monotonic()
-            values = self.lay_state.match(payload)  # a tick, read at fixed width (layout.Layout)
-            if values is not None:
-                self.state = ("state", values[1], values[3], values[4:], _NO_META)  # x as its raw bytes
-                self._advance()
-                return
+            busy = self.state is not None and not self.realtime  # a tick waits for a neighbour's broadcast
             try:
-                msg = wire.decode(payload, kinds=("init", "state", "stop", "hello"))
-                if msg.kind == "hello":  # the plant asks: a fresh neighbour wants to hear from us
-                    self.pub_est.put(wire.encode("hello", self.rid, msg.step, 0))
-                    return
-                if msg.arrays.get("x") is None or msg.arrays["x"].shape != self.x_shape["x"]:
-                    raise wire.WireError("shape", f"plant message without a position of shape {self.x_shape['x']}")
+                state = self.plant_inbox.accept(payload, commit=not busy)
+                if busy and state[0] != "hello":
+                    raise wire.WireError("future", f"a plant {state[0]} of step {state[1]} while step "
+                                         f"{self.state[1]} waits")
             except wire.WireError as exc:
                 self._reject(exc, "the plant")
                 return
-            self.state = (msg.kind, msg.step, msg.arrays["x"], msg.meta.get("counts", ()), msg.meta)
+            if state[0] == "hello":  # the plant asks: a fresh neighbour wants to hear from us
+                self.port.put_estimate(wire.encode("hello", self.rid, state[1], 0))
+                return
+            self.state = state
             self._advance()
 
-    def _on_estimate(self, sender, sample):
-        t_recv = time.time()
-        payload = sample.payload.to_bytes()
+    def on_estimate(self, sender: int, payload: bytes, t_recv: float | None = None) -> None:
+        """A message on in-neighbour ``sender``'s (1-based) estimate key."""
+        t_recv = time.time() if t_recv is None else t_recv
         with self.lock:
-            try:
-                msg = self.inbox.accept(sender, payload)
-            except wire.WireError as exc:
-                self._reject(exc, f"robot {sender}'s key")
+            if not self.started.is_set():  # estimates kept until init says from which broadcast on it listens
+                try:
+                    msg = wire.decode(payload, kinds=("hello", "estimate"))
+                except wire.WireError as exc:
+                    self._reject(exc, f"robot {sender}'s key")
+                    return
+                if msg.kind == "estimate":
+                    if len(self.early) == self.early.maxlen:  # the oldest goes: counted
+                        self._reject(wire.WireError("overflow", "too many estimates before init"), "an estimate key")
+                    self.early.append((sender, payload, t_recv))
+                elif msg.sender == sender and sender in self.inbox.allowed:
+                    self.heard.add(sender)
                 return
-            if msg.kind == "hello":
-                self.heard.add(msg.sender)
-                return
-            self.received[msg.sender] += 1
-            if self.realtime:
-                t_sent = msg.meta.get("t")
-                if t_sent.__class__ is float and 0 <= msg.step < self.sent_t.shape[1]:
-                    self.latency_ms[msg.sender].append((t_recv - t_sent) * 1e3)
-                    self.sent_t[self.local.slot[msg.sender - 1], msg.step] = t_sent
-            self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
+            self._estimate(sender, payload, t_recv)
             if self.state is not None:
                 self._advance()
 
-    def _on_control(self, sample):
+    def _estimate(self, sender, payload, t_recv):
         try:
-            msg = wire.decode(sample.payload.to_bytes(), kinds=("stop",))
+            msg = self.inbox.accept(sender, payload, self.step)
+        except wire.WireError as exc:
+            self._reject(exc, f"robot {sender}'s key")
+            return
+        if msg.kind == "hello":
+            self.heard.add(msg.sender)
+            return
+        if self.realtime:
+            self._time(msg, t_recv)
+        self.local.receive(msg.sender - 1, msg.step, msg.seq, msg.arrays["xhat"])
+
+    def _replay_early(self):
+        """At init: the estimate-key messages that came before it. A fresh agent of a crash fault joins at
+        its neighbours' counts; what they broadcast before is not its to hear (dropped, not rejected)."""
+        early, self.early = self.early, collections.deque(maxlen=EARLY_KEPT)
+        for sender, payload, t_recv in early:
+            if sender in self.inbox.allowed:
+                try:
+                    seq = wire.decode(payload, kinds=("hello", "estimate")).seq
+                except wire.WireError:
+                    seq = None
+                if seq is not None and seq < self.inbox.heard(sender):
+                    continue
+            self._estimate(sender, payload, t_recv)
+
+    def on_control(self, payload: bytes) -> None:
+        """A message on the run's control key: the plant's stop."""
+        try:
+            reason = inbox.control_reason(wire.decode(payload, kinds=("stop",)))
         except wire.WireError as exc:
             with self.lock:
                 self._reject(exc, "the control key")
             return
-        self._end(EXIT_PLANT_GONE, f"the plant stopped the run: {msg.meta.get('reason', '')}")
+        self._end(EXIT_PLANT_GONE, f"the plant stopped the run: {reason}")
 
-    def _on_alive(self, sample):
-        import zenoh
+    def plant_vanished(self) -> None:
+        self._end(EXIT_PLANT_GONE, "the plant vanished (liveliness token gone)")
 
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self._end(EXIT_PLANT_GONE, "the plant vanished (liveliness token gone)")
+    def _time(self, msg, t_recv):
+        """Realtime: an estimate's send time, for latency and information age (lock held)."""
+        t_sent = msg.meta.get("t")
+        if t_sent is None:
+            return
+        if not inbox.finite_float(t_sent) or abs(t_recv - t_sent) > CLOCK_SKEW_S:
+            self._reject(wire.WireError("bad_time", f"robot {msg.sender}'s send time {t_sent!r}: used, untimed"),
+                         f"robot {msg.sender}'s key")
+            return
+        self.latency_ms[msg.sender].append((t_recv - t_sent) * 1e3)
+        self.sent_t[self.local.slot[msg.sender - 1], msg.step] = t_sent
 
     def _reject(self, exc, where):
         self.rejected[exc.reason] += 1
@@ -161,9 +227,9 @@ class Robot:
 
     # ------------------------------------------------------------------ the tick
     def _ready(self, counts) -> bool:
-        received = self.received
+        heard = self.inbox.heard
         for j, c in zip(self.in_nb, counts):
-            if received[j] < c:
+            if heard(j) < c:
                 return False
         return True
 
@@ -182,6 +248,7 @@ class Robot:
             self.waiting = False
             self.wait_s += time.perf_counter() - self.wait_t0
         self.state = None
+        self.step = k
         if kind == "state" and not meta.get("final"):  # a tick: one compiled call (sub-steps 2-4, trigger of k+1)
             if self.realtime:
                 self.local.deliver(k)
@@ -195,8 +262,9 @@ class Robot:
             self.started.set()
             self.local.broadcasts = int(meta.get("count", 0))
             # a fresh agent never sees what its neighbours broadcast before it joined: count from here
-            for j, c in zip(self.in_nb, meta.get("counts", ())):
-                self.received[j] = max(self.received[j], int(c))
+            for j, c in zip(self.in_nb, counts):
+                self.inbox.resume(j, c)
+            self._replay_early()
             fired = self.local.trigger(k, x)
             self._report("init", k, self.zero_u, fired)
             self._visualise(k, fired)
@@ -205,8 +273,9 @@ class Robot:
             u = self.local.step(k, x)
             self.local.dnorm[0] = self.local.thr[0] = 0.0
             self._report("input", k, u, False)
-            self.pub_in.put(wire.encode("bye", self.rid, k, self.seq_input, self._samples(), crash=True,
-                                        links=self.local.link_report(in_flight="dropped")))
+            self.port.put_input(wire.encode("bye", self.rid, k, self.seq_input, self._samples(), crash=True,
+                                            links=self.local.link_report(in_flight="dropped"),
+                                            rejected=dict(self.rejected)))
             if self.viz is not None:
                 self.viz.close()
             self._end(0, None)
@@ -229,14 +298,14 @@ class Robot:
         The report first: the plant's tick waits for it, while a broadcast is used only at the next step,
         whose tick carries the count a receiver waits for (SPEC §6)."""
         lo = self.local
-        self.pub_in.put(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0], lo.broadcasts,
-                                                     fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
+        self.port.put_input(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0],
+                                                         lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
         self.seq_input += 1
         if fired:
             k_next = step + 1 if kind == "input" else step
             # realtime: its send time, for the receivers' latency and information age
             stamp = (time.time(),) if self.realtime else ()
-            self.pub_est.put(self.lay_est.encode(self.rid, k_next, lo.broadcasts - 1, lo.xhat[0], *stamp))
+            self.port.put_estimate(self.lay_est.encode(self.rid, k_next, lo.broadcasts - 1, lo.xhat[0], *stamp))
 
     def _ages(self):
         """Realtime: the age of each in-neighbour value this step uses (since its sender sent it) [ms]."""
@@ -265,26 +334,49 @@ class Robot:
                 self.viz.event(self.rid, k)
 
     def _bye(self, step):
-        delivered = {f"{j}->{self.rid}": int(self.received[j]) for j in self.in_nb}
+        delivered = {f"{j}->{self.rid}": self.inbox.heard(j) for j in self.in_nb}
         if self.viz is not None:
             self.viz.close()
-        self.pub_in.put(wire.encode("bye", self.rid, step, self.seq_input, self._samples(), delivered=delivered,
-                                    links=self.local.link_report(),
-                                    rejected=dict(self.rejected), startup_s=self.startup_s,
-                                    estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
-                                    wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0)))
+        self.port.put_input(wire.encode("bye", self.rid, step, self.seq_input, self._samples(), delivered=delivered,
+                                        links=self.local.link_report(),
+                                        rejected=dict(self.rejected), startup_s=self.startup_s,
+                                        estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
+                                        wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0)))
+
+    def status(self, now: float | None = None) -> bytes | None:
+        """The agent's status for the plant while the run goes on, if there is news: its rejection counts, and
+        the neighbour broadcast it has been waiting for (lockstep). None if nothing changed (lock held)."""
+        now = time.perf_counter() if now is None else now
+        meta = {"rejected": dict(self.rejected)}
+        if self.waiting and now - self.wait_t0 > WAIT_REPORT_S and self.state is not None:
+            kind, k, _, counts, _ = self.state
+            late = [(j, c) for j, c in zip(self.in_nb, counts) if self.inbox.heard(j) < c]
+            if late:
+                j, c = late[0]
+                meta["waiting_for"] = {"robot": j, "broadcast": c - 1, "heard": self.inbox.heard(j), "step": k,
+                                       "for_s": round(now - self.wait_t0, 3)}
+        if meta == self.status_sent:
+            return None
+        self.status_sent = meta
+        return wire.encode("status", self.rid, max(self.step, 0), 0, **meta)
 
     # ------------------------------------------------------------------ set-up and supervision
     def open(self, session):
         run, rid = self.run, self.rid
         self.session = session
-        self.pub_est = transport.reliable_publisher(session, keys.estimate(run, rid))
-        self.pub_in = transport.reliable_publisher(session, keys.input_(run, rid))
-        self.subs = [transport.subscribe(session, keys.estimate(run, j), lambda s, j=j: self._on_estimate(j, s))
+        self.port.open(session, run, rid)
+        self.subs = [transport.subscribe(session, keys.estimate(run, j),
+                                         lambda s, j=j: self.on_estimate(j, s.payload.to_bytes()))
                      for j in self.in_nb]
-        self.subs += [transport.subscribe(session, keys.state(run, rid), self._on_state),
-                      session.declare_subscriber(keys.control(run), self._on_control),
+        self.subs += [transport.subscribe(session, keys.state(run, rid), lambda s: self.on_state(s.payload.to_bytes())),
+                      session.declare_subscriber(keys.control(run), lambda s: self.on_control(s.payload.to_bytes())),
                       session.liveliness().declare_subscriber(keys.alive(run, "plant"), self._on_alive, history=True)]
+
+    def _on_alive(self, sample):
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.plant_vanished()
 
     def startup(self):
         """Hello on the estimate key until every in-neighbour's hello arrived and the plant's subscriber
@@ -295,10 +387,10 @@ class Robot:
             if time.monotonic() > deadline:
                 self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
                 break
-            self.pub_est.put(wire.encode("hello", self.rid, 0, 0))
+            self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
             with self.lock:
                 heard_all = self.heard >= set(self.in_nb)
-            if self.token is None and heard_all and transport.has_subscriber(self.pub_in):
+            if self.token is None and heard_all and self.port.reaches_plant():
                 self.token = self.session.liveliness().declare_token(keys.alive(self.run, self.rid))
                 self.startup_s = time.monotonic() - self.t_start
                 logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
@@ -307,12 +399,21 @@ class Robot:
         self.last_activity = time.monotonic()
 
     def supervise(self) -> int:
+        next_status = 0.0
         while not self.finished.wait(0.25):
             stopping.check()
-            if time.monotonic() - self.last_activity > self.args.timeout:
+            now = time.monotonic()
+            if now - self.last_activity > self.args.timeout:
                 self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.args.timeout} s")
-        if self.exit_reason:
-            logger.warning("robot %d exiting: %s", self.rid, self.exit_reason)
+            if now >= next_status:
+                next_status = now + STATUS_EVERY_S
+                with self.lock:
+                    payload = None if self.finished.is_set() else self.status()
+                if payload is not None:
+                    self.port.put_input(payload)
+        if self.exit_reason:  # the plant's own stop is the plant's to explain; a vanished plant is this agent's
+            told = self.exit_reason.startswith("the plant stopped the run")
+            logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
         return self.exit_code
 
 
@@ -334,6 +435,7 @@ def main(argv=None) -> int:
     try:
         if args.run is None:
             raise EtswarmError("--run is required for an agent (the plant prints its run id)")
+        keys.check_run_id(args.run)
         scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
         if not 1 <= args.id <= scn.n_robots:
             raise EtswarmError(f"--id {args.id}: robots are numbered 1..{scn.n_robots}")
@@ -355,14 +457,16 @@ def main(argv=None) -> int:
         robot.viz = rerun_log.process_logger(args, args.run, scn)
         listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
         connect = args.connect or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
-    except (EtswarmError, ValueError) as exc:
-        print(f"agent: error: {exc}", file=sys.stderr)
+    except EtswarmError as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return 2
     try:
         session = transport.open_session(args.zenoh_config, listen=listen, connect=connect)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
-        print(f"agent {args.id}: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
-        return 2
+        taken = transport.port_taken(exc)
+        print(f"agent {args.id}: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
+              + (" (the port is taken)" if taken else f" ({exc})"), file=sys.stderr)
+        return procargs.EXIT_PORT_TAKEN if taken else 2
     try:
         robot.open(session)
         robot.startup()

@@ -24,6 +24,10 @@ logger = logging.getLogger(__name__)
 DENSE_LIMIT = 2500
 #: Memory a dense analysis may take [bytes]; ``analyze`` refuses above it.
 DENSE_MEMORY_LIMIT = 3 * 2**30
+#: Largest reduced size N² for which ``etswarm analyze`` decomposes dense matrices (spectra) and the Lyapunov
+#: equation (2.73) is solved (its cost grows as N⁶); above it λ_M comes from the sparse eigen-solver and the
+#: rest is reported as not computed, with why.
+ANALYZE_DENSE_LIMIT = 900
 
 
 def kc_row(n_robots: int, dims: int, j: int, *, k1: float, k2: float, s1: int, s2: int) -> np.ndarray:
@@ -171,6 +175,9 @@ def lyapunov_mu(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int,
     import scipy.linalg
 
     n_robots = np.asarray(adjacency).shape[0]
+    if n_robots**2 > ANALYZE_DENSE_LIMIT:
+        raise AnalysisError(f"the theoretical mu needs the Lyapunov equation (2.73) on a dense {n_robots**2}x"
+                            f"{n_robots**2} matrix for N = {n_robots} (N² > {ANALYZE_DENSE_LIMIT}), not attempted")
     check_dense_size(n_robots, "the theoretical mu (Lyapunov equation)")
     a = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2, dense=True) / ko
     q = np.eye(a.shape[0])
@@ -224,47 +231,83 @@ def design(scn) -> Design:
     return Design(lambda_M=lam, mu=mu, mu_theory=lyap.mu if lyap else None, lyapunov=lyap)
 
 
-def report(scn) -> dict:
+def report(scn, *, on_line=None) -> dict:
     """The design-time analysis ``etswarm analyze`` prints, as plain data.
 
-    Dense reduced (``N² × N²``) eigen-decompositions; refuses, with
-    :class:`AnalysisError`, where they would exceed ``DENSE_MEMORY_LIMIT``.
+    Up to N² = :data:`ANALYZE_DENSE_LIMIT` the reduced (``N² × N²``) matrices are decomposed dense: the
+    spectrum of ``-K_c*``, ``λ_M`` and the Lyapunov μ (2.85). Larger teams get ``λ_M`` from the sparse
+    eigen-solver; the spectrum and μ are then ``None`` with the reason under ``not_computed`` (give
+    ``trigger.mu`` as a number to run the Lyapunov trigger). ``on_line(text)`` is called as each quantity
+    is known, so a long analysis shows its progress.
     """
+    import time
+
+    from etswarm import resources
     from etswarm.graph import unreachable_pair
 
+    say = on_line or (lambda text: None)
     n_robots, dims = scn.n_robots, scn.dims
-    check_dense_size(n_robots, "etswarm analyze")
     gains = dict(ko=scn.ko, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2)
+    size = n_robots**2
+    dense = size <= ANALYZE_DENSE_LIMIT
+    out = {"name": scn.name, "n_robots": n_robots, "dims": dims, "tasks": scn.tasks_name,
+           "reduced_matrix_size": size, "method": "dense" if dense else "sparse", "not_computed": {},
+           "spectrum_minus_Kc": None, "lambda_PM": None, "d": None, "mu_theory": None, "mu": None}
+    say(f"scenario {scn.name}: N = {n_robots} robots, n = {dims}, tasks {scn.tasks_name}; the reduced "
+        f"{size}x{size} matrices (the spatial dimension factored out), {'dense' if dense else 'sparse'}")
     bad = unreachable_pair(scn.adjacency)
-    kc = kc_star(n_robots, 1, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2, dense=True)
-    spectrum = group_eigenvalues(np.linalg.eigvals(-kc), multiplicity=dims)
-    lc = error_matrix(scn.adjacency, 1, **gains, dense=True)
-    lam = float(np.linalg.eigvals(lc).real.max())
-    out = {
-        "name": scn.name,
-        "n_robots": n_robots,
-        "dims": dims,
-        "tasks": scn.tasks_name,
-        "strongly_connected": bad is None,
-        "unreachable": None if bad is None else [bad[0] + 1, bad[1] + 1],
-        "spectrum_minus_Kc": [{"value": _jsonable(v), "multiplicity": m} for v, m in spectrum],
-        "hurwitz": lam < 0,
-        "lambda_M": lam,
-        "dense_matrix_size": n_robots**2,
-        "dense_bytes": dense_bytes(n_robots),
-        "lambda_PM": None,
-        "d": None,
-        "mu_theory": None,
-        "mu": None,
-    }
-    if lam < 0:
-        trig = scn.trigger
+    out["strongly_connected"] = bad is None
+    out["unreachable"] = None if bad is None else [bad[0] + 1, bad[1] + 1]
+    say("strongly connected: " + ("yes" if bad is None else f"NO (no path from robot {bad[0] + 1} to robot {bad[1] + 1})"))
+    if dense:
+        resources.check(f"the dense analysis of N = {n_robots}", dense_bytes(n_robots))
+        t0 = time.perf_counter()
+        kc = kc_star(n_robots, 1, k1=scn.k1, k2=scn.k2, s1=scn.s1, s2=scn.s2, dense=True)
+        spectrum = group_eigenvalues(np.linalg.eigvals(-kc), multiplicity=dims)
+        out["spectrum_minus_Kc"] = [{"value": _jsonable(v), "multiplicity": m} for v, m in spectrum]
+        say("spectrum of -Kc* (value x multiplicity): " + ", ".join(
+            f"{_num(v)} x{m}" for v, m in spectrum) + f"  ({time.perf_counter() - t0:.1f} s)")
+        t0 = time.perf_counter()
+        lam = float(np.linalg.eigvals(error_matrix(scn.adjacency, 1, **gains, dense=True)).real.max())
+    else:
+        why = (f"N² = {size} > {ANALYZE_DENSE_LIMIT}: a dense {size}x{size} eigen-decomposition "
+               f"(about {resources.fmt(dense_bytes(n_robots))}) is not attempted")
+        out["not_computed"]["spectrum_minus_Kc"] = why
+        say(f"spectrum of -Kc*: not computed ({why})")
+        resources.check(f"the sparse analysis of N = {n_robots}", sparse_bytes(n_robots))
+        t0 = time.perf_counter()
+        lam = lambda_max(scn.adjacency, **gains)
+    out["lambda_M"] = lam
+    out["hurwitz"] = lam < 0
+    say(f"L~c Hurwitz: {'yes' if lam < 0 else 'NO'}")
+    say(f"lambda_M = max Re eig(L~c) = {lam:.6g}  ({time.perf_counter() - t0:.1f} s, {out['method']})")
+    trig = scn.trigger
+    if lam < 0 and dense:
+        t0 = time.perf_counter()
         lyap = lyapunov_mu(scn.adjacency, sigma=trig.sigma, d=trig.d, **gains)
         out.update(lambda_PM=lyap.lambda_PM, d=lyap.d, mu_theory=lyap.mu,
                    mu=lyap.mu if trig.mu == "theory" else float(trig.mu))
-    if scn.trigger.kind == "estimation_error":
-        out["epsilon_ok"] = lam + scn.trigger.epsilon < 0
+        say(f"Lyapunov trigger (Q_c = I): lambda_PM = {lyap.lambda_PM:.6g}, d = {lyap.d:.6g}, "
+            f"mu (theory, 2.85) = {lyap.mu:.6g}, mu used = {out['mu']:.6g}  ({time.perf_counter() - t0:.1f} s)")
+    elif lam < 0:
+        why = (f"N² = {size} > {ANALYZE_DENSE_LIMIT}: the Lyapunov equation (2.73) on a dense {size}x{size} matrix "
+               "is not attempted; give trigger.mu as a number")
+        out["not_computed"]["mu_theory"] = why
+        out["mu"] = None if trig.mu == "theory" else float(trig.mu)
+        say(f"mu (theory, 2.85): not computed ({why})")
+    if trig.kind == "estimation_error":
+        out["epsilon_ok"] = lam + trig.epsilon < 0
+        say("estimation-error trigger: lambda_M + epsilon < 0: " + ("yes" if out["epsilon_ok"] else "NO"))
     return out
+
+
+def sparse_bytes(n_robots: int) -> int:
+    """Memory for the sparse reduced ``L̃c`` and its eigen-solver [bytes]: ``K_c*`` has about 2N³ entries."""
+    return 3 * 16 * 2 * n_robots**3 + 40 * 8 * n_robots**2
+
+
+def _num(v):
+    return f"{v:.6g}" if isinstance(v, float) else f"{v.real:.6g}{v.imag:+.6g}j"
 
 
 def _jsonable(v):

@@ -31,7 +31,7 @@ from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
 from etswarm.metrics import aggregate_step, finish_aggregates, record_step
 from etswarm.observer import advance
-from etswarm.record import Recorder, RunResult
+from etswarm.record import Recorder, RunResult, diverged
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
-                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, xhat0,
+                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, xhat0, bound,
                 x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr,
                 counts, last_time, x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
                 rec_every, xhat_rec, keep_history, agg, agg_sq, missed_hist,
@@ -58,6 +58,10 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
     network is perfect. Without history (sweeps) the metrics are only
     aggregated (:func:`aggregate_step`, the same numbers) and row 0 of the
     error records holds the last step of the range.
+
+    Returns the step it stopped before: ``k_end``, or with history, the first
+    step whose positions are not finite or beyond ``bound`` [m] (the run
+    diverged; the steps before it are recorded).
     """
     lean = not keep_history and rec_every == 0
     n_agents, n_robots, dims = xhat.shape
@@ -114,10 +118,16 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 if down[i, k]:
                     xhat[i] = frozen[i]
             netlinks.apply_crash_policy(u_app, down[:, k], hold_last, u_last)
+        diverged = False
         for i in range(n_agents):
             for d in range(dims):
                 u_last[i, d] = u_app[i, d]
                 x[i, d] += dt * u_app[i, d]
+                if not abs(x[i, d]) <= bound:  # (NaN too)
+                    diverged = True
+        if diverged and not lean:
+            return k + 1
+    return k_end
 
 
 class BatchEngine:
@@ -146,10 +156,11 @@ class BatchEngine:
         self.thr = np.zeros(scn.n_robots)
         self.k = 0
         self.wall_time_s = 0.0
+        self.diverged_at: int | None = None  # the first step whose state left the scenario's bound
 
     @property
     def done(self) -> bool:
-        return self.k > self.n_steps
+        return self.k > self.n_steps or self.diverged_at is not None
 
     def network_summary(self) -> dict:
         """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
@@ -162,15 +173,18 @@ class BatchEngine:
         k_end = min(self.k + n, self.n_steps + 1)
         t0 = time.perf_counter()
         scn, topo, rec = self.scn, self.topo, self.rec
-        _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
+        k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
                     float(scn.s1), float(scn.s2), rec.s1d, rec.s1d_dot, scn.offsets, self.ids, topo.in_ptr,
-                    topo.link_src, topo.out_ptr, topo.out_links, scn.xhat0,
+                    topo.link_src, topo.out_ptr, topo.out_links, scn.xhat0, scn.divergence_bound_m,
                     self.x, self.xhat, self.last, self.held, self.held_stamp, self.u_app, self.fired, self.dnorm,
                     self.thr, *rec.kernel_args(), *self.net)
         self.wall_time_s += time.perf_counter() - t0
-        ran = k_end - self.k
-        self.k = k_end
-        rec.recorded_to(k_end)
+        ran = k_stop - self.k
+        self.k = k_stop
+        rec.recorded_to(k_stop)
+        if k_stop < k_end:
+            self.diverged_at = k_stop
+            logger.info("the run diverged at step %d (t = %g s): stopped", k_stop, k_stop * scn.dt)
         return ran
 
     def run(self, progress=None) -> RunResult:
@@ -198,8 +212,11 @@ class BatchEngine:
         return self.result(complete=complete)
 
     def result(self, *, complete: bool = True) -> RunResult:
-        return self.rec.result(complete=complete, wall_time_s=self.wall_time_s, network=self.network_summary(),
-                               missed=self.net.on)
+        res = self.rec.result(complete=complete and self.diverged_at is None, wall_time_s=self.wall_time_s,
+                              network=self.network_summary(), missed=self.net.on)
+        if self.diverged_at is not None:
+            res.extra["diverged"] = diverged(self.scn, self.diverged_at)
+        return res
 
 
 def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:

@@ -9,20 +9,21 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
+from etswarm import procargs
 from etswarm.errors import EtswarmError
 
 logger = logging.getLogger(__name__)
 
+EXIT_FAILED = 1  # the run ran but did not give a result (it diverged)
+AGENT_TIMEOUT_MARGIN_S = 10.0  # an agent waits this much longer for the plant than the plant for an agent
+LAUNCH_ATTEMPTS = 8  # port blocks tried when other programs take ports
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        self.exit(EXIT_USAGE, f"etswarm: error: {message} (see etswarm {self.prog.split()[-1]} --help)\n")
+EXIT_BROKEN_PIPE = 141  # as a process killed by SIGPIPE
 
 
 def _scenario_args(p: argparse.ArgumentParser, *, trigger: bool = True) -> None:
@@ -33,6 +34,9 @@ def _scenario_args(p: argparse.ArgumentParser, *, trigger: bool = True) -> None:
     p.add_argument("--tasks", choices=["both", "centroid", "formation"], help="which tasks are active")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key; VALUE is read as TOML (a bare word is a string); repeatable")
+    p.add_argument("--memory-budget", default=None, metavar="SIZE",
+                   help="refuse runs, sweeps and analyses needing more memory than this (e.g. 8GiB; default half "
+                        "of the machine's memory, or $ETSWARM_MEMORY_BUDGET)")
 
 
 def _load(args, **kw):
@@ -65,38 +69,19 @@ def cmd_simulate(args) -> int:
     for proc in recording:
         proc.wait()
     print(runfolder.headline(out, summary))
+    if "diverged" in res.extra:
+        print(f"etswarm: {res.extra['diverged']['message']}", file=sys.stderr)
+        return EXIT_FAILED
     return 0 if res.complete else EXIT_INTERRUPTED
-
-
-def format_analysis(rep: dict) -> str:
-    def num(v):
-        return f"{v:.6g}" if isinstance(v, float) else f"{v[0]:.6g}{v[1]:+.6g}j"
-
-    lines = [
-        f"scenario {rep['name']}: N = {rep['n_robots']} robots, n = {rep['dims']}, tasks {rep['tasks']}",
-        "strongly connected: " + ("yes" if rep["strongly_connected"] else
-                                  f"NO (no path from robot {rep['unreachable'][0]} to robot {rep['unreachable'][1]})"),
-        "spectrum of -Kc* (value x multiplicity): " + ", ".join(
-            f"{num(g['value'])} x{g['multiplicity']}" for g in rep["spectrum_minus_Kc"]),
-        f"L~c Hurwitz: {'yes' if rep['hurwitz'] else 'NO'}",
-        f"lambda_M = max Re eig(L~c) = {rep['lambda_M']:.6g}",
-    ]
-    if rep.get("lambda_PM") is not None:
-        lines.append(f"Lyapunov trigger (Q_c = I): lambda_PM = {rep['lambda_PM']:.6g}, d = {rep['d']:.6g}, "
-                     f"mu (theory, 2.85) = {rep['mu_theory']:.6g}, mu used = {rep['mu']:.6g}")
-    if "epsilon_ok" in rep:
-        lines.append("estimation-error trigger: lambda_M + epsilon < 0: " + ("yes" if rep["epsilon_ok"] else "NO"))
-    lines.append(f"(built dense {rep['dense_matrix_size']}x{rep['dense_matrix_size']} matrices, the spatial dimension "
-                 f"factored out: about {rep['dense_bytes'] / 2**20:.1f} MiB)")
-    return "\n".join(lines)
 
 
 def cmd_analyze(args) -> int:
     from etswarm import analysis
 
     scn = _load(args, check_graph=False)
-    rep = analysis.report(scn)
-    print(json.dumps(rep) if args.json else format_analysis(rep))
+    rep = analysis.report(scn, on_line=None if args.json else lambda line: print(line, flush=True))
+    if args.json:
+        print(json.dumps(rep))
     return 0
 
 
@@ -104,6 +89,9 @@ def cmd_report(args) -> int:
     from etswarm import runfolder
 
     summary, ts = runfolder.load(args.run_dir)
+    if ts["t"].size < 2:
+        raise EtswarmError(f"{args.run_dir} holds {ts['t'].size} steps: nothing to draw (the run ended before it "
+                           "stepped; see its summary.json)")
     helper = runfolder.PlotHelper.start(args.run_dir)  # (before matplotlib's import here: the two overlap)
     try:
         from etswarm import plots
@@ -126,6 +114,8 @@ def cmd_launch(args) -> int:
         plant_args.append("--quiet")
     if args.no_plots:
         plant_args.append("--no-plots")
+    # an agent waits longer for the plant than the plant for an agent: the plant decides who is missing
+    agent_args = ["--timeout", str(args.agent_timeout + AGENT_TIMEOUT_MARGIN_S)]
     every = args.rerun_every
     if every is not None and every < 1:
         raise EtswarmError(f"--rerun-every must be >= 1, got {every}")
@@ -135,27 +125,37 @@ def cmd_launch(args) -> int:
         if not launch.spawn_viewer():  # one viewer for every process of the run
             print("etswarm: the rerun viewer did not start; the run goes on without it", file=sys.stderr)
             url = None
+    plan_kw = dict(trigger=args.trigger, tasks=args.tasks, overrides=args.overrides, run_id=args.run,
+                   plant_args=plant_args, agent_args=agent_args, connect=args.connect,
+                   rerun_url=None if url is None else (launch.VIEWER_URL if url == "default" else url),
+                   rerun_serve=args.serve, rerun_save=args.save, rerun_every=every, rerun_off=args.no_rerun,
+                   mode=args.mode)
+    if args.print_plan:
+        print(launch.shell_plan(launch.make_plan(args.config, out=args.out, port=args.port, **plan_kw)))
+        return 0
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    out, start = args.out, None
-    for _attempt in range(3):
-        plan = launch.make_plan(args.config, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
-                                out=out, run_id=args.run, port=args.port, port_start=start, plant_args=plant_args,
-                                connect=args.connect, rerun_url=None if url is None else
-                                (launch.VIEWER_URL if url == "default" else url),
-                                rerun_serve=args.serve, rerun_save=args.save, rerun_every=every,
-                                rerun_off=args.no_rerun, mode=args.mode)
-        if args.print_plan:
-            print(launch.shell_plan(plan))
-            return 0
-        print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents",
-              file=sys.stderr)
-        status = launch.run(plan)
-        if status != launch.EXIT_PORT_TAKEN or args.port is not None:
-            return status
-        # another run took the port between our check and the plant's bind: take the next block
-        out, start = plan.out, plan.port + launch.PORT_STEP
-        print(f"etswarm: port {plan.port} was taken meanwhile; trying {start}", file=sys.stderr)
-    return status
+    from etswarm import scenario
+
+    n = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks).n_robots
+    out, skip = args.out, set()
+    for _attempt in range(LAUNCH_ATTEMPTS):
+        block = launch.PortBlock.take(args.port or procargs.DEFAULT_PORT, launch.ports_needed(n),
+                                      explicit=args.port is not None, skip=skip)
+        try:
+            plan = launch.make_plan(args.config, out=out, block=block, **plan_kw)
+            print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents; "
+                  f"observers: connect to {plan.observe_endpoint}, read etswarm/{plan.run_id}/mirror/**",
+                  file=sys.stderr)
+            return launch.run(plan)
+        except launch.PortTaken as exc:
+            if args.port is not None:
+                raise EtswarmError(f"{exc}; give another --port") from None
+            out = plan.out
+            skip.add(block.base)
+            print(f"etswarm: {exc}; taking another block of ports", file=sys.stderr)
+        finally:
+            block.release()
+    raise EtswarmError(f"no block of free ports held after {LAUNCH_ATTEMPTS} attempts")
 
 
 def _raise_interrupt(*_):
@@ -220,10 +220,10 @@ def cmd_compare(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
+    p = procargs.Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    from etswarm import procargs
+
+    sub = p.add_subparsers(dest="command", required=True, parser_class=procargs.Parser)
 
     s = sub.add_parser("simulate", help="run a scenario in the batch engine and write a run folder")
     _scenario_args(s)
@@ -242,10 +242,12 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(la)
     la.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     la.add_argument("--run", help="run id (default: fresh); namespaces every Zenoh key")
-    la.add_argument("--port", type=int, help="plant port on 127.0.0.1 (default 7447, or the next free block)")
+    la.add_argument("--port", type=procargs.port_number,
+                    help="plant port on 127.0.0.1; agents take the next ones (default 7447, or the next free block)")
     la.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
                     help="lockstep: exact, equals simulate; realtime: the plant runs on the wall clock at dt")
-    la.add_argument("--agent-timeout", type=float, default=10.0, help="seconds of silence before an agent is declared lost")
+    la.add_argument("--agent-timeout", type=procargs.positive_seconds, default=10.0,
+                    help="seconds of silence before an agent is declared lost")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
@@ -279,10 +281,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="%(levelname)s %(name)s: %(message)s")
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here on Ctrl-C is a KeyboardInterrupt
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="%(levelname)s %(name)s: %(message)s")
+        if getattr(args, "memory_budget", None) is not None:
+            from etswarm import resources
+
+            try:
+                resources.parse_bytes(args.memory_budget)
+            except ValueError as exc:
+                raise EtswarmError(f"--memory-budget: {exc}") from None
+            os.environ[resources.ENV] = args.memory_budget  # (the processes a command starts inherit it)
         return args.func(args)
     except EtswarmError as exc:
         print(f"etswarm: error: {exc}", file=sys.stderr)
@@ -290,6 +301,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("etswarm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of our output went away (| head): leave quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 FAST_EXIT = {"sweep", "simulate", "report", "compare", "launch"}  # commands whose work is all written when main returns

@@ -9,6 +9,8 @@ from __future__ import annotations
 import re
 import secrets
 
+from etswarm.errors import EtswarmError
+
 PREFIX = "etswarm"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -17,9 +19,13 @@ def new_run_id() -> str:
     return "run-" + secrets.token_hex(4)
 
 
+class RunIdError(EtswarmError, ValueError):
+    """A run id that cannot name Zenoh keys."""
+
+
 def check_run_id(run: str) -> str:
-    if not _RUN_ID.match(run):
-        raise ValueError(f"run id {run!r}: use 1-64 letters, digits, '-' or '_'")
+    if not isinstance(run, str) or not _RUN_ID.fullmatch(run):
+        raise RunIdError(f"run id {run!r}: use 1-64 letters, digits, '-' or '_'")
     return run
 
 
@@ -50,3 +56,16 @@ def alive(run: str, who: str | int) -> str:
 
 def all_alive(run: str) -> str:
     return f"{PREFIX}/{run}/alive/*"
+
+
+def mirror(run: str, key: str) -> str:
+    """The observers' copy of run key ``key`` (``etswarm/<run>/...``): ``etswarm/<run>/mirror/...``."""
+    prefix = f"{PREFIX}/{run}/"
+    if not key.startswith(prefix):
+        raise ValueError(f"{key!r} is not a key of run {run!r}")
+    return f"{prefix}mirror/{key[len(prefix):]}"
+
+
+def all_mirror(run: str) -> str:
+    """Every key of the observers' mirror of a run."""
+    return f"{PREFIX}/{run}/mirror/**"

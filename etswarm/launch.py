@@ -27,6 +27,15 @@ logger = logging.getLogger(__name__)
 
 PORT_LIMIT = 32768  # stay below the ephemeral range
 PORT_STEP = 100
+LOCK_DIR = Path(os.environ.get("XDG_RUNTIME_DIR") or "/tmp") / "etswarm-ports"
+
+
+class PortTaken(EtswarmError):
+    """A run process found its listen port taken (by another program) after the plan chose it."""
+
+    def __init__(self, port: int, who: str):
+        super().__init__(f"port {port} ({who}) was taken by another program")
+        self.port, self.who = port, who
 
 
 def port_free(port: int, host: str = "127.0.0.1") -> bool:
@@ -39,21 +48,76 @@ def port_free(port: int, host: str = "127.0.0.1") -> bool:
     return True
 
 
-def pick_ports(base: int, count: int, *, explicit: bool = False) -> int:
-    """A base port such that ``base .. base+count-1`` are all free on loopback.
+class PortBlock:
+    """A block of loopback ports held for one run: a lock file per block (``flock``) keeps concurrent
+    launches of this machine off each other's blocks; the ports themselves are bound by the run's
+    processes (a program that takes one meanwhile makes the launch move to another block)."""
 
-    With ``explicit`` (the user gave the port) a taken port is an error;
-    otherwise the next free block is taken and the user is told.
-    """
-    if all(port_free(base + i) for i in range(count)):
-        return base
-    if explicit:
-        raise EtswarmError(f"port {base} (or one of the next {count - 1}, for the agents) is taken on 127.0.0.1")
-    for b in range(base + PORT_STEP, PORT_LIMIT - count, PORT_STEP):
-        if all(port_free(b + i) for i in range(count)):
-            print(f"etswarm: port {base} is taken (another run?); using ports {b}..{b + count - 1}", file=sys.stderr)
-            return b
-    raise EtswarmError(f"no free block of {count} loopback ports found above {base}")
+    def __init__(self, base: int, count: int, fd: int | None):
+        self.base, self.count, self.fd = base, count, fd
+
+    @staticmethod
+    def take(base: int, count: int, *, explicit: bool = False, skip=()) -> "PortBlock":
+        """The first block at ``base`` or above (steps of :data:`PORT_STEP`) that no other launch holds and
+        whose ports are free now; with ``explicit`` only ``base`` itself."""
+        if not 1024 <= base <= 65535 - count:
+            raise EtswarmError(f"port {base}: a run of {count - 1} agents needs ports {base}..{base + count - 1}, "
+                               "between 1024 and 65535")
+        candidates = [base] if explicit else range(base, PORT_LIMIT - count, PORT_STEP)
+        for b in candidates:
+            if b in skip:
+                continue
+            fd = _lock(b)
+            if fd is None and not explicit:
+                continue  # another launch holds it
+            if all(port_free(b + i) for i in range(count)):
+                if b != base:
+                    print(f"etswarm: port {base} is taken (another run?); using ports {b}..{b + count - 1}",
+                          file=sys.stderr)
+                return PortBlock(b, count, fd)
+            if fd is not None:
+                os.close(fd)
+        if explicit:
+            taken = next(i for i in range(count) if not port_free(base + i))
+            raise EtswarmError(f"port {base + taken} ({port_role(taken, count)}) is taken on 127.0.0.1")
+        raise EtswarmError(f"no free block of {count} loopback ports found above {base}")
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def port_role(offset: int, count: int) -> str:
+    """Whose port ``base + offset`` is in a block of ``count`` (:func:`ports_needed`)."""
+    if offset == 0:
+        return "the plant's"
+    return "the observers'" if offset == count - 1 else f"agent {offset}'s"
+
+
+def _lock(base: int) -> int | None:
+    """An exclusive lock on the block at ``base`` (its file descriptor), or None if another process holds it."""
+    import fcntl
+
+    try:
+        LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        fd = os.open(LOCK_DIR / f"{base}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def pick_ports(base: int, count: int, *, explicit: bool = False) -> int:
+    """A base port such that ``base .. base+count-1`` are free on loopback now (no lock held: the shell
+    script's plan)."""
+    block = PortBlock.take(base, count, explicit=explicit)
+    block.release()
+    return block.base
 
 
 @dataclass
@@ -113,10 +177,15 @@ class Plan:
         return [sys.executable, "-m", "viz", "merge", self.rerun_save, self.run_id, str(self.n_robots),
                 str(Path(self.out) / "rerun")]
 
+    @property
+    def observe_endpoint(self) -> str:
+        """Where observers connect: the plant's mirror of the run (``etswarm/<run>/mirror/**``)."""
+        return f"tcp/127.0.0.1:{self.port + self.n_robots + 1}"
+
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
                "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode, *self.plant_args,
-               *self._viz_args("plant")]
+               "--observe", self.observe_endpoint, *self._viz_args("plant")]
         if self.parts_closed:
             cmd += ["--parts-closed", self.parts_closed]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
@@ -143,7 +212,7 @@ class Plan:
         return cmd
 
 
-EXIT_PORT_TAKEN = 98  # sim_server's status when its listen port was taken after the plan chose it
+EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN
 VIEWER_URL = procargs.VIEWER_URL
 
 
@@ -165,14 +234,23 @@ def record_run(run_dir, *, save: str, connect: str | None = None, spawn: bool = 
     return subprocess.Popen(cmd, env=procargs.child_env())
 
 
-def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, port_start=None,
+def ports_needed(n_robots: int) -> int:
+    """The ports of a run: the plant's, one per agent, and the observers' endpoint."""
+    return n_robots + 2
+
+
+def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, block=None,
               plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
               rerun_every=None, rerun_off=False, mode="lockstep") -> Plan:
-    """Validate the scenario, compute the design quantities once, choose run id, ports and run folder."""
+    """Validate the scenario, compute the design quantities once, choose run id, ports and run folder.
+
+    ``block``: the :class:`PortBlock` the run holds; without it the ports are chosen free now (a plan for
+    the shell script, which starts the processes itself)."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
     dsg = design(scn)
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
-    base = pick_ports(port or port_start or procargs.DEFAULT_PORT, scn.n_robots + 1, explicit=port is not None)
+    base = block.base if block is not None else pick_ports(port or procargs.DEFAULT_PORT, ports_needed(scn.n_robots),
+                                                           explicit=port is not None)
     if out is None:
         out = str(runfolder.new_run_dir("runs", f"{scn.name}-{mode}"))
     sargs = []
@@ -217,12 +295,18 @@ def _stop(procs, sig, timeout):
 
 
 def run(plan: Plan, *, env=None) -> int:
-    """Start the plant and the agents, wait for the plant, leave no process behind. Returns the plant's status."""
+    """Start the plant and the agents, wait for the plant, leave no process behind. Returns the plant's status.
+
+    Raises :class:`PortTaken` when a process found its port taken before the run began (the caller takes
+    another block); a plant that dies without writing its run folder (``kill -9``) leaves one written here,
+    marked incomplete, and the status 1.
+    """
     env = procargs.child_env(env)
     plant = subprocess.Popen(plan.plant_cmd(), env=env, start_new_session=True)
     agents = []
     merge, merging = plan.merge_cmd(), None
     closed = Path(plan.parts_closed) if plan.parts_closed else None
+    taken = None
     try:
         for i in range(1, plan.n_robots + 1):
             agents.append(subprocess.Popen(plan.agent_cmd(i), env=env, start_new_session=True))
@@ -237,13 +321,19 @@ def run(plan: Plan, *, env=None) -> int:
                 # (a session of its own: a Ctrl-C now must not cut the recording short)
                 merging = subprocess.Popen(merge, env=env, start_new_session=True)
             for i, a in enumerate(agents, start=1):
-                if status is None and a.poll() == 2:
+                if status is None and a.poll() in (2, procargs.EXIT_PORT_TAKEN):
                     # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now.
                     # (An agent that dies later is the plant's to notice, by liveliness, and to record.)
-                    print(f"etswarm: agent {i} could not start (status 2); stopping the run", file=sys.stderr)
-                    _stop([plant], signal.SIGTERM, 15.0)
+                    if a.returncode == procargs.EXIT_PORT_TAKEN:
+                        taken = PortTaken(plan.port + i, f"agent {i}'s")
+                        _stop([plant], signal.SIGKILL, 5.0)  # nothing ran yet: nothing to save
+                    else:
+                        print(f"etswarm: agent {i} could not start (status 2); stopping the run", file=sys.stderr)
+                        _stop([plant], signal.SIGTERM, 15.0)
                     status = plant.poll() or 1
                     break
+        if status == procargs.EXIT_PORT_TAKEN:
+            taken = PortTaken(plan.port, "the plant's or the observers'")
         # the plant told the agents to stop; give them a moment, then make sure
         deadline = time.monotonic() + 5.0
         for a in agents:
@@ -251,15 +341,49 @@ def run(plan: Plan, *, env=None) -> int:
                 a.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+        if taken is None and status < 0 and not (Path(plan.out) / "summary.json").exists():
+            return _plant_died(plan, -status)
         return status
     except KeyboardInterrupt:
-        logger.warning("interrupted: stopping the run")
-        _stop([plant], signal.SIGTERM, 15.0)  # the plant writes what it has
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the stopping short
+        print("etswarm: interrupted: stopping the run (the plant writes what it has)", file=sys.stderr)
+        _stop([plant], signal.SIGTERM, 15.0)
+        if plant.returncode is not None and plant.returncode < 0 and not (Path(plan.out) / "summary.json").exists():
+            _plant_died(plan, -plant.returncode)
         return 130
     finally:
         _stop(agents, signal.SIGTERM, 3.0)
         _stop([plant, *agents], signal.SIGKILL, 2.0)
-        if merging is not None:
+        if taken is not None:
+            if merging is not None:
+                merging.kill()
+        elif merging is not None:
             merging.wait()
         elif merge:
             subprocess.run(merge, env=env)
+        if taken is not None:
+            raise taken
+
+
+def _plant_died(plan: Plan, signum: int) -> int:
+    """The plant died without writing its run folder: write what can be known (its config and a summary
+    marked incomplete, no steps) so the folder is a readable run folder, say so in one line, status 1."""
+    from etswarm.record import Recorder
+
+    try:
+        name = signal.Signals(signum).name
+    except ValueError:
+        name = f"signal {signum}"
+    error = f"plant died (killed by {name})"
+    try:
+        sets = [plan.scenario_args[i + 1] for i, a in enumerate(plan.scenario_args) if a == "--set"]
+        opt = dict(zip(plan.scenario_args[::2], plan.scenario_args[1::2]))
+        scn = scenario.load(plan.config, overrides=sets, trigger=opt.get("--trigger"), tasks=opt.get("--tasks"))
+        res = Recorder(scn, design(scn)).result(complete=False, wall_time_s=0.0)
+        runfolder.write(res, plan.out, plots=False,
+                        extra_summary={"mode": plan.mode, "run_id": plan.run_id, "error": error, "missing_agents": []})
+    except Exception as exc:  # the folder is a courtesy; the message is what matters
+        logger.warning("could not write the run folder of a dead plant: %s", exc)
+    print(f"etswarm: {error}; the run folder {plan.out} has its config and a summary marked incomplete",
+          file=sys.stderr)
+    return 1

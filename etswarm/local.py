@@ -99,8 +99,12 @@ class LocalAgent:
     def receive(self, sender: int, stamp: int, seq: int, value) -> None:
         """A broadcast of 0-based in-neighbour ``sender`` (its ``seq``-th, stamped ``stamp``) has arrived:
         loss, cut, delay and jitter of the link decide when, if ever, it becomes usable (SPEC §7)."""
+        steps = self.scn.steps
+        if sender not in self.slot or not 0 <= stamp <= steps or not 0 <= seq <= steps:
+            raise ValueError(f"a broadcast of robot {sender + 1} stamped {stamp}, seq {seq}: not one of this run "
+                             f"(in-neighbours {sorted(self.slot)}, {steps} steps)")
         net = self.scn.network
-        if net is not None and stamp < net.down.shape[1] and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
+        if net is not None and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
             return  # sent while this robot's agent is (scheduled to be) gone: the plant counts it as dropped
         netlinks.send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, *self._send_args)
 
@@ -143,8 +147,13 @@ class LocalAgent:
         else:
             self.x_own[0] = x_own
 
+    def _check_step(self, k: int, last: int) -> None:
+        if not 0 <= k <= last:  # (the kernels index the desired path by k: numba does not check bounds)
+            raise ValueError(f"step {k} is outside the run (0..{last})")
+
     def trigger(self, k: int, x_own) -> bool:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
+        self._check_step(k, self.scn.steps)
         self._set_own(x_own)
         triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self.x_own,
                           self.scn.n_robots, self.params, self.fired, self.dnorm, self.thr)
@@ -160,6 +169,7 @@ class LocalAgent:
     def step(self, k: int, x_own) -> np.ndarray:
         """Sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the estimate."""
         scn = self.scn
+        self._check_step(k, scn.steps - 1)
         self._set_own(x_own)
         advance(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
@@ -171,6 +181,7 @@ class LocalAgent:
 
         Returns ``(u_i(k), fired at k+1)``; one compiled call per tick (a lockstep agent's whole tick).
         """
+        self._check_step(k, self.scn.steps - 1)
         self._set_own(x_own)
         _tick(k, deliver, *self._tick_args)
         fired = bool(self.fired[0])

@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 
 DEFAULT_PORT = 7447
+EXIT_PORT_TAKEN = 98  # a run process whose listen port was taken (the launcher takes the next block)
+EXIT_USAGE = 2
 VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where a local rerun viewer listens
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SESSION = ROOT / "config" / "zenoh-session.json5"
@@ -19,6 +21,37 @@ def child_env(base=None) -> dict:
     env = dict(os.environ if base is None else base)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2: ``PROG: error: MESSAGE (see PROG --help)``."""
+
+    def error(self, message):
+        prog = self.prog.split()
+        head = "etswarm" if prog[0] == "etswarm" else prog[-1]
+        self.exit(EXIT_USAGE, f"{head}: error: {message} (see {self.prog} --help)\n")
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite duration > 0 [s]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a duration > 0 s")
+    return v
+
+
+def port_number(text: str) -> int:
+    """An argparse type: a TCP port to listen on (1024..65535; the run takes a block from it)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1024 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{v}: a port must be between 1024 and 65535")
+    return v
 
 
 def add_scenario(p: argparse.ArgumentParser) -> None:

@@ -138,3 +138,10 @@ class Recorder:
             aggregates=self.agg.copy(), counts=self.counts.copy(), network=network,
             missed=self.missed_hist[:n].copy() if missed and self.keep_history else None,
         )
+
+
+def diverged(scn, k: int) -> dict:
+    """``summary.json``'s ``diverged``: where the run left the scenario's bound (SPEC §9)."""
+    return {"step": int(k), "t": k * scn.dt, "bound_m": scn.divergence_bound_m,
+            "message": f"the run diverged at step {k} (t = {k * scn.dt:g} s): a robot's position left "
+                       f"±{scn.divergence_bound_m:g} m (is dt = {scn.dt:g} s too large for forward Euler?)"}

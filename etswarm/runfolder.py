@@ -138,6 +138,7 @@ def summarize(res, *, extra: dict | None = None) -> dict:
     }
     if res.network is not None:
         summary["network"] = res.network
+    summary.update(res.extra)
     if extra:
         summary.update(extra)
     return summary
@@ -178,8 +179,21 @@ def write_events(path: Path, res) -> None:
 
 def _atomic_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(_finite(data), indent=2, allow_nan=False, default=_json_default) + "\n")
     os.replace(tmp, path)
+
+
+def _finite(o):
+    """``o`` with every float that is not finite (a diverged run's errors) as None: valid JSON, always."""
+    if isinstance(o, float | np.floating):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_finite(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _finite(o.tolist())
+    return o
 
 
 def _json_default(o):
@@ -306,6 +320,8 @@ def headline(run_dir, summary: dict) -> str:
     f = summary.get("final") or {}
     est = max(f["estimation_error"]) if f.get("estimation_error") else None
     state = "" if summary.get("complete", True) else " [INCOMPLETE]"
+    if summary.get("diverged"):
+        state = f" [DIVERGED at step {summary['diverged']['step']}]"
     ratio = summary.get("broadcast_ratio")
     share = f"{100 * ratio:.1f} %" if ratio is not None else "-"
     return (f"run folder: {run_dir}{state} | broadcasts {summary.get('broadcasts_total', '-')} "

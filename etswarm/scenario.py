@@ -10,6 +10,7 @@ import functools
 
 import logging
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,17 +20,23 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from etswarm import graph as graphs
+from etswarm import resources
 from etswarm.errors import ScenarioError
+from etswarm.resources import ResourceError
 from etswarm.trajectory import PATHS
 
 logger = logging.getLogger(__name__)
 
 TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
+NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run folders, so no path in it
+MAX_COORD_M = 1e9  # positions, offsets and path ends beyond this [m] are a mistake, not a scenario
+DIVERGENCE_FACTOR = 1e3  # a run whose robots go this many times beyond the scenario's scale has diverged
 TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=False, frozen=True, ser_json_inf_nan="constants")
+    model_config = ConfigDict(extra="forbid", strict=False, frozen=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
 
 
 class RobotsModel(_Strict):
@@ -112,7 +119,8 @@ class LinkParams(_Strict):
 class LinkOverride(LinkParams):
     from_: int = Field(alias="from", ge=1)
     to: int = Field(ge=1)
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, ser_json_inf_nan="constants")
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
     jitter_steps: int | None = Field(default=None, ge=0)
     loss: float | None = Field(default=None, ge=0, le=1)
 
@@ -132,7 +140,8 @@ class FaultModel(_Strict):
     at: float | None = Field(default=None, ge=0)
     restart: float | None = Field(default=None, ge=0)
     policy: Literal["hold", "last"] = "hold"
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, ser_json_inf_nan="constants")
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
 
 
 class ScenarioModel(_Strict):
@@ -140,7 +149,7 @@ class ScenarioModel(_Strict):
     dims: int = Field(default=2, ge=1, le=3)
     dt: float
     duration: float
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, lt=2**63)
     tolerance: float = Field(default=1e-2, gt=0)
     robots: RobotsModel
     graph: GraphModel = GraphModel()
@@ -149,6 +158,14 @@ class ScenarioModel(_Strict):
     trigger: TriggerModel = TriggerModel()
     network: NetworkModel = NetworkModel()
     faults: list[FaultModel] = []
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if not NAME.fullmatch(v) or v in (".", ".."):
+            raise ValueError(f"name must be a plain name of 1-64 letters, digits, '.', '-' or '_' "
+                             f"(it names run folders), got {v!r}")
+        return v
 
     @field_validator("dt")
     @classmethod
@@ -201,6 +218,14 @@ class Scenario:
     @property
     def n_robots(self) -> int:
         return self.x0.shape[0]
+
+    @property
+    def divergence_bound_m(self) -> float:
+        """Positions beyond this [m] mean the run diverged: :data:`DIVERGENCE_FACTOR` times the scenario's own
+        scale (its positions, offsets and path ends, at least 1 m)."""
+        scale = max(1.0, float(np.abs(self.x0).max()), float(np.abs(self.offsets).max()),
+                    float(np.abs(self.path_start).max()), float(np.abs(self.path_goal).max()))
+        return DIVERGENCE_FACTOR * scale
 
     @property
     def tasks_name(self) -> str:
@@ -329,14 +354,17 @@ def load(path: str | Path | None = None, *, data: dict | None = None, overrides=
     if trigger is not None:
         if trigger not in TRIGGER_KINDS:
             raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)}, got {trigger!r}")
-        raw.setdefault("trigger", {})["kind"] = trigger
+        t = raw.setdefault("trigger", {})
+        if not isinstance(t, dict):
+            raise ScenarioError(f"trigger must be a table, got {t!r} (from --set trigger=...?)")
+        t["kind"] = trigger
     if tasks is not None:
         if tasks not in TASK_CHOICES:
             raise ScenarioError(f"--tasks must be one of {', '.join(TASK_CHOICES)}, got {tasks!r}")
         c, f = TASK_CHOICES[tasks]
         t = raw.setdefault("tasks", {})
         if not isinstance(t, dict):
-            raise ScenarioError("tasks must be a table")
+            raise ScenarioError(f"tasks must be a table, got {t!r} (from --set tasks=...?)")
         t["centroid"], t["formation"] = bool(c), bool(f)
     try:
         model = ScenarioModel.model_validate(raw)
@@ -345,13 +373,42 @@ def load(path: str | Path | None = None, *, data: dict | None = None, overrides=
     return _resolve(model, source, check_graph)
 
 
-def _array(value, shape, what) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+def _array(value, shape, what, *, bound: float = MAX_COORD_M) -> np.ndarray:
+    """``value`` as a float array of ``shape`` whose values are finite and at most ``bound`` in size."""
+    arr = rectangular(value, what)
     if arr.shape != shape:
         raise ScenarioError(f"{what}: expected shape {list(shape)}, got {list(arr.shape)}")
     if not np.all(np.isfinite(arr)):
         raise ScenarioError(f"{what}: values must be finite")
+    if arr.size and np.abs(arr).max() > bound:
+        raise ScenarioError(f"{what}: values must be at most {bound:g} m in size, got {np.abs(arr).max():g}")
     return arr
+
+
+def rectangular(value, what) -> np.ndarray:
+    """``value`` (nested lists of numbers) as a float array; a ragged list or a non-number is a
+    :class:`ScenarioError` naming ``what``."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (ValueError, TypeError):
+        raise ScenarioError(f"{what}: not a rectangular array of numbers (rows of different lengths?)") from None
+
+
+def _network_active(m) -> bool:
+    net = m.network
+    return bool(m.faults or net.links or net.loss or net.burst or net.delay_steps or net.delay_ms or net.jitter_steps)
+
+
+def _max_delay(m) -> int:
+    """The longest delay + jitter any link of the model may have [steps], for the memory estimate."""
+    def steps_of(p):
+        d = p.delay_steps if p.delay_steps is not None else (p.delay_ms or 0.0) / 1000.0 / m.dt
+        return min(float(d or 0), 2.0**62)
+
+    base = steps_of(m.network) + m.network.jitter_steps
+    per_link = [steps_of(o) + (o.jitter_steps if o.jitter_steps is not None else m.network.jitter_steps)
+                for o in m.network.links]
+    return int(min(max([base, *per_link]), 2.0**62))
 
 
 @functools.lru_cache(maxsize=64)
@@ -378,9 +435,16 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     def fail(msg):
         raise ScenarioError(f"{source}: {msg}")
 
+    steps = int(round(m.duration / m.dt)) if m.duration / m.dt < 2**62 else 2**62
+    if steps < 1:
+        fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
+    n_robots, n = len(m.robots.initial_positions), m.dims
+    try:  # before the first array of the team's size: N x N estimates, the graph
+        resources.check(f"a team of N = {n_robots}", 4 * n_robots * n_robots * n * 8 + n_robots * n_robots * 8)
+    except ResourceError as exc:
+        fail(str(exc))
     try:
         pos = m.robots.initial_positions
-        n_robots, n = len(pos), m.dims
         x0 = _array(pos, (n_robots, n), f"robots.initial_positions (N = {n_robots} robots, dims = {n})")
         est = m.robots.initial_estimates
         if est == "zeros":
@@ -388,7 +452,7 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         elif est == "true":
             xhat0 = np.broadcast_to(x0, (n_robots, n_robots, n)).copy()
         else:
-            arr = np.asarray(est, dtype=float)
+            arr = rectangular(est, "robots.initial_estimates")
             if arr.ndim == 2:
                 arr = np.broadcast_to(_array(arr, (n_robots, n), "robots.initial_estimates"), (n_robots, n_robots, n))
             xhat0 = _array(arr, (n_robots, n_robots, n), "robots.initial_estimates").copy()
@@ -408,7 +472,10 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     elif g.kind == "adjacency":
         if g.adjacency is None:
             fail("graph.kind = 'adjacency' needs graph.adjacency")
-        a = np.asarray(g.adjacency, dtype=float)
+        try:
+            a = rectangular(g.adjacency, "graph.adjacency")
+        except ScenarioError as exc:
+            fail(str(exc))
         if a.shape != (n_robots, n_robots):
             fail(f"graph.adjacency: expected shape {[n_robots, n_robots]}, got {list(a.shape)}")
         if not np.all((a == 0) | (a == 1)):
@@ -428,13 +495,15 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     if check_graph and bad is not None:
         fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}")
 
-    steps = int(round(m.duration / m.dt))
-    if steps < 1:
-        fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
     try:
+        resources.check(f"a run of {steps} steps of {n_robots} robots",
+                        resources.run_bytes(n_robots=n_robots, dims=n, steps=steps, n_links=int((a != 0).sum()),
+                                            network=_network_active(m), max_delay=min(_max_delay(m), steps),
+                                            record_every=max(1, int(round(0.01 / m.dt)))),
+                        hint=f"dt = {m.dt:g} s for {m.duration:g} s")
         net = _network(m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(),
                        n_robots, m.dt, steps, m.seed)
-    except ScenarioError as exc:
+    except (ScenarioError, ResourceError) as exc:
         fail(str(exc))
 
     return Scenario(

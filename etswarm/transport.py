@@ -39,7 +39,41 @@ def open_session(config_path: str | None, *, listen=(), connect=()):
     return zenoh.open(session_config(config_path, listen=listen, connect=connect))
 
 
-RUNTIME = "(rx: (worker_threads: 1))"  # Zenoh's runtime settings (RON), see open_session
+RUNTIME = "(rx: (worker_threads: 1))"
+#: How long a put to observers waits for room before it drops [µs]: an observer that stops reading costs the
+#: run at most this per message.
+OBSERVER_DROP_WAIT_US = 10
+
+
+def open_observer_session(config_path: str | None, *, listen):
+    """A session for observers only (the run's mirror, :mod:`sim_server.mirror`): it listens on ``listen``,
+    connects to nothing and tells nobody of other peers (gossip off), and gives up on a full queue almost at
+    once, so nothing an observer does reaches the run's own sessions."""
+    import os
+
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
+    import zenoh
+
+    conf = session_config(config_path, listen=listen)
+    conf.insert_json5("connect/endpoints", "[]")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", str(OBSERVER_DROP_WAIT_US))
+    return zenoh.open(conf)
+
+
+def dropping_publisher(session, key: str):
+    """A publisher that drops rather than waits when a receiver's queue is full (the observers' mirror)."""
+    import zenoh
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                     reliability=zenoh.Reliability.BEST_EFFORT)
+
+
+def port_taken(exc: Exception) -> bool:
+    """Whether a session failed to open because its listen port is taken."""
+    text = str(exc).lower()
+    return "address already in use" in text or "already in use" in text or "addrinuse" in text  # Zenoh's runtime settings (RON), see open_session
 
 
 def reliable_publisher(session, key: str):

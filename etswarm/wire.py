@@ -22,9 +22,9 @@ import msgpack
 import numpy as np
 
 SCHEMA_VERSION = 1
-KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye")
+KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye", "status")
 REASONS = ("malformed", "version", "kind", "shape", "nonfinite", "foreign_sender", "sender_mismatch",
-           "stale", "duplicate")
+           "stale", "duplicate", "gap", "out_of_range", "future", "bad_time", "overflow")
 F64 = np.dtype("<f8")  # every array on the wire
 
 

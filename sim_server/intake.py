@@ -1,69 +1,205 @@
-"""The plant's intake: every message on the agents' input keys, read, checked and counted (SPEC §9).
+"""The plant's intake: every message on the agents' input keys, read, checked against the run and counted (SPEC §9).
 
 :meth:`Intake.read` takes a payload from robot ``who``'s input key and gives
 what it is: a tick's report (the values of :func:`etswarm.layout.input_layout`),
-an agent's final report (kept here for the summary), or nothing (rejected:
-counted under :attr:`Intake.rejected` with its reason, and logged).
+an agent's status (its rejection counts while the run goes on), its final
+report (kept here, every field checked, for the summary), or nothing
+(rejected: counted under :attr:`Intake.rejected` with its reason, and logged).
+
+A report is checked against the run before it reaches a buffer: its step lies
+inside the run, its broadcast count grows by one exactly when it says its
+trigger fired (an agent broadcasts at most once a step; a count is what other
+agents wait for), its counts of missed messages and its norms are in range.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 
+import numpy as np
+
+from etswarm import graph as graphs
 from etswarm import layout, wire
+from etswarm.network.accounting import COUNTER_NAMES
 
 logger = logging.getLogger(__name__)
 
-KINDS_IN = ("init", "input", "bye")
+KINDS_IN = ("init", "input", "bye", "status")
+MAX_COUNT = 2**62  # a counter beyond this is not one
 
 
 class Intake:
-    """Reads the messages of N agents' input keys (robots 1..N)."""
+    """Reads the messages of N agents' input keys (robots 1..N) of a run of ``scn``; ``counts`` are the
+    broadcast counts the plant has taken (updated in place by the plant), what a report's count must follow."""
 
-    def __init__(self, n_robots: int, dims: int):
-        self.n = n_robots
-        self.lay_input = layout.input_layout("input", n_robots, dims)
-        self.shapes = {"u": (dims,), "xhat": (n_robots, dims)}
+    def __init__(self, scn, counts):
+        self.n, self.steps = scn.n_robots, scn.steps
+        self.counts = counts
+        self.lay_input = layout.input_layout("input", scn.n_robots, scn.dims)
+        self.shapes = {"u": (scn.dims,), "xhat": (scn.n_robots, scn.dims)}
+        self.in_nb = [(graphs.in_neighbours(scn.adjacency, i) + 1).tolist() for i in range(scn.n_robots)]
+        self.links_of = [{f"{j}->{i + 1}" for j in self.in_nb[i]} for i in range(scn.n_robots)]
         self.rejected: Counter = Counter()
+        self.rejected_from: Counter = Counter()  # robot whose key carried each rejected message
         self.finals: dict = {}  # robot -> meta of its final report
         self.final_arrays: dict = {}  # robot -> arrays of its final report (realtime: latency and age samples)
         self.crash_finals: dict = {}  # robot -> [meta of the report of each of its agents that died by a fault]
         self.crash_arrays: dict = {}
+        self.statuses: dict = {}  # robot -> its latest status (rejection counts, what it waits for)
 
     def read(self, who: int, payload: bytes):
-        """``(kind, value)``: ``("init"|"input", report values)``, ``("bye", meta)``, ``("crash", meta)``
-        (the last report of an agent a crash fault ends), or ``(None, None)`` for a rejected message."""
-        report = self.lay_input.match(payload)  # a tick's report, read at fixed width
-        if report is not None and report[0] == who:
-            return "input", report
+        """``(kind, value)``: ``("init"|"input", report values)``, ``("status", meta)``, ``("bye", meta)``,
+        ``("crash", meta)`` (the last report of an agent a crash fault ends), or ``(None, None)`` for a
+        rejected message."""
         try:
+            report = self.lay_input.match(payload)  # a tick's report, read at fixed width
+            if report is not None and report[0] == who:
+                self._check(who, report)
+                return "input", report
             msg = wire.decode(payload, kinds=KINDS_IN)
-            if msg.kind != "bye":
+            if msg.sender != who or not 1 <= msg.sender <= self.n:
+                raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
+            if msg.kind in ("init", "input"):
                 for name, shape in self.shapes.items():
                     a = msg.arrays.get(name)
                     if a is None or a.shape != shape:
                         raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
-            if msg.sender != who or not 1 <= msg.sender <= self.n:
-                raise wire.WireError("sender_mismatch", f"robot {msg.sender} on robot {who}'s key")
-            if msg.kind != "bye":
                 try:
-                    return msg.kind, self.lay_input.values(msg)  # the values the fixed-width path reads
+                    values = self.lay_input.values(msg)  # the values the fixed-width path reads
                 except (TypeError, ValueError, OverflowError):
                     raise wire.WireError("malformed", "count, missed, delta_norm or threshold is not a number") from None
+                self._check(who, values)
+                return msg.kind, values
+            if msg.kind == "status":
+                self.statuses[who] = self._status(who, msg.meta)
+                return "status", self.statuses[who]
+            meta, arrays = self._final(who, msg)
         except wire.WireError as exc:
-            self.reject(exc.reason, str(exc))
+            self.reject(exc.reason, str(exc), who=who)
             return None, None
-        if msg.meta.get("crash"):
-            self.crash_finals.setdefault(msg.sender, []).append(msg.meta)
-            self.crash_arrays.setdefault(msg.sender, []).append(dict(msg.arrays))
-            return "crash", msg.meta
-        self.finals[msg.sender] = msg.meta
-        self.final_arrays[msg.sender] = dict(msg.arrays)
-        return "bye", msg.meta
+        if meta.get("crash"):
+            self.crash_finals.setdefault(who, []).append(meta)
+            self.crash_arrays.setdefault(who, []).append(arrays)
+            return "crash", meta
+        self.finals[who] = meta
+        self.final_arrays[who] = arrays
+        return "bye", meta
 
-    def reject(self, reason: str, detail: str = "") -> None:
+    def reject(self, reason: str, detail: str = "", who: int | None = None) -> None:
         """Count (and log) one rejected message."""
         self.rejected[reason] += 1
-        if detail:
+        if who is not None:
+            self.rejected_from[who] += 1
+        if detail and self.rejected[reason] <= 5:
             logger.warning("rejected an input message: %s", detail)
+
+    def evidence(self, robot: int) -> str:
+        """What the plant knows of 1-based ``robot``'s trouble, for a failed run's ``error``: the messages it
+        rejected (its own counts, from its status or final report) and the broadcast it waits for."""
+        meta = self.finals.get(robot) or self.statuses.get(robot) or {}
+        parts = []
+        rej = meta.get("rejected") or {}
+        if rej:
+            detail = ", ".join(f"{reason} {n}" for reason, n in sorted(rej.items(), key=lambda kv: -kv[1]))
+            parts.append(f"it had rejected {sum(rej.values())} messages ({detail})")
+        if self.rejected_from.get(robot):
+            parts.append(f"the plant rejected {self.rejected_from[robot]} messages on its input key")
+        w = meta.get("waiting_for")
+        if w:
+            parts.append(f"it was waiting for robot {w['robot']}'s broadcast #{w['broadcast']} at step {w['step']} "
+                         f"(it had heard {w['heard']} of them) for {w['for_s']:.1f} s")
+        return "; ".join(parts)
+
+    # ------------------------------------------------------------------ checks against the run
+    def _check(self, who, report) -> None:
+        _, step, _, _, _, count, fired, missed, dn, thr = report
+        if not 0 <= step <= self.steps:
+            raise wire.WireError("out_of_range", f"robot {who}'s report of step {step} (run of {self.steps} steps)")
+        have = int(self.counts[who - 1])
+        if count - have != (1 if fired else 0):
+            raise wire.WireError("out_of_range", f"robot {who}'s count {count} after {have} with fired={fired} "
+                                 "(one broadcast a step at most)")
+        if not 0 <= missed <= len(self.in_nb[who - 1]) * (self.steps + 1):
+            raise wire.WireError("out_of_range", f"robot {who}'s missed messages {missed}")
+        if not (math.isfinite(dn) and math.isfinite(thr)):
+            raise wire.WireError("nonfinite", f"robot {who}'s delta_norm {dn} or threshold {thr}")
+        if dn < 0 or thr < 0:
+            raise wire.WireError("out_of_range", f"robot {who}'s delta_norm {dn} or threshold {thr} below 0")
+
+    def _status(self, who, meta) -> dict:
+        out = {"rejected": _reasons(meta.get("rejected", {}), who)}
+        w = meta.get("waiting_for")
+        if w is not None:
+            if w.__class__ is not dict or not all(_count(w.get(k)) for k in ("robot", "broadcast", "heard", "step")) \
+                    or w["robot"] not in self.in_nb[who - 1]:
+                raise wire.WireError("malformed", f"robot {who}'s status: waiting_for {w!r}")
+            out["waiting_for"] = {k: w[k] for k in ("robot", "broadcast", "heard", "step")}
+            out["waiting_for"]["for_s"] = _seconds(w.get("for_s"), who, "waiting_for.for_s")
+        return out
+
+    def _final(self, who, msg) -> tuple[dict, dict]:
+        """A final report's meta and arrays, every field checked (the summary is built from them)."""
+        meta, out = msg.meta, {}
+        mine = self.links_of[who - 1]
+        for key, value in meta.items():
+            if key == "crash":
+                out[key] = value is True
+            elif key == "delivered":
+                if value.__class__ is not dict or not set(value) <= mine or not all(map(_count, value.values())):
+                    raise wire.WireError("malformed", f"robot {who}'s final report: delivered {value!r}")
+                out[key] = dict(value)
+            elif key == "links":
+                out[key] = _links(value, mine, who)
+            elif key == "rejected":
+                out[key] = _reasons(value, who)
+            elif key in ("estimate_published", "waited_ticks"):
+                if not _count(value):
+                    raise wire.WireError("malformed", f"robot {who}'s final report: {key} {value!r}")
+                out[key] = value
+            elif key in ("startup_s", "wait_s", "cpu_s"):
+                out[key] = _seconds(value, who, key)
+            # anything else is not read: left out
+        arrays = {}
+        cap = (self.steps + 2) * max(1, len(self.in_nb[who - 1]))
+        names = {f"latency_ms {name}" for name in mine} | {"age_ms"}
+        for name, a in msg.arrays.items():
+            if name not in names or a.ndim != 1 or a.size > cap:
+                raise wire.WireError("malformed", f"robot {who}'s final report: array {name!r} of shape {a.shape}")
+            arrays[name] = np.array(a)
+        return out, arrays
+
+
+def _count(v) -> bool:
+    return v.__class__ is int and 0 <= v <= MAX_COUNT
+
+
+def _seconds(v, who, key):
+    if v is None:
+        return None
+    if v.__class__ not in (int, float) or not (math.isfinite(v) and v >= 0):
+        raise wire.WireError("malformed", f"robot {who}'s report: {key} {v!r}")
+    return float(v)
+
+
+def _reasons(value, who) -> dict:
+    if value.__class__ is not dict or not set(value) <= set(wire.REASONS) or not all(map(_count, value.values())):
+        raise wire.WireError("malformed", f"robot {who}'s rejection counts {value!r}")
+    return dict(value)
+
+
+def _links(value, mine, who) -> dict:
+    if value.__class__ is not dict or not set(value) <= mine:
+        raise wire.WireError("malformed", f"robot {who}'s link report {value!r}")
+    out = {}
+    for name, row in value.items():
+        if row.__class__ is not dict or not all(_count(row.get(c, 0)) for c in COUNTER_NAMES):
+            raise wire.WireError("malformed", f"robot {who}'s link report of {name}")
+        mean, mx = row.get("mean_delay_steps"), row.get("max_delay_steps")
+        if mean is not None and (mean.__class__ not in (int, float) or not math.isfinite(mean) or mean < 0):
+            raise wire.WireError("malformed", f"robot {who}'s mean delay on {name}: {mean!r}")
+        if mx is not None and not _count(mx):
+            raise wire.WireError("malformed", f"robot {who}'s max delay on {name}: {mx!r}")
+        out[name] = {**{c: row.get(c, 0) for c in COUNTER_NAMES}, "mean_delay_steps": mean, "max_delay_steps": mx}
+    return out

@@ -26,25 +26,28 @@ class LockstepClock:
         self.restart_queue: list = []
         self.resume = threading.Event()  # that agent's init report is in
 
-    def on_report(self, kind: str, report) -> None:
-        """A report (values of :func:`etswarm.layout.input_layout`) of ``kind`` init or input (lock held)."""
+    def on_report(self, kind: str, report) -> bool:
+        """A report (values of :func:`etswarm.layout.input_layout`) of ``kind`` init or input (lock held);
+        True if it was taken."""
         run = self.run
         sender, step = report[0], report[1]
         if run.phase == "restart":
             if kind == "init" and sender == self.restarting:
                 self.reports.take(report)
                 self.resume.set()
-            return  # simulated time is paused
-        if kind != run.phase or step != run.step:
-            self.intake.reject("stale")
-            return
+                return True
+            return False  # simulated time is paused
+        if kind != run.phase or step != run.step or sender in self.reports.got:
+            self.intake.reject("stale", who=sender)
+            return False
         expected = self.presence.expected(step)
         if sender not in expected:
-            self.intake.reject("stale")
-            return
+            self.intake.reject("stale", who=sender)
+            return False
         self.reports.take(report)
         if len(self.reports.got) == len(expected):
             self.tick()
+        return True
 
     def tick(self) -> None:
         """Every report of ``run.step`` is in: integrate, send the next tick, then record (lock held)."""
@@ -64,6 +67,8 @@ class LockstepClock:
                 rep.silence(gone)
             run.x += self.scn.dt * u
             run.step = k = run.step + 1
+            if run.left_bound(k):
+                return
             back = pr.back_at(k)
             if back:
                 self.restarting = back[0]

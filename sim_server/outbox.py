@@ -19,11 +19,12 @@ class Outbox:
     """Encodes and sends the plant's messages to the agents of ``scn`` through ``port``.
 
     ``presence.absent(i, step)`` tells whether 0-based robot i has no agent at ``step`` (nothing is sent
-    to it): a :class:`sim_server.supervisor.Presence`.
+    to it): a :class:`sim_server.supervisor.Presence`. ``mirror`` (:class:`sim_server.mirror.Mirror`) gets a
+    copy of each state for the observers.
     """
 
-    def __init__(self, scn, port, *, realtime: bool, presence):
-        self.scn, self.port, self.presence = scn, port, presence
+    def __init__(self, scn, port, *, realtime: bool, presence, mirror=None):
+        self.scn, self.port, self.presence, self.mirror = scn, port, presence, mirror
         self.n = scn.n_robots
         self.realtime = realtime
         self.in_nb = [graphs.in_neighbours(scn.adjacency, i).tolist() for i in range(self.n)]  # 0-based
@@ -62,6 +63,8 @@ class Outbox:
                 payload = wire.encode(kind, 0, step, step, {"x": x[i]}, **meta)
             self.port.put_state(i, payload)
             self.sent += 1
+            if self.mirror is not None:
+                self.mirror.state(i, payload)
 
     def stop(self, step: int, counts) -> None:
         """The stop of the last step (every agent reports and leaves)."""

@@ -17,21 +17,21 @@ This module wires the parts to Zenoh and runs them: :mod:`sim_server.intake`
 
 from __future__ import annotations
 
-import argparse
+import json
 import logging
 import signal
 import sys
 import time
 from pathlib import Path
 
-from etswarm import keys, procargs, runfolder, scenario, stopping, transport
+from etswarm import keys, procargs, record, runfolder, scenario, stopping, transport
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.progress import Progress
-from etswarm.record import Recorder
 from sim_server import summary
 from sim_server.intake import Intake
 from sim_server.lockstep import LockstepClock
+from sim_server.mirror import Mirror
 from sim_server.outbox import Outbox
 from sim_server.steps import RunState, StepRecorder, TickReports
 from sim_server.supervisor import Presence, Supervisor
@@ -40,7 +40,7 @@ from sim_server.wallclock import Aborted, RealtimeClock
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
-EXIT_PORT_TAKEN = 98  # another process took the listen port after it was chosen: the launcher may retry
+EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN  # another process took the listen port: the launcher takes another
 
 
 class RunAborted(Exception):
@@ -50,22 +50,35 @@ class RunAborted(Exception):
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m sim_server", description=__doc__.split("\n\n")[0])
+    p = procargs.Parser("python -m sim_server", description=__doc__.split("\n\n")[0])
     procargs.add_scenario(p)
     procargs.add_transport(p)
     p.add_argument("--out", help="run folder (default: a fresh one under runs/)")
-    p.add_argument("--agent-timeout", type=float, default=10.0,
+    p.add_argument("--agent-timeout", type=procargs.positive_seconds, default=10.0,
                    help="seconds to wait for an agent's input before ending the run")
-    p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent to join")
+    p.add_argument("--startup-timeout", type=procargs.positive_seconds, default=60.0,
+                   help="seconds to wait for every agent to join")
     p.add_argument("--agent-commands", default=None, metavar="JSON",
                    help="{robot: argv} to start a fresh agent with, for crash faults with a restart")
+    p.add_argument("--observe", default=None, metavar="ENDPOINT",
+                   help="listen for observers here: they read the run's mirror (etswarm/<run>/mirror/**), which "
+                        "never slows the run")
     p.add_argument("--parts-closed", default=None, metavar="PATH",
                    help="create this file once this process's part of the recording (--rerun-part) and its fresh "
                         "agents' parts are complete (the launcher then merges them while the run folder is written)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("-v", "--verbose", action="count", default=0)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.agent_commands is not None:
+        try:
+            cmds = json.loads(args.agent_commands)
+        except ValueError as exc:
+            p.error(f"--agent-commands: not JSON ({exc})")
+        if not isinstance(cmds, dict) or not all(isinstance(k, str) and k.isdigit() and isinstance(v, list) and v
+                                                 and all(isinstance(a, str) for a in v) for k, v in cmds.items()):
+            p.error('--agent-commands: expected {"robot": ["argv", ...], ...}')
+    return args
 
 
 class ZenohPort:
@@ -95,20 +108,21 @@ class Plant:
         self.port = port if port is not None else ZenohPort()
         self.run = RunState(scn)
         self.reports = TickReports(scn.n_robots, scn.dims)
-        self.recorder = Recorder(scn, dsg)
+        self.recorder = record.Recorder(scn, dsg)
         self.viz = viz
         self.steps = StepRecorder(scn, self.recorder, self.reports, viz)
-        self.intake = Intake(scn.n_robots, scn.dims)
+        self.intake = Intake(scn, self.reports.counts)
         self.presence = Presence(scn)
-        self.outbox = Outbox(scn, self.port, realtime=self.realtime, presence=self.presence)
+        self.mirror = Mirror(scn, self.run_id)
+        self.outbox = Outbox(scn, self.port, realtime=self.realtime, presence=self.presence, mirror=self.mirror)
         self.sup = Supervisor(scn, self.run, self.presence, self.outbox, self.reports.counts,
                               agent_timeout=args.agent_timeout, startup_timeout=args.startup_timeout,
-                              commands=args.agent_commands)
-        parts = (scn, self.run, self.reports, self.steps, self.outbox, self.presence, self.sup)
+                              commands=args.agent_commands, evidence=self.intake.evidence)
+        parts = (scn, self.run, self.reports, self.steps, self.outbox, self.presence, self.sup, self.intake)
         if self.realtime:
             self.clock = RealtimeClock(*parts, agent_timeout=args.agent_timeout, bar=bar)
         else:
-            self.clock = LockstepClock(*parts, self.intake, bar=bar)
+            self.clock = LockstepClock(*parts, bar=bar)
         self.t0 = time.monotonic()
 
     # ------------------------------------------------------------------ callbacks
@@ -125,7 +139,10 @@ class Plant:
         with self.run.lock:
             kind, value = self.intake.read(who, payload)
             if kind in ("init", "input"):
-                self.clock.on_report(kind, value)
+                if self.clock.on_report(kind, value):
+                    self.mirror.report(who, kind, payload, value)
+            elif kind == "status":
+                pass  # kept by the intake, for the summary and a failure's evidence
             elif kind == "crash":
                 self.reports.agent_died(who)
             elif kind == "bye" and self.run.phase == "bye" \
@@ -206,6 +223,8 @@ class Plant:
                                        missed=self.scn.network.active)
             extra = summary.extra_fields(mode=self.args.mode, run_id=self.run_id, run=run, intake=self.intake,
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
+            if run.diverged_at is not None:
+                extra["diverged"] = record.diverged(self.scn, run.diverged_at)
         series = {}
         if self.realtime:
             rt, series = self.clock.figures(self.intake)
@@ -226,14 +245,16 @@ def main(argv=None) -> int:
         keys.check_run_id(args.run)
         listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
         out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
-    except (EtswarmError, ValueError) as exc:
+    except EtswarmError as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
     try:
         session = transport.open_session(args.zenoh_config, listen=listen, connect=args.connect)
     except Exception as exc:
-        print(f"sim_server: error: cannot open the Zenoh session on {listen} ({exc})", file=sys.stderr)
-        return EXIT_PORT_TAKEN if "already in use" in str(exc) else 2
+        taken = transport.port_taken(exc)
+        print(f"sim_server: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
+              + (" (the port is taken)" if taken else f" ({exc})"), file=sys.stderr)
+        return EXIT_PORT_TAKEN if taken else 2
     bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
     from viz import rerun_log
 
@@ -241,6 +262,15 @@ def main(argv=None) -> int:
     if viz is not None:
         viz.static()
     plant = Plant(args, scn, dsg, bar, viz=viz)
+    if args.observe:
+        try:
+            plant.mirror.open(args.zenoh_config, args.observe)
+        except Exception as exc:
+            session.close()
+            taken = transport.port_taken(exc)
+            print(f"sim_server: error: cannot listen for observers on {args.observe}"
+                  + (" (the port is taken)" if taken else f" ({exc})"), file=sys.stderr)
+            return EXIT_PORT_TAKEN if taken else 2
     status, error, missing = 0, None, []
     t_start = time.monotonic()
     try:
@@ -269,7 +299,8 @@ def main(argv=None) -> int:
                                        extra_series=series)
             print(runfolder.headline(out, summary_))
         finally:
+            plant.mirror.close()
             session.close()
-    if error:
+    if error and status != 130:  # (an interrupt is the user's own doing: the headline says INCOMPLETE)
         print(f"sim_server: run ended early: {error}", file=sys.stderr)
     return status

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from etswarm import record
 from etswarm.network import links as netlinks
 
 logger = logging.getLogger(__name__)
@@ -47,6 +48,8 @@ class RunState:
         self.startup_s = None
         self.loop_s = None
         self.loop_cpu_s = None
+        self.bound = scn.divergence_bound_m
+        self.diverged_at: int | None = None
 
     def fail(self, reason: str, missing) -> None:
         """End the run as failed (the first reason wins), naming the agents to blame (lock held)."""
@@ -61,6 +64,15 @@ class RunState:
         self.phase = "done"
         self.done.set()
         self.wake.set()
+
+    def left_bound(self, k: int) -> bool:
+        """Whether the positions of step k left the scenario's bound (the run diverged): then the run fails,
+        saying where (lock held)."""
+        if np.abs(self.x).max() <= self.bound:  # (False for NaN)
+            return False
+        self.diverged_at = k
+        self.fail(record.diverged(self.scn, k)["message"], [])
+        return True
 
     def loop_started(self) -> None:
         self.t_loop = time.monotonic()

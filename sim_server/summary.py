@@ -19,8 +19,12 @@ def messages(intake, reports, outbox) -> tuple[dict, dict]:
     delivered, rejected, est_pub = {}, Counter(intake.rejected), 0
     for meta in intake.finals.values():
         delivered.update(meta.get("delivered", {}))
-        rejected.update(meta.get("rejected", {}))
         est_pub += int(meta.get("estimate_published", 0))
+    for robot in range(1, intake.n + 1):  # each agent's own rejections: its final report, else its last status
+        counted = intake.finals.get(robot) or intake.statuses.get(robot) or {}
+        rejected.update(counted.get("rejected", {}))
+        for meta in intake.crash_finals.get(robot, ()):  # and those of its agents that a crash fault ended
+            rejected.update(meta.get("rejected", {}))
     return {
         "estimate_published": int(reports.counts.sum()),
         "estimate_published_reported": est_pub,

@@ -71,13 +71,14 @@ class Supervisor:
     ``run.lock``."""
 
     def __init__(self, scn, run, presence, outbox, counts, *, agent_timeout: float, startup_timeout: float,
-                 commands: str | None = None, popen=subprocess.Popen):
+                 commands: str | None = None, popen=subprocess.Popen, evidence=None):
         self.scn, self.run, self.presence, self.outbox = scn, run, presence, outbox
         self.counts = counts  # broadcasts per robot so far, as reported (updated in place by the plant)
         self.n = scn.n_robots
         self.agent_timeout, self.startup_timeout = agent_timeout, startup_timeout
         self.commands = json.loads(commands) if commands else {}  # robot -> argv of its fresh agent
         self.popen = popen
+        self.evidence = evidence or (lambda robot: "")  # what else is known of a robot's trouble (the intake)
         self.alive: set = set()  # robots whose liveliness token is up
         self.crash_seen: dict = {}  # robot -> step at which its token vanished (a scheduled crash)
         self.rejoined: dict = {}  # robot -> step at which a fresh agent rejoined
@@ -105,7 +106,21 @@ class Supervisor:
                 self.spawn_queue.append(robot)  # start its successor now, so the restart is quick
                 run.wake.set()
         elif run.phase in ("init", "input", "running"):
-            run.fail(f"agent {robot} died (its liveliness token vanished)", [robot])
+            run.fail(self._blame([robot], f"died at step {run.step} (t = {run.step * self.scn.dt:g} s): its "
+                                           "liveliness token vanished"), [robot])
+
+    def _blame(self, robots, what: str) -> str:
+        """A failed run's ``error``: which agents, what happened and when, and the evidence."""
+        who = f"agent {robots[0]}" if len(robots) == 1 else f"agents {robots}"
+        gone = [r for r in robots if r not in self.alive]
+        text = f"{who} {what}"
+        if gone and "liveliness" not in what:
+            text += f"; {'its' if len(robots) == 1 else 'the'} liveliness token of {gone} is gone (the process died)"
+        for r in robots:
+            ev = self.evidence(r)
+            if ev:
+                text += f"; agent {r}: {ev}"
+        return text
 
     def all_present(self) -> bool:
         return len(self.alive) == self.n
@@ -119,8 +134,8 @@ class Supervisor:
         run = self.run
         if run.phase in ("init", "input") and now - run.last_progress > self.agent_timeout:
             missing = sorted(set(self.presence.expected(run.step)) - set(got))
-            run.fail(f"agents {missing} stopped answering at step {run.step} "
-                     f"(no input for {self.agent_timeout} s)", missing)
+            run.fail(self._blame(missing, f"stopped answering at step {run.step} (t = {run.step * self.scn.dt:g} "
+                                          f"s): no input for {self.agent_timeout:g} s"), missing)
         elif run.phase == "bye" and now > run.bye_deadline:
             logger.warning("agents %s sent no final report",
                            sorted(set(self.presence.expected(self.scn.steps)) - set(finals)))
@@ -136,7 +151,8 @@ class Supervisor:
             if pr.absent(i, k) or r in pr.joining or pr.down[i, min(k + 1, self.scn.steps)]:
                 continue
             if now - last_input[i] > self.agent_timeout:
-                run.fail(f"agent {r} stopped answering at step {k} (no input for {self.agent_timeout} s)", [r])
+                run.fail(self._blame([r], f"stopped answering at step {k} (t = {k * self.scn.dt:g} s): no input "
+                                          f"for {self.agent_timeout:g} s"), [r])
                 return
         for r in sorted(pr.awaiting | (set(self.standby) - set(pr.joining))):
             if r in pr.awaiting and str(r) not in self.commands:

@@ -31,36 +31,42 @@ class Aborted(Exception):
 class RealtimeClock:
     """Steps a distributed run on the wall clock; the plant's parts it drives are handed in."""
 
-    def __init__(self, scn, run, reports, steps, outbox, presence, supervisor, *, agent_timeout: float, bar=None,
-                 clock=None):
+    def __init__(self, scn, run, reports, steps, outbox, presence, supervisor, intake, *, agent_timeout: float,
+                 bar=None, clock=None):
         self.scn, self.run, self.reports, self.steps = scn, run, reports, steps
-        self.outbox, self.presence, self.sup, self.bar = outbox, presence, supervisor, bar
+        self.outbox, self.presence, self.sup, self.intake, self.bar = outbox, presence, supervisor, intake, bar
         self.agent_timeout = agent_timeout
         self.clock = clock  # realtime.DeadlineClock, made when the loop starts unless given
         self.late = np.zeros(scn.n_robots, dtype=np.int64)  # inputs that arrived after their step was integrated
         self.ready = threading.Event()  # every step-0 report is in
 
-    def on_report(self, kind: str, report) -> None:
-        """Keep the newest report of each agent (lock held)."""
+    def on_report(self, kind: str, report) -> bool:
+        """Keep the newest report of each agent (lock held); True if it was taken."""
         run, pr, rep = self.run, self.presence, self.reports
         sender, step = report[0], report[1]
         i = sender - 1
         if kind == "init":
-            if run.phase == "init" and step == 0:
+            if run.phase == "init" and step == 0 and sender not in rep.got:
                 rep.take(report)
                 if len(rep.got) == self.scn.n_robots:
                     self.ready.set()
-            elif sender in pr.joining:  # a fresh agent of a crash fault has joined
+                return True
+            if sender in pr.joining:  # a fresh agent of a crash fault has joined
                 rep.take(report, accumulate=True)
                 self.sup.joined(sender, run.step)
-            return
+                return True
+            return False
         if run.phase not in ("running", "bye") or sender in pr.awaiting or sender in pr.joining:
-            return
+            return False
+        if step > run.step:  # a report of a state not sent yet
+            self.intake.reject("future", who=sender)
+            return False
         if realtime.is_late(step, run.step):
             self.late[i] += 1
         rep.take(report, accumulate=True)
         if run.phase == "bye":  # the last step is recorded already; a broadcast reported after it still counts
             self.steps.late_broadcast(i)
+        return True
 
     def wait_ready(self) -> None:
         """Main thread: wait for every agent's step-0 report (its trigger at t = 0)."""
@@ -105,6 +111,8 @@ class RealtimeClock:
                     rep.silence(gone)
                 run.x += scn.dt * u
                 run.step = k
+                if run.left_bound(k):
+                    break
                 pr.awaiting.update(pr.back_at(k))
                 if k < scn.steps:
                     self.outbox.send("state", k, run.x, rep.counts)

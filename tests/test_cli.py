@@ -145,3 +145,125 @@ def test_headline_of_a_run_that_never_stepped():
                                "final": {"estimation_error": [], "centroid_error": None, "formation_error": None}})
     assert line == ("run folder: runs/x [INCOMPLETE] | broadcasts 0 (- of robot-steps) | final errors [m]: "
                     "estimation -, centroid -, formation -")
+
+
+# ----------------------------------------------------------------------------- hostile and careless input (SPEC §9)
+
+RAGGED = "[[0, 0], [0.5], [1, 0.5], [0.6, 0.7]]"
+
+
+@pytest.mark.parametrize("sets,needles", [
+    ([f"robots.initial_positions={RAGGED}"], ["robots.initial_positions", "rectangular"]),
+    ([f"robots.initial_estimates={RAGGED}"], ["robots.initial_estimates", "rectangular"]),
+    (["graph.kind=adjacency", "graph.adjacency=[[0, 1], [1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]"],
+     ["graph.adjacency", "rectangular"]),
+    (["network.delay_ms=inf"], ["network.delay_ms", "finite"]),
+    (['faults=[{kind = "cut", from = 1, to = 2, start = 1.0, end = inf}]'], ["faults", "finite"]),
+    (['faults=[{kind = "cut", from = 1, to = 2, start = 1e300, end = 1e301}]'], ["faults", "after the run ends"]),
+    (["network.delay_steps=1000000000000"], ["delay", "longer than the run"]),
+    (["network.jitter_steps=1000000000000"], ["jitter_steps", "longer than the run"]),
+    (["duration=1e9"], ["memory", "budget"]),
+    (["seed=-1", "network.loss=0.1"], ["seed", "greater than or equal to 0"]),
+    (["gains.observer=inf"], ["gains.observer", "finite"]),
+    (["tolerance=inf"], ["tolerance", "finite"]),
+    (["robots.initial_positions=[[1e308, 0], [0.5, 1.2], [1, 0.5], [0.6, 0.7]]"], ["robots.initial_positions", "1e+09"]),
+    (["trigger=3"], ["trigger", "table"]),
+    (['name="../../x"'], ["name", "plain name"]),
+    (['name="a\\u0000b"'], ["name", "plain name"]),
+    (["tasks.centroid_path.duration=inf"], ["tasks.centroid_path.duration", "finite"]),
+    (["dt=1e-7"], ["memory", "dt = 1e-07"]),
+])
+def test_hostile_config_values_are_one_line_and_exit_2(tmp_path, sets, needles):
+    args = ["simulate", THESIS, "--out", tmp_path / "run", "--quiet", "--trigger", "always"]
+    for s in sets:
+        args += ["--set", s]
+    proc = run(*args)
+    _assert_one_line_error(proc, *needles)
+    assert not (tmp_path / "run").exists()  # nothing written
+
+
+@pytest.mark.parametrize("argv,needles", [
+    (["launch", THESIS, "--run", "a/b"], ["run id"]),
+    (["launch", THESIS, "--port", "70000"], ["--port", "65535"]),
+    (["launch", THESIS, "--port", "0"], ["--port", "1024"]),
+    (["launch", THESIS, "--agent-timeout", "-1"], ["--agent-timeout"]),
+    (["simulate", THESIS, "--memory-budget", "lots"], ["--memory-budget", "not a size"]),
+])
+def test_hostile_command_lines_are_one_line_and_exit_2(tmp_path, argv, needles):
+    proc = run(*argv, "--out", tmp_path / "run")
+    _assert_one_line_error(proc, *needles)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("who,argv,needles", [
+    ("sim_server", ["--agent-commands", "{bad json"], ["--agent-commands", "JSON"]),
+    ("sim_server", ["--agent-commands", '{"1": "python"}'], ["--agent-commands"]),
+    ("sim_server", ["--agent-timeout", "-1"], ["--agent-timeout"]),
+    ("sim_server", ["--run", "a/b"], ["run id"]),
+    ("agent", ["--id", "1", "--timeout", "-1"], ["--timeout"]),
+    ("agent", ["--id", "9", "--run", "r"], ["--id 9"]),
+    ("agent", ["--id", "1", "--run", "r", "--set", "dt=0"], ["dt"]),
+])
+def test_the_processes_give_one_line_errors_too(tmp_path, who, argv, needles):
+    proc = subprocess.run([sys.executable, "-m", who, str(THESIS), *argv], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path)
+    _assert_one_line_error(proc, *needles)
+
+
+def test_a_diverging_run_stops_with_a_message_and_a_valid_folder(tmp_path):
+    proc = run("simulate", THESIS, "--set", "dt=0.5", "--out", tmp_path / "run", "--quiet", "--no-rerun")
+    assert proc.returncode == 1, proc.stderr
+    assert "diverged at step" in proc.stderr and "Traceback" not in proc.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["complete"] is False and summary["diverged"]["step"] == summary["steps_done"] < summary["steps"]
+    assert "[DIVERGED" in proc.stdout
+    assert run("report", tmp_path / "run").returncode == 0  # the folder reads back
+
+
+def test_the_memory_budget_can_be_raised_and_lowered(tmp_path):
+    proc = run("simulate", THESIS, "--memory-budget", "1MiB", "--set", "duration=5", "--out", tmp_path / "a",
+               "--quiet")
+    _assert_one_line_error(proc, "budget of 1.0 MiB")
+    proc = run("simulate", THESIS, "--memory-budget", "1GiB", "--set", "duration=0.5", "--out", tmp_path / "b",
+               "--quiet", "--no-plots", "--no-rerun")
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_reader_that_goes_away_is_no_traceback(tmp_path):
+    for name in ("a", "b"):
+        assert run("simulate", THESIS, "--set", "duration=0.2", "--out", tmp_path / name, "--quiet", "--no-plots",
+                   "--no-rerun").returncode == 0
+    cmd = " ".join(ETSWARM.split() + ["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out",
+                                      str(tmp_path / "c")])
+    proc = subprocess.run(f"{cmd} | head -1", shell=True, capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
+    assert proc.stdout.startswith("run")
+
+
+def test_analyze_answers_for_large_teams_and_says_what_it_leaves_out():
+    import time
+
+    ring_team_overrides = _bench_common().ring_team_overrides  # the same rings the benchmarks use
+
+    t0 = time.monotonic()
+    proc = run("analyze", THESIS, *[a for s in ring_team_overrides(60) for a in ("--set", s)], "--trigger", "lyapunov",
+               "--json", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
+    assert time.monotonic() - t0 < 60
+    assert rep["method"] == "sparse" and rep["lambda_M"] < 0 and rep["hurwitz"] is True
+    assert rep["mu_theory"] is None and "trigger.mu" in rep["not_computed"]["mu_theory"]
+    # text mode prints as it goes, one line per quantity
+    proc = run("analyze", THESIS, *[a for s in ring_team_overrides(60) for a in ("--set", s)], timeout=300)
+    assert "lambda_M = " in proc.stdout and "not computed" in proc.stdout
+
+
+def _bench_common():
+    import importlib.util
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("bench_common", ROOT / "bench" / "common.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -135,7 +135,7 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
         rej = summary["rejected"]
         assert rej.get("malformed") == 2 and rej.get("version") == 1 and rej.get("nonfinite") == 1
         assert rej.get("shape") == 1 and rej.get("sender_mismatch") == 3
-        assert rej.get("stale", 0) + rej.get("duplicate", 0) == 2
+        assert rej.get("stale", 0) + rej.get("duplicate", 0) == 1 and rej.get("out_of_range") == 1  # (step 10**6)
         _assert_equal_to_batch(ts, _batch(3.0))
     finally:
         if proc is not None:

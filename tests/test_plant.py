@@ -154,12 +154,14 @@ def test_a_tick_waits_for_every_report_and_refuses_stale_ones():
     assert plant.intake.rejected == {"stale": 1} and not port.sent
     plant.on_input(4, rep.encode(3, 0, 0, *zeros, 0, False, 0, 0.0, 0.0))  # robot 3's report on robot 4's key
     assert plant.intake.rejected["sender_mismatch"] == 1 and not port.sent
-    plant.on_input(4, rep.encode(4, 0, 0, *zeros, 2, True, 0, 0.0, 0.0))
+    plant.on_input(4, rep.encode(4, 0, 0, *zeros, 2, True, 0, 0.0, 0.0))  # two broadcasts in one step: no
+    assert plant.intake.rejected["out_of_range"] == 1 and not port.sent
+    plant.on_input(4, rep.encode(4, 0, 0, *zeros, 1, True, 0, 0.0, 0.0))
     assert plant.run.phase == "input" and len(port.sent) == 4  # all in: tick 0 goes out
     state = plant.outbox.lay_state[1].match(port.sent[1][1])
     assert state[1] == 0 and list(state[4:]) == [0]  # robot 2 hears robot 1, which has broadcast 0 times
     state = plant.outbox.lay_state[0].match(port.sent[0][1])
-    assert list(state[4:]) == [2]  # robot 1 hears robot 4: 2 broadcasts so far
+    assert list(state[4:]) == [1]  # robot 1 hears robot 4: 1 broadcast so far
 
 
 def _supervised(scn, **kw):
@@ -198,7 +200,26 @@ def test_a_silent_agent_is_named_after_the_timeout():
     assert plant.run.error is None  # not yet
     with plant.run.lock:
         plant.sup.check_lockstep(time.monotonic() + 1.0, plant.reports.got, plant.intake.finals)
-    assert plant.run.missing == [3] and "agents [3] stopped answering at step 0" in plant.run.error
+    assert plant.run.missing == [3] and "agent 3 stopped answering at step 0" in plant.run.error
+
+
+def test_a_failure_names_the_culprit_with_its_evidence():
+    """What an agent told the plant while the run went on (its rejections, the broadcast it waits for) is in
+    the error that names it."""
+    plant, _ = _supervised(short_thesis(0.05), args=("--agent-timeout", "0.5"))
+    status = wire.encode("status", 3, 0, 0, rejected={"gap": 55, "stale": 2},
+                         waiting_for={"robot": 2, "broadcast": 7, "heard": 6, "step": 0, "for_s": 1.5})
+    plant.on_input(3, status)
+    forged = wire.encode("status", 3, 0, 0, rejected={"not a reason": 1})
+    plant.on_input(3, forged)  # checked like any message: rejected, the first status stays
+    assert plant.intake.rejected == {"malformed": 1}
+    with plant.run.lock:
+        plant.sup.check_lockstep(time.monotonic() + 1.0, plant.reports.got, plant.intake.finals)
+    err = plant.run.error
+    assert "agents [1, 2, 3, 4] stopped answering at step 0" in err
+    assert "agent 3: it had rejected 57 messages (gap 55, stale 2)" in err
+    assert "waiting for robot 2's broadcast #7 at step 0 (it had heard 6 of them)" in err
+    assert "the plant rejected 1 messages on its input key" in err
 
 
 class FakeTime:

@@ -78,7 +78,7 @@ def test_required_shapes():
 
 
 def test_inbox_checks_senders_shapes_and_sequence_numbers():
-    inbox = EstimateInbox([4], (4, 2))  # robot 1 on the ring hears robot 4 only
+    inbox = EstimateInbox([4], (4, 2), steps=100)  # robot 1 on the ring hears robot 4 only
     assert inbox.accept(4, _estimate(sender=4, seq=0)).seq == 0
     cases = [
         (4, _estimate(sender=3, seq=1), "sender_mismatch"),  # robot 3's message on robot 4's key
@@ -86,17 +86,35 @@ def test_inbox_checks_senders_shapes_and_sequence_numbers():
         (4, _estimate(sender=4, seq=0), "duplicate"),
         (4, _estimate(sender=4, seq=1, xhat=np.zeros((3, 2))), "shape"),
         (4, wire.encode("state", 4, 0, 5, {"x": np.zeros(2)}), "kind"),
+        (4, _estimate(sender=4, seq=3), "gap"),  # seq 1 and 2 never came: never accepted, never waited for
     ]
     for key_sender, payload, reason in cases:
         with pytest.raises(WireError) as exc:
             inbox.accept(key_sender, payload)
         assert exc.value.reason == reason
-    assert inbox.accept(4, _estimate(sender=4, seq=3)).seq == 3
+    assert inbox.accept(4, wire.encode("estimate", 4, 6, 1, {"xhat": np.zeros((4, 2))})).seq == 1
     with pytest.raises(WireError) as exc:
-        inbox.accept(4, _estimate(sender=4, seq=2))
+        inbox.accept(4, wire.encode("estimate", 4, 7, 0, {"xhat": np.zeros((4, 2))}))
     assert exc.value.reason == "stale"
     # the rejections did not disturb the sequence: the next one is still accepted
-    assert inbox.accept(4, _estimate(sender=4, seq=4)).seq == 4
+    assert inbox.accept(4, wire.encode("estimate", 4, 9, 2, {"xhat": np.zeros((4, 2))})).seq == 2
+    assert inbox.heard(4) == 3
+
+
+@pytest.mark.parametrize("stamp,seq,step,reason", [
+    (101, 1, 100, "out_of_range"),  # after the last step
+    (-1, 0, 0, "out_of_range"),  # before the first
+    (5, 6, 5, "out_of_range"),  # more broadcasts than steps
+    (9, 1, 6, "future"),  # far ahead of the receiver (lockstep: 2 steps at most)
+    (5, 1, 5, "stale"),  # a stamp not after the last one accepted
+])
+def test_inbox_checks_stamps_against_the_run(stamp, seq, step, reason):
+    inbox = EstimateInbox([4], (4, 2), steps=100, ahead=2)
+    inbox.accept(4, _estimate(sender=4, seq=0), 5)  # stamped 5
+    with pytest.raises(WireError) as exc:
+        inbox.accept(4, wire.encode("estimate", 4, stamp, seq, {"xhat": np.zeros((4, 2))}), step)
+    assert exc.value.reason == reason
+    assert inbox.heard(4) == 1
 
 
 def test_direct_subscriber_callbacks_arrive_in_order_off_the_main_thread(caplog):

@@ -103,6 +103,8 @@ def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, 
     arguments are the fields of :class:`LinkState`.
     """
     n_robots, dims = value.shape
+    if not 0 <= e < counters.shape[0]:
+        return  # (numba does not check bounds: an index from a message is checked before use, and here again)
     if not net_on:
         counters[e, SENT] += 1
         counters[e, DELIVERED] += 1
@@ -112,6 +114,9 @@ def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, 
                 held[e, j, d] = value[j, d]
         return
     counters[e, SENT] += 1
+    if not (0 <= k < blocked.shape[1] and 0 <= b < uni.shape[1]):
+        counters[e, SENT] -= 1  # a stamp or index outside the run: not a message of this run
+        return
     if blocked[e, k]:
         counters[e, CUT] += 1
         return

@@ -75,11 +75,17 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
     def delay_of(p, where):
         if p.delay_steps is not None and p.delay_ms is not None:
             raise ScenarioError(f"{where}: give delay_steps or delay_ms, not both")
-        if p.delay_ms is not None:
-            return int(round(p.delay_ms / 1000.0 / dt))
-        return p.delay_steps
+        d = int(round(p.delay_ms / 1000.0 / dt)) if p.delay_ms is not None else p.delay_steps
+        if d is not None:
+            within(d, f"{where}: delay of {d} steps")
+        return d
+
+    def within(n_steps, what):  # a delay longer than the run delivers nothing: a mistake (and arrays of its size)
+        if n_steps > steps:
+            raise ScenarioError(f"{what} is longer than the run ({steps} steps)")
 
     base_delay = delay_of(net, "network") or 0
+    within(net.jitter_steps, f"network.jitter_steps = {net.jitter_steps}")
     delay = np.full(n_links, base_delay, dtype=np.int64)
     jitter = np.full(n_links, net.jitter_steps, dtype=np.int64)
     loss = np.full(n_links, net.loss)
@@ -102,6 +108,7 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
         if d is not None:
             delay[e] = d
         if o.jitter_steps is not None:
+            within(o.jitter_steps, f"network.links from {o.from_} to {o.to}: jitter_steps = {o.jitter_steps}")
             jitter[e] = o.jitter_steps
         if o.loss is not None:
             loss[e] = o.loss
@@ -114,11 +121,18 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
     restart = np.zeros((n_robots, steps + 1), dtype=bool)
     hold_last = np.zeros(n_robots, dtype=bool)
     described = []
+    duration = steps * dt
+
+    def during_run(t, what):
+        if t >= duration:
+            raise ScenarioError(f"faults: {what} = {t:g} s is after the run ends (duration {duration:g} s)")
+
     for f in faults:
         if f.kind in ("cut", "partition"):
             if f.start is None or f.end is None or not f.end > f.start:
                 raise ScenarioError(f"faults: a {f.kind} needs start < end [s]")
-            k0, k1 = _steps(f.start, dt), min(_steps(f.end, dt), steps + 1)
+            during_run(f.start, f"a {f.kind}'s start")
+            k0, k1 = _steps(f.start, dt), min(_steps(min(f.end, duration + dt), dt), steps + 1)
             if f.kind == "cut":
                 if f.from_ is None or f.to is None:
                     raise ScenarioError("faults: a cut needs from and to")
@@ -143,8 +157,9 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
                 raise ScenarioError(f"faults: crash robot {f.robot}: robots are numbered 1..{n_robots}")
             if f.restart is not None and not f.restart > f.at:
                 raise ScenarioError(f"faults: crash of robot {f.robot}: restart must come after at")
+            during_run(f.at, f"crash of robot {f.robot}: at")
             k0 = _steps(f.at, dt)
-            k1 = steps + 1 if f.restart is None else min(_steps(f.restart, dt), steps + 1)
+            k1 = steps + 1 if f.restart is None else min(_steps(min(f.restart, duration + dt), dt), steps + 1)
             down[f.robot - 1, k0:k1] = True
             if k1 <= steps:
                 restart[f.robot - 1, k1] = True
