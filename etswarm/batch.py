@@ -208,7 +208,7 @@ class BatchEngine:
                     progress(self.k, self.n_steps + 1)
         except KeyboardInterrupt:
             complete = False
-            logger.warning("interrupted at step %d of %d", self.k, self.n_steps)
+            logger.info("interrupted at step %d of %d", self.k, self.n_steps)
         return self.result(complete=complete)
 
     def result(self, *, complete: bool = True) -> RunResult:

@@ -21,6 +21,7 @@ logger = logging.getLogger(__name__)
 EXIT_FAILED = 1  # the run ran but did not give a result (it diverged)
 AGENT_TIMEOUT_MARGIN_S = 10.0  # an agent waits this much longer for the plant than the plant for an agent
 LAUNCH_ATTEMPTS = 8  # port blocks tried when other programs take ports
+LAUNCH_TICKS_PER_S = 1000.0  # a launched run's pace, roughly, for announcing long ones
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141  # as a process killed by SIGPIPE
@@ -54,18 +55,24 @@ def cmd_simulate(args) -> int:
     every = procargs.rerun_every(args, scn.dt)
     out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}")
     engine = batch.BatchEngine(scn, record_every=every)
+    _announce(scn)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
     res = engine.run(progress=bar)
     bar.close()
     recording = []  # the recording is made from the written data by a process of its own, while plots are drawn
 
     def record(run_dir):
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # the data is out: Ctrl-C may stop the plots
         if not args.no_rerun:
             recording.append(launch.record_run(run_dir, save=args.save or str(out / "recording.rrd"),
                                                connect=args.rerun_connect, spawn=args.spawn, serve=args.serve,
                                                headless=args.headless, every=every))
 
-    summary = runfolder.write(res, out, plots=not args.no_plots, on_data=record)
+    if not res.complete and "diverged" not in res.extra:
+        print(f"etswarm: interrupted at step {res.steps_done} of {scn.steps + 1}; the run folder keeps the steps "
+              "done", file=sys.stderr)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C now must not leave a folder without its summary
+    summary = runfolder.write(res, out, plots=not args.no_plots and res.steps_done > 1, on_data=record)
     for proc in recording:
         proc.wait()
     print(runfolder.headline(out, summary))
@@ -73,6 +80,14 @@ def cmd_simulate(args) -> int:
         print(f"etswarm: {res.extra['diverged']['message']}", file=sys.stderr)
         return EXIT_FAILED
     return 0 if res.complete else EXIT_INTERRUPTED
+
+
+def _announce(scn, ticks_per_s=None) -> None:
+    from etswarm import resources
+
+    line = resources.announcement(scn, ticks_per_s=ticks_per_s)
+    if line:
+        print(f"etswarm: {line}", file=sys.stderr)
 
 
 def cmd_analyze(args) -> int:
@@ -136,7 +151,9 @@ def cmd_launch(args) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     from etswarm import scenario
 
-    n = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks).n_robots
+    scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
+    n = scn.n_robots
+    _announce(scn, ticks_per_s=LAUNCH_TICKS_PER_S)
     out, skip = args.out, set()
     for _attempt in range(LAUNCH_ATTEMPTS):
         block = launch.PortBlock.take(args.port or procargs.DEFAULT_PORT, launch.ports_needed(n),

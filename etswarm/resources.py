@@ -89,3 +89,20 @@ def run_bytes(*, n_robots: int, dims: int, steps: int, n_links: int, network: bo
 def expected_seconds(*, n_robots: int, dims: int, steps: int) -> float:
     """A rough batch-engine wall time of a run [s], to announce long ones."""
     return steps * n_robots * n_robots * dims * NS_PER_UNIT * 1e-9
+
+
+#: Memory one sweep point holds while the sweep runs (its validated scenario, its row) [bytes], a floor.
+SWEEP_POINT_BYTES = 40_000
+
+
+def announcement(scn, *, ticks_per_s: float | None = None) -> str | None:
+    """A line for a run expected to take minutes (its size and roughly how long), else None. ``ticks_per_s``:
+    the pace of a launched run (the batch engine's estimate otherwise)."""
+    seconds = scn.steps / ticks_per_s if ticks_per_s else expected_seconds(n_robots=scn.n_robots, dims=scn.dims,
+                                                                            steps=scn.steps)
+    if seconds < LONG_RUN_S:
+        return None
+    need = run_bytes(n_robots=scn.n_robots, dims=scn.dims, steps=scn.steps, n_links=int((scn.adjacency != 0).sum()),
+                     network=scn.network.active, max_delay=scn.network.max_delay)
+    return (f"{scn.steps + 1} steps of {scn.n_robots} robots (dt = {scn.dt:g} s for {scn.duration:g} s): about "
+            f"{seconds / 60:.0f} min and {fmt(need)} of records; progress below, Ctrl-C stops it and keeps what it did")

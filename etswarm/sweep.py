@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from etswarm import batch, graph as graphs, points as point_kernel, scenario, trigger as triggers
+from etswarm import batch, graph as graphs, points as point_kernel, resources, scenario, trigger as triggers
 from etswarm.analysis import design
 from etswarm.errors import ScenarioError
 from etswarm.metrics import N_AGG
@@ -95,6 +95,9 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
     """Validate every grid point (one clear error naming the point) and compute its design quantities."""
     raw = scenario.read_toml(config)
     keys_ = [k for k, _ in params]
+    count = math.prod(len(vals) for _, vals in params)
+    resources.check(f"a sweep of {count} points", count * resources.SWEEP_POINT_BYTES,
+                    hint="sweep fewer points at a time")
     if len(set(keys_)) != len(keys_):
         raise SweepSpecError("each key may be swept by one --param only")
     designs = {}

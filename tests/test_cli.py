@@ -267,3 +267,24 @@ def _bench_common():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def test_ctrl_c_at_any_moment_of_simulate_leaves_a_readable_folder_or_none(tmp_path):
+    import signal
+    import time
+
+    for n, delay in enumerate((0.3, 1.0, 1.8, 2.6, 3.4)):
+        out = tmp_path / f"r{n}"
+        proc = subprocess.Popen(ETSWARM.split() + ["simulate", str(THESIS), "--set", "dt=2e-5", "--set", "duration=40",
+                                                   "--out", str(out), "--quiet", "--no-rerun"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode in (0, 130), (delay, err)
+        assert "Traceback" not in err, (delay, err)
+        assert len([ln for ln in err.splitlines() if ln.strip()]) <= 1, (delay, err)
+        if out.exists():  # the run folder, if begun, is whole: its summary reads back
+            summary = json.loads((out / "summary.json").read_text())
+            ts = np.load(out / "timeseries.npz")
+            assert ts["t"].size == summary["steps_done"] and summary["complete"] == (proc.returncode == 0)
