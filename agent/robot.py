@@ -30,7 +30,7 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import inbox, keys, layout, procargs, scenario, stopping, transport, wire
+from etswarm import acl, inbox, keys, layout, procargs, scenario, stopping, transport, wire
 from etswarm.analysis import Design, design
 from etswarm.errors import EtswarmError
 from etswarm.local import LocalAgent
@@ -455,13 +455,18 @@ def main(argv=None) -> int:
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
         robot.viz = rerun_log.process_logger(args, args.run, scn)
-        listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
-        connect = args.connect or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
-    except EtswarmError as exc:
+        scheme, tls = procargs.security(args, acl.agent_role(args.id))
+        listen = args.listen or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
+        connect = args.connect or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT}"]
+        rules = acl.for_process(scn, args.run, acl.agent_role(args.id)) if tls else None
+        conf = transport.session_config(args.zenoh_config, listen=listen, connect=connect, tls=tls,
+                                        access_control=rules)  # (a bad endpoint or setting is said now)
+    except (EtswarmError, ValueError) as exc:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        session = transport.open_session(args.zenoh_config, listen=listen, connect=connect)
+        session = transport.open_session(args.zenoh_config, listen=listen, connect=connect, tls=tls,
+                                         access_control=rules)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
         taken = transport.port_taken(exc)
         print(f"agent {args.id}: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"

@@ -1,5 +1,5 @@
-"""Lockstep runtime figures: ticks/s of the launched thesis scenario (N = 4, 8, 16, ring) beside a bare
-Zenoh lockstep loop (plant -> agents -> plant, the same message sizes, no computation) run in the same
+"""Lockstep runtime figures: ticks/s of the launched thesis scenario (N = 4, 8, 16, ring), secure (the default) and
+--insecure, beside a bare Zenoh lockstep loop (plant -> agents -> plant, the same message sizes, no computation) run in the same
 session, interleaved, so the runtime's overhead over the transport is a ratio.
 
 A second bare loop also carries the run's broadcasts (estimate-sized messages to each agent's ring
@@ -62,23 +62,36 @@ def main():
     ap.add_argument("--full", action="store_true", help="also time one full 12 s thesis run (N = 4)")
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
-    print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats")
-    print(f"{'N':>4} {'runtime ticks/s':>16} {'no rerun':>9} {'bare ticks/s':>13} {'ratio':>6} "
-          f"{'bare+broadcasts':>16} {'ratio':>6} {'rerun cost':>11}")
+    print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats; the runtime secure (TLS "
+          "and access control, the default) unless said")
+    t0 = time.perf_counter()
+    from etswarm import acl, credentials  # noqa: E402
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t1 = time.perf_counter()
+        credentials.issue(Path(tmp) / "c", acl.roles(4))
+        t2 = time.perf_counter()
+    print(f"issuing a run's identities (N = 4: 6 certificates): {1e3 * (t2 - t1):.0f} ms, "
+          f"{1e3 * (t1 - t0):.0f} ms more for importing cryptography")
+    print(f"{'N':>4} {'runtime ticks/s':>16} {'no rerun':>9} {'insecure':>9} {'secure/ins.':>11} {'bare ticks/s':>13} "
+          f"{'ratio':>6} {'bare+broadcasts':>16} {'ratio':>6} {'rerun cost':>11}")
     for n in (int(s) for s in args.sizes.split(",")):
-        rt, nr, bl, be, rates = [], [], [], [], []
+        rt, nr, ins, bl, be, rates = [], [], [], [], [], []
         for _ in range(args.repeat):
             rt.append(runtime(n, args.duration)[0])
             ticks, _, rate = runtime(n, args.duration, ["--no-rerun"])
             nr.append(ticks)
             rates.append(rate)
+            ins.append(runtime(n, args.duration, ["--no-rerun", "--insecure"])[0])
             bl.append(bare(n, int(args.duration * 1000)))
             be.append(bare(n, int(args.duration * 1000), estimates=rate))
-        r, q, b, e = (statistics.median(v) for v in (rt, nr, bl, be))
-        print(f"{n:4d} {r:16.0f} {q:9.0f} {b:13.0f} {q / b:6.2f} {e:16.0f} {q / e:6.2f} {100 * (1 - r / q):10.1f}%   "
-              f"(with rerun {', '.join(f'{v:.0f}' for v in rt)}; without {', '.join(f'{v:.0f}' for v in nr)};"
+        r, q, i, b, e = (statistics.median(v) for v in (rt, nr, ins, bl, be))
+        print(f"{n:4d} {r:16.0f} {q:9.0f} {i:9.0f} {q / i:11.2f} {b:13.0f} {i / b:6.2f} {e:16.0f} {i / e:6.2f} "
+              f"{100 * (1 - r / q):10.1f}%   (with rerun {', '.join(f'{v:.0f}' for v in rt)}; without "
+              f"{', '.join(f'{v:.0f}' for v in nr)}; insecure {', '.join(f'{v:.0f}' for v in ins)};"
               f" bare {', '.join(f'{v:.0f}' for v in bl)}; bare+broadcasts {', '.join(f'{v:.0f}' for v in be)}"
-              f" at {100 * statistics.median(rates):.1f} % of agent-ticks)")
+              f" at {100 * statistics.median(rates):.1f} % of agent-ticks; the bare loops are plain TCP, the ratios "
+              "against them the insecure runtime's)")
     if args.full:  # the whole command as a user runs it (plots and recording), and without the plots
         for extra, what in (((), "etswarm launch config/thesis.toml"), (("--no-plots",), "the same, --no-plots")):
             with tempfile.TemporaryDirectory() as tmp:

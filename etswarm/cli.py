@@ -145,24 +145,75 @@ def cmd_launch(args) -> int:
                    rerun_url=None if url is None else (launch.VIEWER_URL if url == "default" else url),
                    rerun_serve=args.serve, rerun_save=args.save, rerun_every=every, rerun_off=args.no_rerun,
                    mode=args.mode)
-    if args.print_plan:
-        print(launch.shell_plan(launch.make_plan(args.config, out=args.out, port=args.port, **plan_kw)))
-        return 0
-    signal.signal(signal.SIGTERM, _raise_interrupt)
     from etswarm import scenario
 
     scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
-    n = scn.n_robots
+    if args.insecure:
+        print("etswarm: --insecure: plain TCP links, no identities, no access control: any process that reaches an "
+              "endpoint reads and writes the run", file=sys.stderr)
+    elif any(not str(c).startswith("tls/") for c in args.connect):
+        raise EtswarmError(f"--connect {args.connect[0]}: a secure run links over tls/ only (or give --insecure)")
+    if args.print_plan:  # (the shell script removes the credentials when the run ends)
+        cred = None if args.insecure else _issue(scn)
+        plan = launch.make_plan(args.config, out=args.out, port=args.port, credentials=cred, **plan_kw)
+        if cred is not None:
+            _observer_set(cred, cred / "observer", plan)
+        print(launch.shell_plan(plan))
+        return 0
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     _announce(scn, ticks_per_s=LAUNCH_TICKS_PER_S)
+    cred = None if args.insecure else _issue(scn)
+    try:
+        return _launch_attempts(args, scn, plan_kw, cred)
+    finally:
+        if cred is not None and not args.keep_credentials:
+            from etswarm import credentials
+
+            credentials.remove(cred)
+        elif cred is not None:
+            print(f"etswarm: the run's credentials are kept in {cred}", file=sys.stderr)
+
+
+def _issue(scn):
+    """The run's identities, in a fresh private directory."""
+    import time
+
+    from etswarm import acl, credentials
+
+    t0 = time.perf_counter()
+    cred = credentials.private_dir()
+    credentials.issue(cred, acl.roles(scn.n_robots))
+    logger.info("issued %d certificates in %.3f s", scn.n_robots + 2, time.perf_counter() - t0)
+    return cred
+
+
+def _observer_set(cred, where, plan) -> Path:
+    """An observer's credentials and session file for ``plan``'s run at ``where``."""
+    from etswarm import credentials
+
+    credentials.copy_role(cred, where, "observer")
+    return credentials.observer_session(where, plan.observe_endpoint, Path(where) / "observer.json5")
+
+
+def _launch_attempts(args, scn, plan_kw, cred) -> int:
+    from etswarm import launch
+
     out, skip = args.out, set()
     for _attempt in range(LAUNCH_ATTEMPTS):
-        block = launch.PortBlock.take(args.port or procargs.DEFAULT_PORT, launch.ports_needed(n),
+        block = launch.PortBlock.take(args.port or procargs.DEFAULT_PORT, launch.ports_needed(scn.n_robots),
                                       explicit=args.port is not None, skip=skip)
         try:
-            plan = launch.make_plan(args.config, out=out, block=block, **plan_kw)
-            print(f"etswarm: run {plan.run_id}: plant on tcp/127.0.0.1:{plan.port}, {plan.n_robots} agents; "
-                  f"observers: connect to {plan.observe_endpoint}, read etswarm/{plan.run_id}/mirror/**",
+            plan = launch.make_plan(args.config, out=out, block=block, credentials=cred, **plan_kw)
+            print(f"etswarm: run {plan.run_id}: plant on {plan.scheme}/127.0.0.1:{plan.port}, {plan.n_robots} agents",
                   file=sys.stderr)
+            if cred is not None:
+                where = Path(args.observer_credentials) if args.observer_credentials else Path(cred) / "observer"
+                session = _observer_set(cred, where, plan)
+                print(f"etswarm: observers: zenoh.Config.from_file({str(session)!r}), then subscribe to "
+                      f"etswarm/{plan.run_id}/mirror/**", file=sys.stderr)
+            else:
+                print(f"etswarm: observers: connect to {plan.observe_endpoint}, read etswarm/{plan.run_id}/mirror/**",
+                      file=sys.stderr)
             return launch.run(plan)
         except launch.PortTaken as exc:
             if args.port is not None:
@@ -177,6 +228,21 @@ def cmd_launch(args) -> int:
 
 def _raise_interrupt(*_):
     raise KeyboardInterrupt
+
+
+def cmd_credentials(args) -> int:
+    from etswarm import acl, credentials
+
+    scn = _load(args)
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise EtswarmError(f"--out {out}: not empty (credentials are issued into a fresh directory)")
+    hosts = list(credentials.DEFAULT_HOSTS) + list(args.host)
+    credentials.issue(out, acl.roles(scn.n_robots), hosts=hosts)
+    print(f"credentials of a run of {scn.n_robots} robots in {out} (mode 0700): ca.pem and "
+          f"{', '.join(f'{r}.pem/.key' for r in acl.roles(scn.n_robots))}; valid for {', '.join(hosts)}, "
+          f"{credentials.VALID_DAYS} days")
+    return 0
 
 
 def cmd_sweep(args) -> int:
@@ -268,6 +334,14 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
+    la.add_argument("--insecure", action="store_true",
+                    help="plain TCP, no identities, no access control (by default every link is TLS with per-run "
+                         "certificates and each process's access control is derived from the graph)")
+    la.add_argument("--keep-credentials", action="store_true",
+                    help="keep the run's certificates and keys after it ends (they are removed otherwise)")
+    la.add_argument("--observer-credentials", default=None, metavar="DIR",
+                    help="write the observer's credentials and session file here (default: with the run's, removed "
+                         "at the end)")
     procargs.add_viewer(la, zenoh=True)
     la.set_defaults(func=cmd_launch)
 
@@ -285,6 +359,13 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="sweep folder (default: a fresh one under sweeps/)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+
+    cr = sub.add_parser("credentials", help="issue a run's identities ahead of time (a deployment across machines)")
+    _scenario_args(cr, trigger=False)
+    cr.add_argument("--out", required=True, help="a fresh directory for them (made private: mode 0700)")
+    cr.add_argument("--host", action="append", default=[], metavar="ADDR",
+                    help="an address or name the processes listen on (the certificates name it); repeatable")
+    cr.set_defaults(func=cmd_credentials)
 
     c = sub.add_parser("compare", help="a table of runs' summaries and overlay plots of their errors")
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")

@@ -142,6 +142,15 @@ class Plan:
     rerun_off: bool = False
     restarts: list = field(default_factory=list)  # robots whose agent a crash fault restarts
     mode: str = "lockstep"  # or "realtime" (SPEC §6)
+    credentials: str | None = None  # the run's identities (a private directory); None: --insecure
+
+    @property
+    def scheme(self) -> str:
+        """The links' protocol: TLS with the run's identities, or plain TCP (``--insecure``)."""
+        return "tls" if self.credentials else "tcp"
+
+    def _security(self) -> list[str]:
+        return ["--credentials", self.credentials] if self.credentials else ["--insecure"]
 
     @property
     def rerun_parts(self) -> dict:
@@ -180,12 +189,12 @@ class Plan:
     @property
     def observe_endpoint(self) -> str:
         """Where observers connect: the plant's mirror of the run (``etswarm/<run>/mirror/**``)."""
-        return f"tcp/127.0.0.1:{self.port + self.n_robots + 1}"
+        return f"{self.scheme}/127.0.0.1:{self.port + self.n_robots + 1}"
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
-               "--listen", f"tcp/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode, *self.plant_args,
-               "--observe", self.observe_endpoint, *self._viz_args("plant")]
+               "--listen", f"{self.scheme}/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode,
+               *self._security(), *self.plant_args, "--observe", self.observe_endpoint, *self._viz_args("plant")]
         if self.parts_closed:
             cmd += ["--parts-closed", self.parts_closed]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
@@ -203,8 +212,9 @@ class Plan:
 
     def agent_cmd(self, robot: int) -> list[str]:
         cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
-               "--run", self.run_id, "--listen", f"tcp/127.0.0.1:{self.port + robot}",
-               "--connect", f"tcp/127.0.0.1:{self.port}", "--mode", self.mode, "--lambda-m", repr(self.lambda_m),
+               "--run", self.run_id, "--listen", f"{self.scheme}/127.0.0.1:{self.port + robot}",
+               "--connect", f"{self.scheme}/127.0.0.1:{self.port}", "--mode", self.mode, *self._security(),
+               "--lambda-m", repr(self.lambda_m),
                *self.agent_args,
                *self._viz_args(robot)]
         if self.mu is not None:
@@ -241,7 +251,7 @@ def ports_needed(n_robots: int) -> int:
 
 def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, block=None,
               plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
-              rerun_every=None, rerun_off=False, mode="lockstep") -> Plan:
+              rerun_every=None, rerun_off=False, mode="lockstep", credentials=None) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder.
 
     ``block``: the :class:`PortBlock` the run holds; without it the ports are chosen free now (a plan for
@@ -265,13 +275,16 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
                 agent_args=list(agent_args), connect=list(connect), rerun_url=rerun_url, rerun_serve=rerun_serve,
                 rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
                 rerun_every=rerun_every, rerun_off=rerun_off,
-                restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()], mode=mode)
+                restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()], mode=mode,
+                credentials=None if credentials is None else str(credentials))
 
 
 def shell_plan(plan: Plan) -> str:
     """The plan as shell assignments, for ``scripts/launch_swarm.sh``."""
     lines = [f"RUN={shlex.quote(plan.run_id)}", f"PORT={plan.port}", f"N={plan.n_robots}",
-             f"OUT={shlex.quote(plan.out)}", f"PLANT_CMD=({' '.join(shlex.quote(c) for c in plan.plant_cmd())})"]
+             f"OUT={shlex.quote(plan.out)}", f"CRED_DIR={shlex.quote(plan.credentials or '')}",
+             f"OBSERVE={shlex.quote(plan.observe_endpoint)}",
+             f"PLANT_CMD=({' '.join(shlex.quote(c) for c in plan.plant_cmd())})"]
     for i in range(1, plan.n_robots + 1):
         lines.append(f"AGENT_CMD_{i}=({' '.join(shlex.quote(c) for c in plan.agent_cmd(i))})")
     merge = plan.merge_cmd()

@@ -68,7 +68,30 @@ def add_transport(p: argparse.ArgumentParser) -> None:
                    help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
     p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
+    g = p.add_argument_group("security (one of them)")
+    g.add_argument("--credentials", default=None, metavar="DIR",
+                   help="the run's identities (etswarm credentials): TLS links with mutual authentication and access "
+                        "control derived from the graph")
+    g.add_argument("--insecure", action="store_true", help="plain TCP links, no identities, no access control")
     add_viewer(p, zenoh=True)  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
+
+
+def security(args, role: str) -> tuple[str, dict | None]:
+    """``(scheme, tls)`` of a run process from its command line: ``("tls", its TLS settings)`` with
+    ``--credentials``, ``("tcp", None)`` with ``--insecure``; EtswarmError if it is neither (or both)."""
+    from etswarm import credentials
+    from etswarm.errors import EtswarmError
+
+    if args.insecure and args.credentials:
+        raise EtswarmError("give --credentials DIR or --insecure, not both")
+    if args.insecure:
+        return "tcp", None
+    if not args.credentials:
+        raise EtswarmError("give --credentials DIR (etswarm credentials CONFIG --out DIR issues them) or --insecure")
+    try:
+        return "tls", credentials.tls(args.credentials, role)
+    except ValueError as exc:
+        raise EtswarmError(str(exc)) from None
 
 
 class ConnectAction(argparse.Action):

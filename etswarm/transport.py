@@ -10,8 +10,10 @@ import logging
 from threading import get_ident
 
 
-def session_config(config_path: str | None, *, listen=(), connect=()):
-    """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides."""
+def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
+                   access_control: dict | None = None):
+    """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides, and for
+    a secure run its TLS links (:func:`etswarm.credentials.tls`) and access control (:mod:`etswarm.acl`)."""
     import json
 
     import zenoh
@@ -21,10 +23,18 @@ def session_config(config_path: str | None, *, listen=(), connect=()):
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if tls is not None:
+        for ep in [*listen, *connect]:
+            if not str(ep).startswith("tls/"):
+                raise ValueError(f"endpoint {ep}: a secure run links over tls/ only")
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 
-def open_session(config_path: str | None, *, listen=(), connect=()):
+def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
+                 access_control: dict | None = None):
     """Open a Zenoh session (peer, loopback, multicast scouting off by the session file).
 
     Zenoh's receiving runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment sets it):
@@ -36,7 +46,8 @@ def open_session(config_path: str | None, *, listen=(), connect=()):
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     import zenoh
 
-    return zenoh.open(session_config(config_path, listen=listen, connect=connect))
+    return zenoh.open(session_config(config_path, listen=listen, connect=connect, tls=tls,
+                                     access_control=access_control))
 
 
 RUNTIME = "(rx: (worker_threads: 1))"
@@ -45,7 +56,8 @@ RUNTIME = "(rx: (worker_threads: 1))"
 OBSERVER_DROP_WAIT_US = 10
 
 
-def open_observer_session(config_path: str | None, *, listen):
+def open_observer_session(config_path: str | None, *, listen, tls: dict | None = None,
+                          access_control: dict | None = None):
     """A session for observers only (the run's mirror, :mod:`sim_server.mirror`): it listens on ``listen``,
     connects to nothing and tells nobody of other peers (gossip off), and gives up on a full queue almost at
     once, so nothing an observer does reaches the run's own sessions."""
@@ -54,7 +66,7 @@ def open_observer_session(config_path: str | None, *, listen):
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     import zenoh
 
-    conf = session_config(config_path, listen=listen)
+    conf = session_config(config_path, listen=listen, tls=tls, access_control=access_control)
     conf.insert_json5("connect/endpoints", "[]")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("scouting/multicast/enabled", "false")

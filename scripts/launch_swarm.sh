@@ -20,6 +20,7 @@ plan="$("$PY" -m etswarm.cli launch "$@" --print-plan)" || exit $?
 eval "$plan"
 
 pids=()
+cleanup() { [ -n "${CRED_DIR:-}" ] && rm -rf "$CRED_DIR"; }   # the run's keys go with it
 stop_all() {
   trap - INT TERM
   echo "launch_swarm: stopping run $RUN" >&2
@@ -30,11 +31,12 @@ stop_all() {
   for p in "$plant" "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
   wait 2>/dev/null
   [ ${#MERGE_CMD[@]} -gt 0 ] && "${MERGE_CMD[@]}"
+  cleanup
   exit 130
 }
 trap stop_all INT TERM
 
-echo "launch_swarm: run $RUN: plant on tcp/127.0.0.1:$PORT, $N agents" >&2
+echo "launch_swarm: run $RUN: plant on port $PORT, $N agents; observers: ${CRED_DIR:+$CRED_DIR/observer/observer.json5, }$OBSERVE" >&2
 "${PLANT_CMD[@]}" &
 plant=$!
 for i in $(seq 1 "$N"); do
@@ -56,4 +58,5 @@ for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
 wait 2>/dev/null
 # one recording from the per-process rerun parts
 [ ${#MERGE_CMD[@]} -gt 0 ] && "${MERGE_CMD[@]}"
+cleanup
 exit $status

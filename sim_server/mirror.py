@@ -37,9 +37,10 @@ class Mirror:
         self.published = 0
         self.failed = False
 
-    def open(self, config_path, endpoint: str) -> None:
+    def open(self, config_path, endpoint: str, *, tls: dict | None = None, access_control: dict | None = None) -> None:
         n, run = self.scn.n_robots, self.run
-        self.session = transport.open_observer_session(config_path, listen=[endpoint])
+        self.session = transport.open_observer_session(config_path, listen=[endpoint], tls=tls,
+                                                       access_control=access_control)
         self.pub_state = [transport.dropping_publisher(self.session, keys.mirror(run, keys.state(run, i + 1)))
                           for i in range(n)]
         self.pub_input = [transport.dropping_publisher(self.session, keys.mirror(run, keys.input_(run, i + 1)))

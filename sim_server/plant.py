@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from etswarm import keys, procargs, record, runfolder, scenario, stopping, transport
+from etswarm import acl, keys, procargs, record, runfolder, scenario, stopping, transport
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.progress import Progress
@@ -243,13 +243,20 @@ def main(argv=None) -> int:
         if args.run is None:
             args.run = keys.new_run_id()
         keys.check_run_id(args.run)
-        listen = args.listen or [f"tcp/127.0.0.1:{procargs.DEFAULT_PORT}"]
+        scheme, tls = procargs.security(args, acl.PLANT)
+        listen = args.listen or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT}"]
+        rules = acl.for_process(scn, args.run, acl.PLANT) if tls else None
+        transport.session_config(args.zenoh_config, listen=listen, connect=args.connect, tls=tls,
+                                 access_control=rules)  # (a bad endpoint or setting is said now)
+        if args.observe:
+            transport.session_config(args.zenoh_config, listen=[args.observe], tls=tls)
         out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
-    except EtswarmError as exc:
+    except (EtswarmError, ValueError) as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
     try:
-        session = transport.open_session(args.zenoh_config, listen=listen, connect=args.connect)
+        session = transport.open_session(args.zenoh_config, listen=listen, connect=args.connect, tls=tls,
+                                         access_control=rules)
     except Exception as exc:
         taken = transport.port_taken(exc)
         print(f"sim_server: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
@@ -264,7 +271,8 @@ def main(argv=None) -> int:
     plant = Plant(args, scn, dsg, bar, viz=viz)
     if args.observe:
         try:
-            plant.mirror.open(args.zenoh_config, args.observe)
+            plant.mirror.open(args.zenoh_config, args.observe, tls=tls,
+                              access_control=acl.for_mirror(args.run) if tls else None)
         except Exception as exc:
             session.close()
             taken = transport.port_taken(exc)

@@ -4,6 +4,7 @@ import itertools
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -96,8 +97,13 @@ class Observer:
 
 
 def launch_cmd(out, run_id, port, *extra):
+    """``etswarm launch`` of the thesis scenario; a run that an :class:`Observer` joins (a plain TCP peer that
+    counts the run's own traffic) is launched ``--insecure``."""
+    extra = [str(a) for a in extra]
+    if any(a.startswith("tcp/") for a in extra):
+        extra.append("--insecure")
     return ETSWARM.split() + ["launch", str(THESIS), "--out", str(out), "--run", run_id, "--port", str(port),
-                              "--quiet", "--no-plots", *map(str, extra)]
+                              "--quiet", "--no-plots", *extra]
 
 
 def run_launch(out, run_id, *extra, timeout=120):
@@ -140,3 +146,42 @@ def wait_for_states(obs: "Observer", proc, count: int, timeout: float = 90):
     while obs.count("plant", None, "state", "state") < count:
         assert time.monotonic() < deadline and proc.poll() is None, f"the run never reached {count} state messages"
         time.sleep(0.05)
+
+
+class SecureLaunch:
+    """``etswarm launch`` (secure, the default) in the background; the observer's session file it prints."""
+
+    def __init__(self, tmp_path, run_id, duration, *extra):
+        self.out = tmp_path / "run"
+        self.proc = subprocess.Popen(ETSWARM.split() + ["launch", str(THESIS), "--out", str(self.out),
+                                                        "--run", run_id, "--port", str(free_port()),
+                                                        "--quiet", "--no-plots", "--no-rerun",
+                                                        "--set", f"duration={duration}", *map(str, extra)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
+        self.err = []
+        self.observer_file = None
+        deadline = time.monotonic() + 60
+        while self.observer_file is None:
+            line = self.proc.stderr.readline()
+            assert line and time.monotonic() < deadline, "no observer line: " + "".join(self.err)
+            self.err.append(line)
+            m = re.search(r"from_file\('([^']+)'\)", line)
+            if m:
+                self.observer_file = Path(m.group(1))
+        self.cred = self.observer_file.parent.parent
+        self.plant_endpoint = re.search(r"plant on (tls/[0-9.:]+)", "".join(self.err)).group(1)
+        self._rest = threading.Thread(target=lambda: self.err.extend(self.proc.stderr), daemon=True)
+        self._rest.start()
+
+    def wait(self, timeout=120):
+        self.proc.wait(timeout=timeout)
+        self._rest.join(5)
+        return self.proc.returncode
+
+    def kill(self):
+        terminate(self.proc, signal.SIGKILL)
+        self.proc.wait()
+        self._rest.join(5)
+        for f in (self.proc.stdout, self.proc.stderr):
+            f.close()

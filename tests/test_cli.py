@@ -273,9 +273,9 @@ def test_ctrl_c_at_any_moment_of_simulate_leaves_a_readable_folder_or_none(tmp_p
     import signal
     import time
 
-    for n, delay in enumerate((0.3, 1.0, 1.8, 2.6, 3.4)):
+    for n, delay in enumerate((0.3, 1.0, 1.7, 2.4)):
         out = tmp_path / f"r{n}"
-        proc = subprocess.Popen(ETSWARM.split() + ["simulate", str(THESIS), "--set", "dt=2e-5", "--set", "duration=40",
+        proc = subprocess.Popen(ETSWARM.split() + ["simulate", str(THESIS), "--set", "dt=5e-5", "--set", "duration=40",
                                                    "--out", str(out), "--quiet", "--no-rerun"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(delay)

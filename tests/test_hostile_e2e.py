@@ -3,6 +3,7 @@ killed plant, Ctrl-C at any moment. Real processes, real Zenoh sessions on loopb
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -101,8 +102,7 @@ def test_the_worst_messages_into_a_real_launch_change_nothing_and_are_counted(tm
 
 OBSERVER = r"""
 import sys, time, zenoh
-from etswarm import transport
-s = transport.open_session(sys.argv[1], listen=[], connect=[sys.argv[2]])
+s = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
 seen = [0]
 def on(sample):
     seen[0] += 1
@@ -116,46 +116,30 @@ while True:
 
 
 def test_an_observer_that_stops_reading_never_slows_the_run(tmp_path, run_id):
-    """A peer on the observers' endpoint subscribes to everything, then is stopped (SIGSTOP) for longer than
-    the agent timeout: the run goes on at its pace and equals simulate."""
-    port = e2e.free_port()
-    launch = subprocess.Popen(e2e.launch_cmd(tmp_path / "run", run_id, port, "--set", "duration=6.0",
-                                             "--agent-timeout", "2"),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    observer = None
+    """An observer (the run's observer credential) subscribes to everything, then is stopped (SIGSTOP) for
+    longer than the agent timeout: the run goes on at its pace and equals simulate."""
+    launch = e2e.SecureLaunch(tmp_path, run_id, 6.0, "--agent-timeout", "2")
+    observer = subprocess.Popen([sys.executable, "-c", OBSERVER, str(launch.observer_file)], stdout=subprocess.PIPE,
+                                text=True, cwd=e2e.ROOT, start_new_session=True)
     try:
-        endpoint = f"tcp/127.0.0.1:{port + 5}"  # the plant's, then 4 agents', then the observers'
-        deadline = time.monotonic() + 60
-        while observer is None or observer.poll() is not None:
-            assert time.monotonic() < deadline and launch.poll() is None, "no observer endpoint"
-            time.sleep(0.5)
-            observer = subprocess.Popen([sys.executable, "-c", OBSERVER, str(e2e.SESSION), endpoint],
-                                        stdout=subprocess.PIPE, text=True, cwd=e2e.ROOT, start_new_session=True)
-            line = [None]
-            t = threading.Thread(target=lambda: line.__setitem__(0, observer.stdout.readline()), daemon=True)
-            t.start()
-            t.join(30)
-            if not (line[0] or "").startswith("seen"):
-                observer.kill()
-                observer.communicate()
-                observer = None
-                continue
+        line = [None]
+        t = threading.Thread(target=lambda: line.__setitem__(0, observer.stdout.readline()), daemon=True)
+        t.start()
+        t.join(60)
+        assert (line[0] or "").startswith("seen"), "the observer saw nothing of the run"
         os.kill(observer.pid, signal.SIGSTOP)  # it reads nothing from here on
         t_stop = time.monotonic()
-        out, err = launch.communicate(timeout=120)
+        assert launch.wait() == 0, "".join(launch.err)
         stopped_for = time.monotonic() - t_stop
-        assert launch.returncode == 0, err
-        summary, ts = e2e.load_run(tmp_path / "run")
+        summary, ts = e2e.load_run(launch.out)
         assert summary["complete"] is True
         _equal(ts, _batch(6.0))
-        assert stopped_for > 2.0 or summary["ticks_per_s"] > 500  # the observer was stopped for most of the run
+        assert stopped_for > 2.0  # longer than the agent timeout: a blocked run would have failed by then
     finally:
-        if observer is not None:
-            os.kill(observer.pid, signal.SIGCONT)
-            observer.kill()
-            observer.communicate()
-        e2e.terminate(launch, signal.SIGKILL)
-        launch.communicate()
+        os.kill(observer.pid, signal.SIGCONT)
+        observer.kill()
+        observer.communicate()
+        launch.kill()
     e2e.assert_no_process_left(run_id)
 
 
@@ -178,7 +162,7 @@ def test_launches_started_at_the_same_moment_all_complete(tmp_path):
             assert summary["complete"] and summary["run_id"] == rid
             _equal(ts, res)
         for out, err in outs:
-            ports.add(err.split("plant on tcp/127.0.0.1:")[1].split(",")[0])
+            ports.add(re.search(r"plant on tls/127\.0\.0\.1:(\d+)", err).group(1))
         assert len(ports) == 4  # four blocks
     finally:
         for p in procs:
@@ -233,7 +217,7 @@ def test_a_killed_plant_is_said_in_one_line_and_leaves_a_summary(tmp_path, run_i
         plant[0].kill()
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 1
-        lines = [ln for ln in err.splitlines() if ln.startswith("etswarm:") and "run " not in ln[:13]]
+        lines = [ln for ln in err.splitlines() if ln.startswith("etswarm:") and not _announced(ln)]
         assert len(lines) == 1 and "plant died (killed by SIGKILL)" in lines[0], err
         summary = json.loads((tmp_path / "run" / "summary.json").read_text())
         assert summary["complete"] is False and summary["error"] == "plant died (killed by SIGKILL)"
@@ -246,7 +230,7 @@ def test_a_killed_plant_is_said_in_one_line_and_leaves_a_summary(tmp_path, run_i
 
 
 def test_ctrl_c_at_any_moment_of_a_launch_is_one_line_and_130(tmp_path, run_id):
-    for n, delay in enumerate((0.05, 0.2, 0.5, 1.0, 2.0, 4.0)):
+    for n, delay in enumerate((0.2, 0.5, 1.0, 2.0, 4.0)):  # (before 0.1 s Python itself is still starting)
         rid = f"{run_id}-{n}"
         cmd = e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--out", str(tmp_path / rid), "--run", rid,
                                      "--quiet", "--no-plots", "--no-rerun", "--set", "duration=30"]
@@ -259,6 +243,11 @@ def test_ctrl_c_at_any_moment_of_a_launch_is_one_line_and_130(tmp_path, run_id):
             e2e.terminate(proc, signal.SIGKILL)
         assert proc.returncode == 130, (delay, err)
         assert "Traceback" not in err, (delay, err)
-        lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(f"etswarm: run {rid}:")]
+        lines = [ln for ln in err.splitlines() if ln.strip() and not _announced(ln)]
         assert len(lines) == 1 and "interrupted" in lines[0], (delay, err)
         e2e.assert_no_process_left(rid)
+
+
+def _announced(line: str) -> bool:
+    """The launch's own two lines at the start: where the plant listens, where observers connect."""
+    return line.startswith(("etswarm: run ", "etswarm: observers:", "etswarm: --insecure:"))

@@ -178,7 +178,7 @@ def test_agents_exit_when_the_plant_dies(tmp_path, run_id):
     """Processes started by hand (no launcher to clean up): kill -9 the plant, the agents leave by themselves."""
     port = e2e.free_port()
     env = dict(os.environ)
-    common = [str(e2e.THESIS), "--run", run_id, "--set", "duration=60.0"]
+    common = [str(e2e.THESIS), "--run", run_id, "--set", "duration=60.0", "--insecure"]
     plant = subprocess.Popen([sys.executable, "-m", "sim_server", *common, "--listen", f"tcp/127.0.0.1:{port}",
                               "--out", str(tmp_path / "run"), "--quiet", "--no-plots"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
@@ -245,7 +245,7 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
     obs = e2e.Observer(e2e.free_port(1))
     proc = subprocess.Popen([script, str(e2e.THESIS), "--set", "duration=60.0", "--out", str(tmp_path / "stopped"),
                              "--run", rid2, "--port", str(e2e.free_port()), "--quiet", "--no-plots",
-                             "--connect", obs.endpoint],
+                             "--connect", obs.endpoint, "--insecure"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         e2e.wait_for_states(obs, proc, 300)  # ticking: there is something to keep
@@ -267,7 +267,7 @@ def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, r
     """SIGINT (Ctrl-C) or SIGTERM (the launcher) at any moment of a process's start-up: importing, loading
     the scenario and kernels, or waiting for the others. Exit 130 or 143, two lines at most, no traceback."""
     cmd = [sys.executable, "-m", who, str(e2e.THESIS), "--run", run_id, "--listen",
-           f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun"]
+           f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun", "--insecure"]
     cmd += ["--out", str(tmp_path / "run"), "--quiet", "--no-plots"] if who == "sim_server" else ["--id", "1"]
     for delay in (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -288,6 +288,7 @@ def test_a_standby_agent_leaves_on_sigterm_or_at_the_end_of_its_input(run_id):
     """The fresh agent of a crash fault waits asleep on stdin: SIGTERM still stops it (143), and the end of its
     input (the plant ended without needing it) sends it away."""
     cmd = [sys.executable, "-m", "agent", str(e2e.THESIS), "--run", run_id, "--id", "2", "--standby", "--no-rerun",
+           "--insecure",
            "--listen", f"tcp/127.0.0.1:{e2e.free_port()}"]
     for how in ("sigterm", "eof"):
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -30,8 +30,11 @@ def run_id(request):
 
 
 def _launch(config, out, run_id, *extra, plots=False, rerun=False, timeout=180):
+    extra = [str(a) for a in extra]
+    if any(a.startswith("tcp/") for a in extra):  # an Observer joins the run's traffic: a plain TCP peer
+        extra.append("--insecure")
     cmd = e2e.ETSWARM.split() + ["launch", str(config), "--mode", "realtime", "--out", str(out), "--run", run_id,
-                                 "--port", str(e2e.free_port()), "--quiet", *map(str, extra)]
+                                 "--port", str(e2e.free_port()), "--quiet", *extra]
     if not plots:
         cmd.append("--no-plots")
     if not rerun:
@@ -160,7 +163,7 @@ def test_the_shell_launcher_runs_realtime_and_an_interrupted_run_leaves_its_fold
     script = str(e2e.ROOT / "scripts" / "launch_swarm.sh")
     proc = subprocess.Popen([script, str(REALTIME), "--mode", "realtime", "--set", "duration=60.0",
                              "--out", str(tmp_path / "stopped"), "--run", run_id, "--port", str(e2e.free_port()),
-                             "--quiet", "--no-plots", "--no-rerun", "--connect", obs.endpoint],
+                             "--quiet", "--no-plots", "--no-rerun", "--connect", obs.endpoint, "--insecure"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         e2e.wait_for_states(obs, proc, 4 * 500)  # 1 s of the wall clock

@@ -1,0 +1,255 @@
+"""Only graph neighbours talk (SPEC §6, "Trust"): per-run identities, TLS with mutual authentication and access
+control derived from the graph. The access control is checked rule by rule against the graph; the rest against
+real secure launches (real processes, real TLS), which must still equal simulate."""
+
+import itertools
+import json
+import os
+import signal
+import stat
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from etswarm import acl, batch, credentials, keys, layout, scenario, wire
+
+import e2e
+
+RUN = "r1"
+
+
+def _includes(rule: str, key: str) -> bool:
+    """Zenoh key-expression inclusion, for the forms the rules use (chunks, ``*``, a trailing ``**``)."""
+    r, k = rule.split("/"), key.split("/")
+    for i, chunk in enumerate(r):
+        if chunk == "**":
+            return True
+        if i >= len(k) or (chunk != "*" and chunk != k[i]):
+            return False
+    return len(r) == len(k)
+
+
+def allowed(conf: dict, who: str, flow: str, message: str, key: str) -> bool:
+    """Whether ``conf`` (an access_control section) lets ``message`` on ``key`` flow ``flow`` with ``who``."""
+    assert conf["enabled"] and conf["default_permission"] == "deny"
+    rules = {r["id"]: r for r in conf["rules"]}
+    subjects = {s["id"] for s in conf["subjects"] if who in s["cert_common_names"]}
+    for pol in conf["policies"]:
+        if subjects & set(pol["subjects"]):
+            for rid in pol["rules"]:
+                r = rules[rid]
+                assert r["permission"] == "allow"  # an explicit deny would beat any allow
+                if flow in r["flows"] and message in r["messages"] and any(_includes(e, key) for e in r["key_exprs"]):
+                    return True
+    return False
+
+
+def _keys(n):
+    out = {keys.control(RUN), keys.all_alive(RUN), keys.alive(RUN, "plant")}
+    for i in range(1, n + 1):
+        out |= {keys.state(RUN, i), keys.estimate(RUN, i), keys.input_(RUN, i), keys.alive(RUN, i)}
+    return out
+
+
+@pytest.mark.parametrize("graph", [
+    [],  # the thesis ring: i hears i-1
+    ["graph.kind=edges", "graph.edges=[[1, 2], [1, 3], [1, 4], [2, 1], [3, 1], [4, 1]]"],  # fan-out from robot 1
+])
+def test_every_process_acl_against_the_graph_rule_by_rule(graph):
+    scn = scenario.load(e2e.THESIS, overrides=graph)
+    n, a = scn.n_robots, scn.adjacency
+    roles = acl.roles(n)
+    universe = _keys(n)
+    puts_and_subs = ("put", "declare_subscriber")
+    for role, who, flow, message, key in itertools.product(roles, roles, ("ingress", "egress"), puts_and_subs,
+                                                           universe):
+        conf = acl.for_process(scn, RUN, role)
+        got = allowed(conf, who, flow, message, key)
+        # what the graph says, written independently: (publisher, key) pairs that are data, and who may read them
+        data = {(acl.PLANT, keys.state(RUN, i)): [acl.agent_role(i)] for i in range(1, n + 1)}
+        data[(acl.PLANT, keys.control(RUN))] = [acl.agent_role(i) for i in range(1, n + 1)]
+        for i in range(1, n + 1):
+            data[(acl.agent_role(i), keys.input_(RUN, i))] = [acl.PLANT]
+            data[(acl.agent_role(i), keys.estimate(RUN, i))] = [acl.agent_role(r + 1) for r in range(n) if a[r, i - 1]]
+        if message == "put":  # data flows from its publisher to its readers only
+            send = flow == "egress" and (role, key) in data and who in data[(role, key)]
+            take = flow == "ingress" and (who, key) in data and role in data[(who, key)]
+            want = send or take
+        else:  # a reader declares its subscriber to the publisher; the publisher takes that declaration
+            send = flow == "egress" and (who, key) in data and role in data[(who, key)]
+            take = flow == "ingress" and (role, key) in data and who in data[(role, key)]
+            want = send or take
+        assert got == want, (role, who, flow, message, key)
+    # liveliness: agents and the plant see each other's tokens, nobody else's
+    for i in range(1, n + 1):
+        conf = acl.for_process(scn, RUN, acl.agent_role(i))
+        assert allowed(conf, acl.PLANT, "egress", "liveliness_token", keys.alive(RUN, i))
+        assert allowed(conf, acl.PLANT, "ingress", "liveliness_token", keys.alive(RUN, "plant"))
+        for j in range(1, n + 1):
+            assert not allowed(conf, acl.agent_role(j), "egress", "liveliness_token", keys.alive(RUN, i))
+        assert allowed(acl.for_process(scn, RUN, acl.PLANT), acl.agent_role(i), "ingress", "liveliness_token",
+                       keys.alive(RUN, i))
+    # the observer: nothing from any run process; from the mirror, it reads and never writes
+    for role in roles:
+        conf = acl.for_process(scn, RUN, role)
+        assert not any(allowed(conf, acl.OBSERVER, f, m, k) for f, m, k in
+                       itertools.product(("ingress", "egress"), puts_and_subs, universe))
+    mirror = acl.for_mirror(RUN)
+    assert allowed(mirror, acl.OBSERVER, "egress", "put", keys.mirror(RUN, keys.estimate(RUN, 2)))
+    assert allowed(mirror, acl.OBSERVER, "ingress", "declare_subscriber", f"etswarm/{RUN}/mirror/**")
+    assert not allowed(mirror, acl.OBSERVER, "ingress", "put", keys.mirror(RUN, keys.estimate(RUN, 2)))
+    assert not allowed(mirror, acl.OBSERVER, "egress", "put", keys.estimate(RUN, 2))
+
+
+def test_issued_identities_are_private_and_name_their_roles(tmp_path):
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    out = credentials.issue(tmp_path / "cred", acl.roles(4))
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    files = sorted(p.name for p in out.iterdir())
+    assert files == sorted(["ca.pem"] + [f"{r}.{x}" for r in acl.roles(4) for x in ("pem", "key")])  # no CA key
+    ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+    for role in acl.roles(4):
+        assert stat.S_IMODE((out / f"{role}.key").stat().st_mode) == 0o600
+        cert = x509.load_pem_x509_certificate((out / f"{role}.pem").read_bytes())
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
+        assert cert.issuer == ca.subject
+        ca.public_key().verify(cert.signature, cert.tbs_certificate_bytes,
+                               __import__("cryptography.hazmat.primitives.asymmetric.ec", fromlist=["ECDSA"])
+                               .ECDSA(cert.signature_hash_algorithm))
+    with pytest.raises(ValueError, match="agent-9"):
+        credentials.tls(out, "agent-9")
+
+
+# ----------------------------------------------------------------------------- real secure launches
+
+
+def _peer(connect, tls=None):
+    """A Zenoh peer of the test's own that connects to ``connect`` (with ``tls``: the transport settings of an
+    identity) and listens nowhere."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    if tls:
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    return zenoh.open(conf)
+
+
+class Seen:
+    def __init__(self, session, key):
+        self.keys = []
+        self.lock = threading.Lock()
+        import zenoh
+
+        self.sub = session.declare_subscriber(key, self._on, allowed_origin=zenoh.Locality.REMOTE)  # not its own
+
+    def _on(self, sample):
+        with self.lock:
+            self.keys.append(str(sample.key_expr))
+
+    def count(self, part=""):
+        with self.lock:
+            return sum(part in k for k in self.keys)
+
+
+def _forgeries(session, run_id, k):
+    """Well-formed messages no run process should take from this peer (each would change the run)."""
+    z = np.full((4, 2), 50.0)
+    session.put(keys.estimate(run_id, 1), layout.estimate_layout(4, 2).encode(1, k, 1, z))
+    session.put(keys.state(run_id, 1), wire.encode("state", 0, k, k, {"x": np.full(2, 50.0)}, counts=[0]))
+    session.put(keys.input_(run_id, 3), layout.input_layout("input", 4, 2).encode(3, k, 0, np.full(2, 9.0), z, 0,
+                                                                                   False, 0, 0.0, 0.0))
+    session.put(keys.control(run_id), wire.encode("stop", 0, 0, 0, reason="forged"))
+
+
+def _equal_to_simulate(out, duration):
+    summary, ts = e2e.load_run(out)
+    assert summary["complete"] is True, summary.get("error")
+    res = batch.simulate(scenario.load(e2e.THESIS, overrides=[f"duration={duration}"]))
+    np.testing.assert_array_equal(ts["fired"], res.fired)
+    np.testing.assert_allclose(ts["x"], res.x, atol=1e-9, rtol=0)
+    assert summary["rejected"] == {}  # nothing forged got as far as the application
+    return summary
+
+
+@pytest.fixture
+def run_id(request):
+    rid = f"s{os.getpid()}-{abs(hash(request.node.name)) % 10**8}"
+    yield rid
+    e2e.kill_tagged(rid)
+
+
+def test_outsiders_cannot_connect_read_or_write(tmp_path, run_id):
+    """Without credentials (plain TCP to a TLS endpoint) and with a certificate of another authority."""
+    launch = e2e.SecureLaunch(tmp_path, run_id, 3.0)
+    peers = []
+    try:
+        other = credentials.issue(tmp_path / "other", ["agent-2"])  # a real certificate, wrong authority
+        plain = _peer("tcp/" + launch.plant_endpoint.split("/", 1)[1])
+        foreign = _peer(launch.plant_endpoint, credentials.tls(other, "agent-2"))
+        peers = [plain, foreign]
+        seen = [Seen(p, "etswarm/**") for p in peers]
+        time.sleep(1.5)
+        for p in peers:
+            _forgeries(p, run_id, 100)
+        assert launch.wait() == 0, "".join(launch.err)
+        assert [s.count() for s in seen] == [0, 0]
+        _equal_to_simulate(launch.out, 3.0)
+    finally:
+        for p in peers:
+            p.close()
+        launch.kill()
+    assert not launch.cred.exists()  # the run's keys are gone with it
+    e2e.assert_no_process_left(run_id)
+
+
+def test_an_insider_with_agent_2s_identity_is_held_to_agent_2s_rights(tmp_path, run_id):
+    launch = e2e.SecureLaunch(tmp_path, run_id, 3.0)
+    insider = None
+    try:
+        insider = _peer(launch.plant_endpoint, credentials.tls(launch.cred, "agent-2"))
+        hears_1 = Seen(insider, keys.estimate(run_id, 1))  # 1 -> 2 is a link: agent 2 may read robot 1
+        hears_4 = Seen(insider, keys.estimate(run_id, 4))  # 4 -> 1 only: not agent 2's to read
+        states = Seen(insider, keys.state(run_id, 1))  # robot 1's true position: the plant's to robot 1 only
+        time.sleep(1.5)
+        for k in (200, 400, 600):
+            _forgeries(insider, run_id, k)
+            time.sleep(0.2)
+        assert launch.wait() == 0, "".join(launch.err)
+        assert hears_1.count() > 0  # connected, and let through where the graph says
+        assert hears_4.count() == 0 and states.count() == 0
+        _equal_to_simulate(launch.out, 3.0)
+    finally:
+        if insider is not None:
+            insider.close()
+        launch.kill()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_the_observer_credential_reads_the_mirror_and_cannot_write(tmp_path, run_id):
+    import zenoh
+
+    launch = e2e.SecureLaunch(tmp_path, run_id, 3.0)
+    obs = None
+    try:
+        obs = zenoh.open(zenoh.Config.from_file(str(launch.observer_file)))
+        mirror = Seen(obs, f"etswarm/{run_id}/mirror/**")
+        time.sleep(1.5)
+        _forgeries(obs, run_id, 300)  # on the run's keys: no link carries them anywhere
+        obs.put(keys.mirror(run_id, keys.estimate(run_id, 1)), b"\x00")  # and on the mirror: nobody takes it
+        assert launch.wait() == 0, "".join(launch.err)
+        assert mirror.count("/plant/1/state") > 100 and mirror.count("/estimate") > 10
+        _equal_to_simulate(launch.out, 3.0)
+    finally:
+        if obs is not None:
+            obs.close()
+        launch.kill()
+    e2e.assert_no_process_left(run_id)
