@@ -30,7 +30,7 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import acl, inbox, keys, layout, procargs, scenario, stopping, transport, wire
+from etswarm import acl, inbox, keys, layout, procargs, scenario, scheduling, stopping, transport, wire
 from etswarm.analysis import Design, design
 from etswarm.errors import EtswarmError
 from etswarm.local import LocalAgent
@@ -66,14 +66,15 @@ class ZenohPort:
     """An agent's publishers: its estimate key and its input key (to the plant)."""
 
     def open(self, session, run: str, rid: int) -> None:
+        self.session = session
         self.est = transport.reliable_publisher(session, keys.estimate(run, rid))
         self.inp = transport.reliable_publisher(session, keys.input_(run, rid))
 
     def put_estimate(self, payload: bytes) -> None:
-        self.est.put(payload)
+        transport.put(self.session, self.est, payload)
 
     def put_input(self, payload: bytes) -> None:
-        self.inp.put(payload)
+        transport.put(self.session, self.inp, payload)
 
     def reaches_plant(self) -> bool:
         return transport.has_subscriber(self.inp)
@@ -417,6 +418,13 @@ class Robot:
         return self.exit_code
 
 
+def realtime_priority() -> str:
+    """Realtime mode, once the links are up: the threads that receive this agent's messages and run its ticks
+    (Zenoh's) at a realtime priority, and quick hand-overs of the interpreter between threads."""
+    scheduling.quick_thread_switches()
+    return scheduling.realtime_transport()
+
+
 def _wait_for_line() -> str:
     """A standby agent's wait for its line on stdin ("go", or end of input), in short waits that let a stop
     request through (:func:`etswarm.stopping.check`)."""
@@ -475,6 +483,10 @@ def main(argv=None) -> int:
     try:
         robot.open(session)
         robot.startup()
+        if robot.realtime and not args.no_realtime_priority:
+            got = realtime_priority()
+            if got.startswith("no realtime"):
+                print(f"agent {args.id}: {got}: its inputs may be late on a loaded machine", file=sys.stderr)
         return robot.supervise()
     except KeyboardInterrupt:
         return 130

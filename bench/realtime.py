@@ -30,12 +30,12 @@ def free_base(start, count):
     return b
 
 
-def one(n, dt, duration):
+def one(n, dt, duration, record=True):
     sets = [f"duration={duration}", f"dt={dt}"] + (ring_team_overrides(n) if n != 4 else [])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(REALTIME), "--mode", "realtime", "--out", str(out),
-               "--quiet", "--no-plots", "--no-rerun", "--port", str(free_base(9000, n + 1)),
+               "--quiet", "--no-plots", *([] if record else ["--no-rerun"]), "--port", str(free_base(9000, n + 1)),
                *[a for s in sets for a in ("--set", s)]]
         subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
         s = json.loads((out / "summary.json").read_text())
@@ -52,7 +52,9 @@ def main():
     ap.add_argument("--sizes", default="4,8,16")
     ap.add_argument("--dts", default="0.002", help="steps [s] to try, e.g. 0.001,0.002,0.005")
     ap.add_argument("--duration", type=float, default=12.0, help="simulated = wall seconds per run")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-recording", action="store_true",
+                    help="runs without the rerun recording (by default each run records, as a launch does)")
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     print(f"machine: {os.cpu_count()} cores; {args.duration:g} s runs of the thesis scenario (ring, both tasks, "
@@ -62,7 +64,7 @@ def main():
     for n in (int(v) for v in args.sizes.split(",")):
         for dt in (float(v) for v in args.dts.split(",")):
             for _ in range(args.repeat):
-                s, ref = one(n, dt, args.duration)
+                s, ref = one(n, dt, args.duration, record=not args.no_recording)
                 if not s.get("complete", True):
                     print(f"{n:3d} {dt * 1e3:5.1f}  run incomplete: {s.get('error', '?')}")
                     continue

@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from etswarm import graph as graphs
+from etswarm import noise
 from etswarm.network import accounting, links as netlinks
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
@@ -44,6 +45,7 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, xhat0, bound,
+                noise_on, meas, act, x_meas,
                 x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr,
                 counts, last_time, x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
                 rec_every, xhat_rec, keep_history, agg, agg_sq, missed_hist,
@@ -51,9 +53,11 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
 
-    Arguments: the scenario and graph, the engine's state, the recorder's
-    arrays (:meth:`etswarm.record.Recorder.kernel_args`), then the link state
-    (:class:`etswarm.network.links.LinkState`). With ``net_on`` every broadcast goes
+    Arguments: the scenario and graph, the noise (:func:`etswarm.noise.arrays`:
+    with ``noise_on`` each agent works from its measured own position and each
+    robot applies its input with actuator noise), the engine's state, the
+    recorder's arrays (:meth:`etswarm.record.Recorder.kernel_args`), then the
+    link state (:class:`etswarm.network.links.LinkState`). With ``net_on`` every broadcast goes
     through the link model and the fault schedule (SPEC §7); without, the
     network is perfect. Without history (sweeps) the metrics are only
     aggregated (:func:`aggregate_step`, the same numbers) and row 0 of the
@@ -66,8 +70,13 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
     lean = not keep_history and rec_every == 0
     n_agents, n_robots, dims = xhat.shape
     frozen = np.empty_like(xhat)  # the estimates of crashed agents, which do not move
+    gone = np.zeros(n_agents, dtype=np.bool_)
     for k in range(k_begin, k_end):
         t = k * dt
+        xm = x  # what each agent measures of its own position
+        if noise_on:
+            noise.measure(x, meas[k], x_meas)
+            xm = x_meas
         if net_on:
             for i in range(n_agents):
                 if down[i, k] and (k == 0 or not down[i, k - 1]):  # a crash: what was in flight to i is gone
@@ -77,7 +86,7 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                     last[i] = xhat0[i]
                     netlinks.reset_links(in_ptr[i], in_ptr[i + 1], link_src, xhat0, held, held_stamp, ge_bad)
         # 1. trigger
-        triggers.evaluate(kind, k, t, xhat, last, ids, x, n_robots, params, fired, dnorm, thr)
+        triggers.evaluate(kind, k, t, xhat, last, ids, xm, n_robots, params, fired, dnorm, thr)
         if net_on:
             netlinks.silence(down[:, k], fired, dnorm, thr)
         for i in range(n_agents):
@@ -112,16 +121,22 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
             for i in range(n_agents):
                 if down[i, k]:
                     frozen[i] = xhat[i]
-        advance(xhat, ids, x, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
+        advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
         if net_on:  # a crashed agent computes nothing; its robot follows the crash policy
             for i in range(n_agents):
                 if down[i, k]:
                     xhat[i] = frozen[i]
             netlinks.apply_crash_policy(u_app, down[:, k], hold_last, u_last)
-        diverged = False
         for i in range(n_agents):
             for d in range(dims):
                 u_last[i, d] = u_app[i, d]
+        if noise_on:
+            for i in range(n_agents):
+                gone[i] = net_on and down[i, k]
+            noise.actuate(u_app, act[k], gone)
+        diverged = False
+        for i in range(n_agents):
+            for d in range(dims):
                 x[i, d] += dt * u_app[i, d]
                 if not abs(x[i, d]) <= bound:  # (NaN too)
                     diverged = True
@@ -144,6 +159,8 @@ class BatchEngine:
         self.kind = triggers.KIND_CODES[scn.trigger.kind]
         self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
+        self.noise = noise.arrays(scn)  # (on, measurement, actuation)
+        self.x_meas = np.zeros((scn.n_robots, scn.dims))
         # state
         self.x = scn.x0.copy()
         self.xhat = scn.xhat0.copy()
@@ -164,7 +181,8 @@ class BatchEngine:
 
     def network_summary(self) -> dict:
         """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
-        out = accounting.link_accounting(self.links, self.net.counters, self.net.delay_sum, self.net.delay_max)
+        out = accounting.link_accounting(self.links, self.net.counters, self.net.delay_sum, self.net.delay_max,
+                                         netlinks.in_flight(self.net.pend_stamp))
         out["faults"] = accounting.fault_timeline(self.scn)
         return out
 
@@ -176,6 +194,7 @@ class BatchEngine:
         k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
                     float(scn.s1), float(scn.s2), rec.s1d, rec.s1d_dot, scn.offsets, self.ids, topo.in_ptr,
                     topo.link_src, topo.out_ptr, topo.out_links, scn.xhat0, scn.divergence_bound_m,
+                    *self.noise, self.x_meas,
                     self.x, self.xhat, self.last, self.held, self.held_stamp, self.u_app, self.fired, self.dnorm,
                     self.thr, *rec.kernel_args(), *self.net)
         self.wall_time_s += time.perf_counter() - t0

@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 import os
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -51,9 +52,12 @@ def cmd_simulate(args) -> int:
     from etswarm import batch, launch, procargs, runfolder
     from etswarm.progress import Progress
 
+    if args.seeds is not None:
+        return _simulate_seeds(args)
     scn = _load(args)
     every = procargs.rerun_every(args, scn.dt)
-    out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}")
+    out = (runfolder.fresh_out(args.out) if args.out
+           else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
     engine = batch.BatchEngine(scn, record_every=every)
     _announce(scn)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
@@ -72,7 +76,8 @@ def cmd_simulate(args) -> int:
         print(f"etswarm: interrupted at step {res.steps_done} of {scn.steps + 1}; the run folder keeps the steps "
               "done", file=sys.stderr)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C now must not leave a folder without its summary
-    summary = runfolder.write(res, out, plots=not args.no_plots and res.steps_done > 1, on_data=record)
+    summary = runfolder.write(res, out, plots=not args.no_plots and res.steps_done > 1, on_data=record,
+                              formats=args.format)
     for proc in recording:
         proc.wait()
     print(runfolder.headline(out, summary))
@@ -80,6 +85,40 @@ def cmd_simulate(args) -> int:
         print(f"etswarm: {res.extra['diverged']['message']}", file=sys.stderr)
         return EXIT_FAILED
     return 0 if res.complete else EXIT_INTERRUPTED
+
+
+def _simulate_seeds(args) -> int:
+    """``simulate --seeds K``: the scenario over K seeds, an ensemble folder."""
+    from etswarm import ensemble, resources, runfolder
+    from etswarm.progress import Progress
+
+    seeds = _seed_list(args)
+    if args.jobs < 1:
+        raise EtswarmError(f"--jobs must be >= 1, got {args.jobs}")
+    if "seed" in {o.split("=", 1)[0].strip() for o in args.overrides}:
+        raise EtswarmError("--seeds and --set seed=... both set the seed: give one (--seed-start moves the seeds)")
+    scn = _load(args)
+    if args.save or args.spawn or args.rerun_connect or args.serve:
+        print("etswarm: an ensemble is not recorded for the viewer (simulate one seed with --set seed=S for that)",
+              file=sys.stderr)
+    resources.check(f"an ensemble of {len(seeds)} seeds", resources.ensemble_bytes(scn, len(seeds), args.jobs),
+                    hint="run fewer seeds, or fewer at a time (--jobs)")
+    out = (runfolder.fresh_out(args.out) if args.out
+           else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}-{len(seeds)}seeds"))
+    bar = Progress(enabled=not args.quiet, unit="seeds", delay_s=0.5)
+    ens = ensemble.run(args.config, seeds, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks,
+                       jobs=min(args.jobs, len(seeds)), progress=bar)
+    bar.close()
+    if not ens.complete and len(ens.seeds) < len(seeds):
+        print(f"etswarm: interrupted after {len(ens.seeds)} of {len(seeds)} seeds; the folder keeps the seeds done",
+              file=sys.stderr)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C now must not leave a folder without its summary
+    summary = runfolder.write_ensemble(ens, out, plots=not args.no_plots, formats=args.format)
+    print(runfolder.ensemble_headline(out, summary))
+    if ensemble.same_everywhere(ens):
+        print("etswarm: note: every seed gave the same figures: this scenario draws nothing random (no noise, no "
+              "link losses or delays drawn, no random initial conditions)", file=sys.stderr)
+    return 0 if ens.complete else EXIT_INTERRUPTED
 
 
 def _announce(scn, ticks_per_s=None) -> None:
@@ -107,15 +146,20 @@ def cmd_report(args) -> int:
     if ts["t"].size < 2:
         raise EtswarmError(f"{args.run_dir} holds {ts['t'].size} steps: nothing to draw (the run ended before it "
                            "stepped; see its summary.json)")
+    if summary.get("ensemble"):
+        path = runfolder.draw_ensemble(args.run_dir, formats=args.format)
+        print(f"drew {path}")
+        return 0
     helper = runfolder.PlotHelper.start(args.run_dir)  # (before matplotlib's import here: the two overlap)
     try:
         from etswarm import plots
 
-        written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots", helper=helper)
+        written = plots.draw_all(ts, summary, Path(args.run_dir) / "plots", helper=helper, formats=args.format)
     finally:
         if helper is not None:
             helper.close()
-    print(f"drew {len(written)} plots in {Path(args.run_dir) / 'plots'}")
+    print(f"drew {len(written)} plots in {Path(args.run_dir) / 'plots'}"
+          + (f" ({', '.join(args.format)})" if len(args.format) > 1 else ""))
     return 0
 
 
@@ -124,13 +168,22 @@ def cmd_launch(args) -> int:
 
     from etswarm import launch
 
-    plant_args = ["--agent-timeout", str(args.agent_timeout)]
+    from etswarm import runfolder
+
+    if args.out and not args.print_plan:
+        runfolder.fresh_out(args.out)
+    plant_args = ["--agent-timeout", str(args.agent_timeout), "--format", ",".join(args.format),
+                  "--verdict-by-launcher"]
+    if args.no_realtime_priority:
+        plant_args.append("--no-realtime-priority")
     if args.quiet:
         plant_args.append("--quiet")
     if args.no_plots:
         plant_args.append("--no-plots")
     # an agent waits longer for the plant than the plant for an agent: the plant decides who is missing
     agent_args = ["--timeout", str(args.agent_timeout + AGENT_TIMEOUT_MARGIN_S)]
+    if args.no_realtime_priority:
+        agent_args.append("--no-realtime-priority")
     every = args.rerun_every
     if every is not None and every < 1:
         raise EtswarmError(f"--rerun-every must be >= 1, got {every}")
@@ -214,7 +267,9 @@ def _launch_attempts(args, scn, plan_kw, cred) -> int:
             else:
                 print(f"etswarm: observers: connect to {plan.observe_endpoint}, read etswarm/{plan.run_id}/mirror/**",
                       file=sys.stderr)
-            return launch.run(plan)
+            status = launch.run(plan)
+            _realtime_verdict(plan)
+            return status
         except launch.PortTaken as exc:
             if args.port is not None:
                 raise EtswarmError(f"{exc}; give another --port") from None
@@ -224,6 +279,21 @@ def _launch_attempts(args, scn, plan_kw, cred) -> int:
         finally:
             block.release()
     raise EtswarmError(f"no block of free ports held after {LAUNCH_ATTEMPTS} attempts")
+
+
+def _realtime_verdict(plan) -> None:
+    """A realtime run's last line: whether it kept up with the wall clock, with the figures."""
+    from etswarm import realtime
+
+    if plan.mode != "realtime":
+        return
+    try:
+        summary = json.loads((Path(plan.out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return
+    if summary.get("steps_done", 0) > 1 and "deadline_misses" in summary:
+        held, line = realtime.verdict(summary)
+        print(line if held else f"etswarm: {line}", file=sys.stdout if held else sys.stderr)
 
 
 def _raise_interrupt(*_):
@@ -256,33 +326,63 @@ def cmd_sweep(args) -> int:
         raise EtswarmError("give at least one --param KEY=SPEC")
     if args.jobs < 1:
         raise EtswarmError(f"--jobs must be >= 1, got {args.jobs}")
+    formats = args.format
     params = [sweep.parse_param(p) for p in args.params]
-    points = sweep.build_points(args.config, params, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides)
+    budget = sweep.parse_budget(args.budget)
+    seeds = _seed_list(args) if args.seeds else None
+    points = sweep.build_points(args.config, params, trigger=args.trigger, tasks=args.tasks, overrides=args.overrides,
+                                seeds=seeds)
     keys_ = [k for k, _ in params]
-    out = Path(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{points[0].scn.name}-sweep")
+    first = next(p for p in points if p.scn is not None).scn
+    out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("sweeps", f"{first.name}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     helper = runfolder.PlotHelper.start(out)  # its matplotlib import overlaps the runs
     try:
         bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
         rows = sweep.run(points, jobs=args.jobs, backend=args.backend, progress=bar)
         bar.close()
-        sweep.write_csv(out / "sweep.csv", rows, keys_)
-        best = sweep.best_point(rows)
+        if seeds:
+            sweep.write_csv(out / "sweep_seeds.csv", rows, keys_)
+            rows = sweep.aggregate(rows, keys_)
+        front = sweep.front_mask(rows, args.objective)
+        sweep.write_csv(out / "sweep.csv", rows, keys_, front=front)
+        limits, words = sweep.budget_of(rows, budget)
+        best = sweep.best_point(rows, limits)
         if best is not None:
-            sweep.write_best(out / "best.toml", points[best])
-        sweep.plot_pareto(out / "pareto.png", rows, keys_, error_key=args.objective, helper=helper,
-                          title=f"{points[0].scn.name}: {len(rows)} points, trigger {points[0].scn.trigger.kind}, "
-                                f"tasks {points[0].scn.tasks_name}")
+            point = next(p for p in points if p.scn is not None and all(
+                repr(p.values[k]) == repr(rows[best][k]) for k in keys_))
+            sweep.write_best(out / "best.toml", point, words)
+        sweep.plot_pareto(out / "pareto.png", rows, keys_, error_key=args.objective, helper=helper, best=best,
+                          formats=formats,
+                          title=f"{first.name}: {len(rows)} points{f' x {len(seeds)} seeds' if seeds else ''}, "
+                                f"trigger {first.trigger.kind}, tasks {first.tasks_name}")
     finally:
         if helper is not None:
             helper.close()
-    n_conv = sum(r["converged"] for r in rows)
-    best_txt = ("no point converged (no best.toml)" if best is None else
+    valid = [r for r in rows if not r.get("error")]
+    n_conv = sum(bool(r["converged"]) for r in valid)
+    bad = len(rows) - len(valid)
+    best_txt = (f"no converged point within the budget ({words}): no best.toml" if best is None else
                 "best: " + ", ".join(f"{k} = {rows[best][k]!r}" for k in keys_)
-                + f" ({rows[best]['broadcasts']} broadcasts, ratio {rows[best]['broadcast_ratio']:.3f})")
-    print(f"sweep folder: {out} | {len(rows)} points, {n_conv} converged | {best_txt} | "
-          f"{time.perf_counter() - t0:.2f} s")
+                + f" ({rows[best]['broadcasts']:.0f} broadcasts, ratio {rows[best]['broadcast_ratio']:.3f}; budget "
+                  f"{words})")
+    print(f"sweep folder: {out} | {len(rows)} points, {n_conv} converged"
+          + (f", {bad} invalid (their reason is in sweep.csv)" if bad else "")
+          + f" | {best_txt} | {time.perf_counter() - t0:.2f} s")
+    edges = sweep.on_boundary(rows, best, params) if best is not None else []
+    if edges:
+        sys.stdout.flush()
+        print(f"etswarm: warning: the best point lies on the boundary of the swept range ({'; '.join(edges)}): the "
+              "best may lie beyond it, widen the range", file=sys.stderr)
     return 0
+
+
+def _seed_list(args) -> list[int]:
+    if args.seeds < 1:
+        raise EtswarmError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed_start < 0:
+        raise EtswarmError(f"--seed-start must be >= 0, got {args.seed_start}")
+    return list(range(args.seed_start, args.seed_start + args.seeds))
 
 
 def cmd_compare(args) -> int:
@@ -290,14 +390,18 @@ def cmd_compare(args) -> int:
 
     if len(args.run_dirs) < 2:
         raise EtswarmError("give two or more run folders to compare")
-    runs, rows = [], []
-    for d in args.run_dirs:
-        summary, ts = runfolder.load(d)
-        runs.append((Path(d).name, summary, ts))
-        rows.append(compare.row(Path(d), summary, ts))
+    loaded = [(Path(d), *runfolder.load(d)) for d in args.run_dirs]
+    names = compare.labels([(d, s) for d, s, _ in loaded])
+    rows = [compare.row(d, s, ts, label) for (d, s, ts), label in zip(loaded, names)]
     print(compare.table(rows))
-    out = Path(args.out) if args.out else runfolder.new_run_dir("runs", "compare")
-    written = compare.plot(runs, out)
+    if args.csv:
+        compare.write_csv(args.csv, rows)
+    if args.json:
+        compare.write_json(args.json, rows)
+    if args.no_plots:
+        return 0
+    out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", "compare")
+    written = compare.plot([(label, s, ts) for (_, s, ts), label in zip(loaded, names)], out, formats=args.format)
     print(f"overlay plots: {', '.join(str(p) for p in written)}")
     return 0
 
@@ -313,6 +417,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="skip drawing plots (etswarm report draws them later)")
+    procargs.add_format(s)
+    s.add_argument("--seeds", type=int, default=None, metavar="K",
+                   help="run the scenario over K seeds (every draw of a run comes from its seed): an ensemble folder "
+                        "with each seed's figures, their mean, std and 95 %% interval")
+    s.add_argument("--seed-start", type=int, default=0, help="the first seed of --seeds (default 0)")
+    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="worker processes for --seeds (default: all cores)")
     procargs.add_viewer(s)
     s.set_defaults(func=cmd_simulate)
 
@@ -329,10 +440,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="plant port on 127.0.0.1; agents take the next ones (default 7447, or the next free block)")
     la.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
                     help="lockstep: exact, equals simulate; realtime: the plant runs on the wall clock at dt")
+    la.add_argument("--no-realtime-priority", action="store_true",
+                    help="realtime mode: leave the scheduling as it is (by default the plant's clock and every "
+                         "process's transport threads run at a realtime priority where the OS permits)")
     la.add_argument("--agent-timeout", type=procargs.positive_seconds, default=10.0,
                     help="seconds of silence before an agent is declared lost")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
+    procargs.add_format(la)
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
     la.add_argument("--insecure", action="store_true",
                     help="plain TCP, no identities, no access control (by default every link is TLS with per-run "
@@ -356,6 +471,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--objective", default="integral_estimation_error",
                     choices=["integral_estimation_error", "max_estimation_error", "final_estimation_error"],
                     help="the error plotted against the broadcast ratio in pareto.png")
+    sw.add_argument("--budget", action="append", default=[], metavar="FIGURE=MAX",
+                    help="best.toml is the fewest-broadcasts converged point with FIGURE <= MAX (repeatable; default: "
+                         f"integral_estimation_error within {1.5:g} x the smallest among the converged)")
+    sw.add_argument("--seeds", type=int, default=None, metavar="K",
+                    help="run every point over K seeds: sweep.csv holds means and 95 %% intervals, sweep_seeds.csv "
+                         "every run")
+    sw.add_argument("--seed-start", type=int, default=0, help="the first seed of --seeds (default 0)")
+    procargs.add_format(sw)
     sw.add_argument("--out", help="sweep folder (default: a fresh one under sweeps/)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
@@ -370,10 +493,15 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="a table of runs' summaries and overlay plots of their errors")
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
     c.add_argument("--out", help="folder for the overlay plots (default: a fresh one under runs/)")
+    c.add_argument("--csv", metavar="FILE", help="write the table as CSV (a figure's 95 %% interval in two columns)")
+    c.add_argument("--json", metavar="FILE", help="write the table as JSON")
+    c.add_argument("--no-plots", action="store_true", help="the table only")
+    procargs.add_format(c)
     c.set_defaults(func=cmd_compare)
 
     r = sub.add_parser("report", help="(re)draw the plots of a run folder")
     r.add_argument("run_dir")
+    procargs.add_format(r)
     r.set_defaults(func=cmd_report)
     return p
 
@@ -384,6 +512,12 @@ def main(argv=None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="%(levelname)s %(name)s: %(message)s")
+        from etswarm import provenance
+
+        # the command as typed, recorded in summary.json by this process and the processes it starts
+        before = os.environ.get(provenance.ENV_COMMAND)
+        os.environ[provenance.ENV_COMMAND] = shlex.join(
+            ["etswarm", *(sys.argv[1:] if argv is None else [str(a) for a in argv])])
         if getattr(args, "memory_budget", None) is not None:
             from etswarm import resources
 
@@ -392,7 +526,13 @@ def main(argv=None) -> int:
             except ValueError as exc:
                 raise EtswarmError(f"--memory-budget: {exc}") from None
             os.environ[resources.ENV] = args.memory_budget  # (the processes a command starts inherit it)
-        return args.func(args)
+        try:
+            return args.func(args)
+        finally:
+            if before is None:
+                os.environ.pop(provenance.ENV_COMMAND, None)
+            else:
+                os.environ[provenance.ENV_COMMAND] = before
     except EtswarmError as exc:
         print(f"etswarm: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

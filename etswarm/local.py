@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit
 
 from etswarm import graph as graphs
+from etswarm import noise
 from etswarm.network import accounting, links as netlinks
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
@@ -19,19 +20,33 @@ from etswarm.observer import advance
 
 @njit(cache=True, error_model="numpy")
 def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
+          noise_on, meas, act, x_meas,
           xhat, last, held, x_own, u, x_next, fired, dnorm, thr,
           held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """Sub-step 2 (if ``deliver``), sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
 
-    ``x_next = x_own + dt u`` is the plant's own Euler step (the same bits), so
-    the trigger of k+1 sees the position the plant will send.
+    ``x_own`` is the true position the plant sent; with ``noise_on`` the agent
+    works from its measurement ``x_own + meas[k]``. ``x_next = x_own + dt (u +
+    act[k])`` is the plant's own Euler step (the same bits, the same actuator
+    noise), so the trigger of k+1 sees the position the agent will measure.
     """
     if deliver:
         netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
-    advance(xhat, ids, x_own, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
     _, nr, dims = xhat.shape
-    for d in range(dims):
-        x_next[0, d] = x_own[0, d] + dt * u[0, d]
+    xm = x_own
+    if noise_on:
+        noise.measure(x_own, meas[k:k + 1], x_meas)
+        xm = x_meas
+    advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
+    if noise_on:  # the plant's step with the applied (noisy) input, then what the agent will measure there
+        u_app = u.copy()
+        noise.actuate(u_app, act[k:k + 1], np.zeros(1, dtype=np.bool_))
+        for d in range(dims):
+            x_next[0, d] = x_own[0, d] + dt * u_app[0, d]
+        noise.measure(x_next, meas[k + 1:k + 2], x_next)
+    else:
+        for d in range(dims):
+            x_next[0, d] = x_own[0, d] + dt * u[0, d]
     triggers.evaluate(kind, k + 1, (k + 1) * dt, xhat, last, ids, x_next, n_robots, params, fired, dnorm, thr)
     if fired[0]:
         for j in range(nr):
@@ -62,6 +77,13 @@ class LocalAgent:
         self.last = self.xhat.copy()
         self.held = np.ascontiguousarray(scn.xhat0[self.in_neighbours]).copy()  # (deg, N, n)
         self.x_own = np.zeros((1, dims))
+        self.x_meas = np.zeros((1, dims))
+        self.noise_on = bool(scn.position_std or scn.input_std)
+        k1 = scn.steps + 1
+        self.meas = noise.robot_series(scn.seed, noise.MEASUREMENT, scn.position_std, robot + 1, scn.steps, dims) \
+            if scn.position_std else np.zeros((k1 if self.noise_on else 1, dims))
+        self.act = noise.robot_series(scn.seed, noise.ACTUATION, scn.input_std, robot + 1, scn.steps, dims) \
+            if scn.input_std else np.zeros((k1 if self.noise_on else 1, dims))
 
         self.fired = np.zeros(1, dtype=np.bool_)
         self.dnorm = np.zeros(1)
@@ -83,7 +105,8 @@ class LocalAgent:
         self._deliver_args = (self.held, self.held_stamp, ls.pend_val, ls.pend_stamp, ls.pend_usable, ls.counters,
                               ls.delay_sum, ls.delay_max)
         self._tick_args = (scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1),
-                           float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr, self.xhat,
+                           float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
+                           self.noise_on, self.meas, self.act, self.x_meas, self.xhat,
                            self.last, self.held, self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr,
                            *self._deliver_args[1:])
 
@@ -126,7 +149,8 @@ class LocalAgent:
         ls = self.links
         if in_flight == "dropped":
             netlinks.drop_in_flight(0, len(self.links_in), ls.pend_stamp, ls.counters)
-        return accounting.link_accounting(self.links_in, ls.counters, ls.delay_sum, ls.delay_max)["links"]
+        return accounting.link_accounting(self.links_in, ls.counters, ls.delay_sum, ls.delay_max,
+                                          netlinks.in_flight(ls.pend_stamp))["links"]
 
     def warm_up(self) -> None:
         """Load the compiled kernels now (numba loads each from its cache on first call, which takes a while)."""
@@ -147,6 +171,13 @@ class LocalAgent:
         else:
             self.x_own[0] = x_own
 
+    def _measured(self, k: int) -> np.ndarray:
+        """What the agent measures of its own position at step k [m] (1, n): the true one, plus noise if any."""
+        if not self.noise_on:
+            return self.x_own
+        noise.measure(self.x_own, self.meas[k:k + 1], self.x_meas)
+        return self.x_meas
+
     def _check_step(self, k: int, last: int) -> None:
         if not 0 <= k <= last:  # (the kernels index the desired path by k: numba does not check bounds)
             raise ValueError(f"step {k} is outside the run (0..{last})")
@@ -155,7 +186,7 @@ class LocalAgent:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
         self._check_step(k, self.scn.steps)
         self._set_own(x_own)
-        triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self.x_own,
+        triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self._measured(k),
                           self.scn.n_robots, self.params, self.fired, self.dnorm, self.thr)
         if self.fired[0]:
             self.last[:] = self.xhat
@@ -171,7 +202,7 @@ class LocalAgent:
         scn = self.scn
         self._check_step(k, scn.steps - 1)
         self._set_own(x_own)
-        advance(self.xhat, self.ids, self.x_own, self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
+        advance(self.xhat, self.ids, self._measured(k), self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
         return self.u[0].copy()
 

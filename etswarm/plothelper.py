@@ -20,9 +20,11 @@ def main(folder) -> int:
     if not line.strip():
         return 0
     job = json.loads(line)
+    plots.set_formats(job.get("formats", ["png"]))
     if "pareto" in job:
         a = job["pareto"]
-        plots.pareto(a["path"], a["rows"], a["keys"], error_key=a["error_key"], title=a["title"], front=a["front"])
+        plots.pareto(a["path"], a["rows"], a["keys"], error_key=a["error_key"], title=a["title"], front=a["front"],
+                     best=a.get("best"))
         return 0
     from etswarm import runfolder
 

@@ -54,6 +54,23 @@ def port_number(text: str) -> int:
     return v
 
 
+FIGURE_FORMATS = ("png", "pdf", "svg")  # what --format may ask for (PNG is always written)
+
+
+def figure_formats(text: str) -> list[str]:
+    """An argparse type: ``png,pdf,svg`` -> the formats every figure is written in, PNG first."""
+    asked = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in asked if f not in FIGURE_FORMATS]
+    if bad or not asked:
+        raise argparse.ArgumentTypeError(f"{text!r}: figure formats are a comma list of {', '.join(FIGURE_FORMATS)}")
+    return ["png"] + [f for f in dict.fromkeys(asked) if f != "png"]
+
+
+def add_format(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--format", type=figure_formats, default=["png"], metavar="png,pdf,svg",
+                   help="write every figure in these formats too (PNG always; e.g. png,pdf for print)")
+
+
 def add_scenario(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="scenario TOML file")
     p.add_argument("--trigger", choices=["always", "periodic", "estimation_error", "lyapunov"])
@@ -66,6 +83,9 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
                    help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
+    p.add_argument("--no-realtime-priority", action="store_true",
+                   help="realtime mode: leave the scheduling as it is (by default the clock and the transport's "
+                        "threads run at a realtime priority where the OS permits)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
     p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
     g = p.add_argument_group("security (one of them)")

@@ -104,3 +104,26 @@ def is_late(input_step: int, plant_step: int) -> bool:
     state of a later step than ``input_step``, that input missed its step.
     """
     return input_step < plant_step
+
+
+MAX_MISSED = 0.01  # a realtime run held: at most this share of its steps overran the next step's start
+MAX_LATE = 0.05  # and at most this share of the agents' inputs arrived after their step was integrated
+
+
+def verdict(summary: dict) -> tuple[bool, str]:
+    """Whether a realtime run kept up with the wall clock (its deadline misses and late inputs within
+    :data:`MAX_MISSED` and :data:`MAX_LATE`), and the line that says so with the figures."""
+    dm = summary.get("deadline_misses") or {}
+    steps = int(dm.get("steps") or 0)
+    missed = int(dm.get("count") or 0)
+    inputs = int(summary.get("n_robots", 0)) * max(int(summary.get("steps_done") or 0) - 1, 0)
+    late = int(summary.get("late_inputs") or 0)
+    f_miss = missed / steps if steps else 0.0
+    f_late = late / inputs if inputs else 0.0
+    figures = (f"{100 * f_miss:.2f} % of deadlines missed ({missed} of {steps} steps), {100 * f_late:.2f} % of "
+               f"inputs late ({late} of {inputs})")
+    limits = f"limits {100 * MAX_MISSED:g} % and {100 * MAX_LATE:g} %"
+    if f_miss <= MAX_MISSED and f_late <= MAX_LATE:
+        return True, f"realtime: held: {figures}; {limits}"
+    return False, (f"warning: the realtime run did not keep up: {figures}; {limits}. Its errors are not the "
+                   "scheme's: try a larger dt, fewer robots or a quieter machine (bench/realtime.py measures)")

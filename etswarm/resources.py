@@ -95,6 +95,17 @@ def expected_seconds(*, n_robots: int, dims: int, steps: int) -> float:
 SWEEP_POINT_BYTES = 40_000
 
 
+def scenario_run_bytes(scn) -> int:
+    """:func:`run_bytes` of a scenario."""
+    return run_bytes(n_robots=scn.n_robots, dims=scn.dims, steps=scn.steps, n_links=int((scn.adjacency != 0).sum()),
+                     network=scn.network.active, max_delay=scn.network.max_delay)
+
+
+def ensemble_bytes(scn, seeds: int, jobs: int) -> int:
+    """An ensemble: ``jobs`` runs at a time, and three error series kept per seed [bytes]."""
+    return min(jobs, seeds) * scenario_run_bytes(scn) + seeds * 3 * 8 * (scn.steps + 1)
+
+
 def announcement(scn, *, ticks_per_s: float | None = None) -> str | None:
     """A line for a run expected to take minutes (its size and roughly how long), else None. ``ticks_per_s``:
     the pace of a launched run (the batch engine's estimate otherwise)."""
@@ -102,7 +113,6 @@ def announcement(scn, *, ticks_per_s: float | None = None) -> str | None:
                                                                             steps=scn.steps)
     if seconds < LONG_RUN_S:
         return None
-    need = run_bytes(n_robots=scn.n_robots, dims=scn.dims, steps=scn.steps, n_links=int((scn.adjacency != 0).sum()),
-                     network=scn.network.active, max_delay=scn.network.max_delay)
+    need = scenario_run_bytes(scn)
     return (f"{scn.steps + 1} steps of {scn.n_robots} robots (dt = {scn.dt:g} s for {scn.duration:g} s): about "
             f"{seconds / 60:.0f} min and {fmt(need)} of records; progress below, Ctrl-C stops it and keeps what it did")

@@ -23,11 +23,26 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from etswarm import provenance
 from etswarm.errors import RunFolderError
 
 logger = logging.getLogger(__name__)
 
 TIMESERIES_KEYS = ("t", "x", "estimation_error", "centroid_error", "formation_error", "fired", "last_update")
+
+
+RESULT_FILES = ("summary.json", "timeseries.npz", "sweep.csv", "ensemble.csv")
+
+
+def fresh_out(out) -> Path:
+    """``--out`` for a new run: a folder that holds no earlier result (runs never mix: refused, not merged)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"--out {out}: a file, not a folder")
+    held = [name for name in RESULT_FILES if (out / name).exists()]
+    if held:
+        raise RunFolderError(f"--out {out} holds an earlier result ({held[0]}): give another folder or remove it")
+    return out
 
 
 def new_run_dir(base: str | Path, name: str) -> Path:
@@ -84,7 +99,8 @@ def figures(res) -> dict:
     return {
         "broadcasts": broadcasts.tolist(),
         "broadcasts_total": int(broadcasts.sum()),
-        "broadcast_ratio": float(broadcasts.sum() / (n_robots * (scn.steps + 1))),
+        # of the robot-steps done (an interrupted run: the steps it did)
+        "broadcast_ratio": float(broadcasts.sum() / (n_robots * max(res.steps_done, 1))),
         "final": {
             "t": float(res.t[res.steps_done - 1]) if done else None,
             "estimation_error": final_est.tolist() if done else None,
@@ -242,10 +258,10 @@ class PlotHelper:
         except OSError:  # pragma: no cover - cannot start a process: draw everything here
             return None
 
-    def draw(self, out_dir, figures) -> bool:
-        """Hand the helper a run's figures, to draw into ``out_dir``; False if it cannot take them (the caller
-        draws them)."""
-        return self.send({"out": str(out_dir), "figures": list(figures)})
+    def draw(self, out_dir, figures, formats=("png",)) -> bool:
+        """Hand the helper a run's figures, to draw into ``out_dir`` in ``formats``; False if it cannot take them
+        (the caller draws them)."""
+        return self.send({"out": str(out_dir), "figures": list(figures), "formats": list(formats)})
 
     def send(self, job: dict) -> bool:
         """Hand the helper its one job (:mod:`etswarm.plothelper`); False if it cannot take it."""
@@ -277,7 +293,7 @@ class PlotHelper:
 
 
 def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots: bool = True,
-          extra_series: dict | None = None, on_data=None) -> dict:
+          extra_series: dict | None = None, on_data=None, formats=("png",)) -> dict:
     """Write a complete run folder for ``res``; returns the summary.
 
     ``extra_series``: more arrays for ``timeseries.npz`` (a realtime run's latency samples);
@@ -289,29 +305,91 @@ def write(res, out_dir: str | Path, *, extra_summary: dict | None = None, plots:
     """
     helper = PlotHelper.start(out_dir) if plots else None
     try:
-        return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper, on_data)
+        return _write(res, Path(out_dir), extra_summary, plots, extra_series, helper, on_data, formats)
     finally:
         if helper is not None:
             helper.close()
 
 
-def _write(res, out: Path, extra_summary, plots, extra_series, helper, on_data) -> dict:
+def _write(res, out: Path, extra_summary, plots, extra_series, helper, on_data, formats) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.toml").write_text(
-        f"# resolved scenario (from {res.scenario.source})\n" + tomli_w.dumps(res.scenario.to_dict())
-    )
+    resolved = tomli_w.dumps(res.scenario.to_dict())
+    (out / "config.toml").write_text(f"# resolved scenario (from {res.scenario.source})\n" + resolved)
     ts = {**timeseries(res), **(extra_series or {})}
     np.savez_compressed(out / "timeseries.npz", **ts)
     write_events(out / "events.csv", res)
     summary = summarize(res, extra=extra_summary)
+    summary["provenance"] = provenance.collect(resolved)
     _atomic_json(out / "summary.json", summary)
     if on_data is not None:
         on_data(out)
     if plots:
         from etswarm import plots as plotting
 
-        plotting.draw_all(ts, summary, out / "plots", helper=helper)
+        plotting.draw_all(ts, summary, out / "plots", helper=helper, formats=formats)
     return summary
+
+
+ENSEMBLE_KEYS = ("t", "seeds", "worst_estimation_error", "centroid_error", "formation_error")
+
+
+def write_ensemble(ens, out_dir: str | Path, *, plots: bool = True, formats=("png",)) -> dict:
+    """An ensemble folder (``etswarm simulate --seeds K``): ``ensemble.csv`` (a row per seed), ``summary.json``
+    (each figure's mean, std and 95 % interval; provenance), ``timeseries.npz`` (the errors over time, a row
+    per seed), ``config.toml`` and ``plots/ensemble_errors.png``; returns the summary."""
+    import csv
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    scn = ens.base
+    resolved = tomli_w.dumps(scn.to_dict())
+    (out / "config.toml").write_text(f"# resolved scenario (from {scn.source}); run over seeds "
+                                     f"{ens.seeds[0]}..{ens.seeds[-1]}, shown with the first\n" + resolved)
+    t = scn.times()[:ens.series["centroid_error"].shape[1]]
+    np.savez_compressed(out / "timeseries.npz", t=t, seeds=np.asarray(ens.seeds, dtype=np.int64), **ens.series)
+    cols = list(ens.rows[0])
+    with open(out / "ensemble.csv", "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(cols)
+        for r in ens.rows:
+            w.writerow([("true" if r[c] else "false") if isinstance(r[c], bool) else ("" if r[c] is None else r[c])
+                        for c in cols])
+    summary = ens.summary()
+    summary["provenance"] = provenance.collect(resolved)
+    _atomic_json(out / "summary.json", summary)
+    if plots and t.size > 1:
+        draw_ensemble(out, formats=formats)
+    return summary
+
+
+def draw_ensemble(run_dir, *, formats=("png",)) -> Path:
+    """Draw an ensemble folder's figure from its written data."""
+    from etswarm import plots as plotting, stats
+
+    summary, ts = load(run_dir)
+    plotting.set_formats(formats)
+    (Path(run_dir) / "plots").mkdir(exist_ok=True)
+    return plotting.ensemble(ts, ts["t"], summary, Path(run_dir) / "plots" / "ensemble_errors.png",
+                             bands_of=stats.bands)
+
+
+def ensemble_headline(run_dir, summary: dict) -> str:
+    """The last line of an ensemble: its folder and the mean and 95 % interval of the headline figures."""
+    figs = summary["figures"]
+    n, planned = len(summary["seeds"]), summary.get("seeds_planned", len(summary["seeds"]))
+    state = "" if summary.get("complete", True) else f" [INCOMPLETE: {n} of {planned} seeds]"
+
+    def iv(name, fmt):
+        f = figs.get(name) or {}
+        if f.get("mean") is None:
+            return "-"
+        text = format(f["mean"], fmt)
+        return text + (f" [{format(f['ci95'][0], fmt)}, {format(f['ci95'][1], fmt)}]" if f.get("ci95") else "")
+
+    return (f"ensemble folder: {run_dir}{state} | {n} seeds, {summary['converged_seeds']} converged | mean "
+            f"[95 % interval]: broadcasts {iv('broadcasts', '.0f')}, final errors [m] estimation "
+            f"{iv('final_estimation_error', '.3g')}, centroid {iv('final_centroid_error', '.3g')}, formation "
+            f"{iv('final_formation_error', '.3g')}")
 
 
 def headline(run_dir, summary: dict) -> str:
@@ -360,7 +438,7 @@ def load(run_dir: str | Path) -> tuple[dict, dict]:
         raise RunFolderError(f"not a run folder: {run} has no timeseries.npz") from None
     except (OSError, ValueError) as exc:
         raise RunFolderError(f"{run}/timeseries.npz is unreadable: {exc}") from None
-    missing = [k for k in TIMESERIES_KEYS if k not in ts]
+    missing = [k for k in (ENSEMBLE_KEYS if summary.get("ensemble") else TIMESERIES_KEYS) if k not in ts]
     if missing:
         raise RunFolderError(f"{run}/timeseries.npz lacks {', '.join(missing)}")
     return summary, ts

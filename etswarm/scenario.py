@@ -14,7 +14,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -39,9 +39,27 @@ class _Strict(BaseModel):
                               ser_json_inf_nan="constants")
 
 
+class RandomModel(_Strict):
+    """Random initial conditions, drawn from the run's seed (:mod:`etswarm.noise`) [m]."""
+
+    random: Literal["uniform", "normal"]
+    count: int | None = Field(default=None, ge=2, le=100_000)  # robots (initial positions only)
+    low: float | list[float] = 0.0
+    high: float | list[float] = 1.0
+    mean: float | list[float] | Literal["true"] = 0.0  # "true": around the robots' initial positions
+    std: float = Field(default=1.0, ge=0)
+
+
 class RobotsModel(_Strict):
-    initial_positions: list[list[float]] = Field(min_length=2)
-    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] = "zeros"
+    initial_positions: Annotated[list[list[float]], Field(min_length=2)] | RandomModel
+    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] | RandomModel = "zeros"
+
+
+class NoiseModel(_Strict):
+    """Noise on what each robot measures of its own position and on the inputs it applies (SPEC §2)."""
+
+    position_std: float = Field(default=0.0, ge=0, le=1e6)  # [m]
+    input_std: float = Field(default=0.0, ge=0, le=1e6)  # [m/s]
 
 
 class GraphModel(_Strict):
@@ -156,6 +174,7 @@ class ScenarioModel(_Strict):
     tasks: TasksModel
     gains: GainsModel
     trigger: TriggerModel = TriggerModel()
+    noise: NoiseModel = NoiseModel()
     network: NetworkModel = NetworkModel()
     faults: list[FaultModel] = []
 
@@ -212,6 +231,8 @@ class Scenario:
     k2: float
     trigger: TriggerModel
     network: object = None  # etswarm.network.schedule.Network: the link model and the fault schedule
+    position_std: float = 0.0  # measurement noise on each robot's own position [m]
+    input_std: float = 0.0  # actuator noise [m/s]
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -319,7 +340,8 @@ def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
 
 def _format_validation(exc: ValidationError) -> str:
     err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p.startswith(("literal[", "function-"))))
+    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and (
+        p.startswith(("literal[", "function-")) or "[" in p or re.fullmatch(r"[A-Z]\w*Model", p))))
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         return f"unknown key {loc!r}"
@@ -385,6 +407,23 @@ def _array(value, shape, what, *, bound: float = MAX_COORD_M) -> np.ndarray:
     return arr
 
 
+def _random(spec, seed, shape, what) -> np.ndarray:
+    """Random initial conditions of ``what`` (``robots.initial_positions``: the team's, from one stream;
+    ``robots.initial_estimates``: agent i's from its own) (:func:`etswarm.noise.draw_initial`), their
+    bounds checked."""
+    from etswarm import noise  # (numba with it: a scenario without random draws loads without it)
+
+    for name in ("low", "high", "mean"):
+        v = getattr(spec, name)
+        if isinstance(v, list) and len(v) != shape[-1]:
+            raise ScenarioError(f"{what}.{name}: expected {shape[-1]} values (one per dimension), got {len(v)}")
+    if spec.random == "uniform" and np.any(np.asarray(spec.low, float) > np.asarray(spec.high, float)):
+        raise ScenarioError(f"{what}: low must not exceed high")
+    team = what.endswith("positions")
+    return noise.draw_initial(spec, seed, noise.INITIAL_POSITIONS if team else noise.INITIAL_ESTIMATES, shape,
+                              0 if team else shape[0])
+
+
 def rectangular(value, what) -> np.ndarray:
     """``value`` (nested lists of numbers) as a float array; a ragged list or a non-number is a
     :class:`ScenarioError` naming ``what``."""
@@ -438,16 +477,28 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
     steps = int(round(m.duration / m.dt)) if m.duration / m.dt < 2**62 else 2**62
     if steps < 1:
         fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
-    n_robots, n = len(m.robots.initial_positions), m.dims
+    pos = m.robots.initial_positions
+    n_robots, n = (pos.count or 0, m.dims) if isinstance(pos, RandomModel) else (len(pos), m.dims)
+    if n_robots < 2:
+        fail("robots.initial_positions: random positions need count, the number of robots (at least 2)")
     try:  # before the first array of the team's size: N x N estimates, the graph
         resources.check(f"a team of N = {n_robots}", 4 * n_robots * n_robots * n * 8 + n_robots * n_robots * 8)
     except ResourceError as exc:
         fail(str(exc))
     try:
-        pos = m.robots.initial_positions
+        if isinstance(pos, RandomModel):
+            pos = _random(pos, m.seed, (n_robots, n), "robots.initial_positions")
         x0 = _array(pos, (n_robots, n), f"robots.initial_positions (N = {n_robots} robots, dims = {n})")
         est = m.robots.initial_estimates
-        if est == "zeros":
+        if isinstance(est, RandomModel):
+            if est.count is not None:
+                raise ScenarioError("robots.initial_estimates: count belongs to initial_positions")
+            centre = x0 if est.mean == "true" else 0.0
+            draw = est.model_copy(update={"mean": 0.0}) if est.mean == "true" else est
+            xhat0 = _array(centre + _random(draw, m.seed, (n_robots, n_robots, n), "robots.initial_estimates"),
+                           (n_robots, n_robots, n),
+                           "robots.initial_estimates")
+        elif est == "zeros":
             xhat0 = np.zeros((n_robots, n_robots, n))
         elif est == "true":
             xhat0 = np.broadcast_to(x0, (n_robots, n_robots, n)).copy()
@@ -511,5 +562,6 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
         s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
         path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
-        trigger=m.trigger, network=net, source=source,
+        trigger=m.trigger, network=net, source=source, position_std=m.noise.position_std,
+        input_std=m.noise.input_std,
     )

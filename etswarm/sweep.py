@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from etswarm import batch, graph as graphs, points as point_kernel, resources, scenario, trigger as triggers
+from etswarm import (batch, ensemble, graph as graphs, points as point_kernel, resources, scenario, stats,
+                     trigger as triggers)
 from etswarm.analysis import design
 from etswarm.errors import ScenarioError
 from etswarm.metrics import N_AGG
@@ -30,8 +31,7 @@ from etswarm.record import RunResult
 
 logger = logging.getLogger(__name__)
 
-ROW_FIGURES = ("broadcasts", "broadcast_ratio", "final_estimation_error", "max_estimation_error",
-               "final_centroid_error", "final_formation_error", "integral_estimation_error", "converged")
+ROW_FIGURES = ensemble.FIGURES  # the figures of a row, as summary.json holds them
 CHUNK = 32  # points per compiled call, the unit of progress and of distribution
 
 
@@ -71,7 +71,7 @@ def parse_param(text: str) -> tuple[str, list]:
             values = np.geomspace(start, stop, count)
         else:
             values = np.linspace(start, stop, count)
-        return key, [float(v) for v in values]
+        return key, [float(f"{v:.12g}") for v in values]  # 0.6, not linspace's 0.6000000000000001
     values = [scenario.parse_value(v.strip()) for v in spec.split(",") if v.strip()]
     if not values:
         raise SweepSpecError(f"{where}: no values")
@@ -87,42 +87,67 @@ def toml_value(v) -> str:
 class Point:
     index: int
     values: dict  # swept key -> value
-    scn: object
+    scn: object  # None: the point is not a valid scenario (``error`` says why)
     dsg: object
+    error: str | None = None
+    seed: int | None = None  # the seed of this run of the point (--seeds)
 
 
-def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=None, overrides=()) -> list[Point]:
-    """Validate every grid point (one clear error naming the point) and compute its design quantities."""
+def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=None, overrides=(),
+                 seeds=None) -> list[Point]:
+    """Validate every grid point and compute its design quantities. A point that fails validation is kept,
+    marked with its reason (``Point.error``): it becomes a row that says so. ``seeds``: each point once per
+    seed (its ``seed`` overridden), in order.
+
+    Raises :class:`etswarm.errors.ScenarioError` when no point of the grid is valid (one line, the first
+    point's reason)."""
     raw = scenario.read_toml(config)
     keys_ = [k for k, _ in params]
-    count = math.prod(len(vals) for _, vals in params)
+    count = math.prod(len(vals) for _, vals in params) * (len(seeds) if seeds else 1)
     resources.check(f"a sweep of {count} points", count * resources.SWEEP_POINT_BYTES,
                     hint="sweep fewer points at a time")
     if len(set(keys_)) != len(keys_):
         raise SweepSpecError("each key may be swept by one --param only")
+    if seeds and "seed" in keys_:
+        raise SweepSpecError("--seeds and --param seed=... both set the seed: give one")
     designs = {}
     points = []
-    for idx, combo in enumerate(itertools.product(*[vals for _, vals in params])):
+    for combo in itertools.product(*[vals for _, vals in params]):
         values = dict(zip(keys_, combo))
-        sets = list(overrides) + [f"{k}={toml_value(v)}" for k, v in values.items()]
-        try:
-            scn = scenario.load(data=raw, overrides=sets, trigger=trigger, tasks=tasks)
-        except ScenarioError as exc:
+        for seed in (seeds or [None]):
+            sets = list(overrides) + [f"{k}={toml_value(v)}" for k, v in values.items()]
+            if seed is not None:
+                sets.append(f"seed={int(seed)}")
             at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
-            raise ScenarioError(f"sweep point {at}: {str(exc).removeprefix('<data>: ')}") from None
-        scn = _with_source(scn, str(config))
-        t = scn.trigger
-        lyap = t.kind == "lyapunov"
-        dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,
-                (t.sigma, t.d, t.mu) if lyap else None, t.epsilon if t.kind == "estimation_error" else None)
-        if dkey not in designs:
             try:
-                designs[dkey] = design(scn)
+                scn = _with_source(scenario.load(data=raw, overrides=sets, trigger=trigger, tasks=tasks), str(config))
+                t = scn.trigger
+                lyap = t.kind == "lyapunov"
+                dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,
+                        (t.sigma, t.d, t.mu) if lyap else None, t.epsilon if t.kind == "estimation_error" else None)
+                if dkey not in designs:
+                    designs[dkey] = design(scn)
             except ScenarioError as exc:
-                at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
-                raise ScenarioError(f"sweep point {at}: {str(exc).split(': ', 1)[-1]}") from None
-        points.append(Point(idx, values, scn, designs[dkey]))
+                reason = str(exc).removeprefix("<data>: ").removeprefix(f"{config}: ")
+                points.append(Point(len(points), values, None, None, error=reason, seed=seed))
+                continue
+            typed = {k: _resolved(scn.model, k, v) for k, v in values.items()}  # (a seed swept as 0.0 is 0)
+            points.append(Point(len(points), typed, scn, designs[dkey], seed=seed))
+    if all(p.error for p in points):
+        first = points[0]
+        at = ", ".join(f"{k} = {v!r}" for k, v in first.values.items())
+        raise ScenarioError(f"no point of the sweep is valid; the first ({at}): {first.error}")
     return points
+
+
+def _resolved(model, key: str, fallback):
+    """The value of dotted ``key`` as the validated scenario holds it (its type: an int key gives an int)."""
+    node = model
+    for part in key.split("."):
+        node = getattr(node, part, None) if not isinstance(node, dict) else node.get(part)
+        if node is None:
+            return fallback
+    return node if isinstance(node, int | float | str | bool) else fallback
 
 
 def _with_source(scn, source):
@@ -158,8 +183,9 @@ def pack(points: list[Point]) -> dict:
         "xhat0": np.stack([p.scn.xhat0 for p in points]),
         "ids": np.arange(scn0.n_robots, dtype=np.int64), "in_ptr": topo.in_ptr, "link_src": topo.link_src,
         "out_ptr": topo.out_ptr, "out_links": topo.out_links,
-        # points with a network model run one by one through the engine (their draws and faults differ)
-        "scenarios": [(p.scn, p.dsg) for p in points] if any(p.scn.network.active for p in points) else None,
+        # points with a network model or noise run one by one through the engine (their draws differ)
+        "scenarios": [(p.scn, p.dsg) for p in points]
+        if any(p.scn.network.active or p.scn.position_std or p.scn.input_std for p in points) else None,
     }
 
 
@@ -196,8 +222,6 @@ def prime(a: dict) -> None:
 
 def _row(point: Point, out: dict, j: int) -> dict:
     """One sweep row, from the same figures :func:`etswarm.runfolder.figures` gives ``summary.json``."""
-    from etswarm import runfolder
-
     scn = point.scn
     t = scn.times()
     res = RunResult(
@@ -207,18 +231,7 @@ def _row(point: Point, out: dict, j: int) -> dict:
         last_update=np.zeros((1, scn.n_robots)), delta_norm=np.zeros((1, scn.n_robots)),
         threshold=np.zeros((1, scn.n_robots)), xhat_rec=np.zeros((0,)), rec_every=0, steps_done=scn.steps + 1,
         wall_time_s=0.0, complete=True, aggregates=out["agg"][j], counts=out["counts"][j])
-    f = runfolder.figures(res)
-    return {
-        **point.values,
-        "broadcasts": f["broadcasts_total"],
-        "broadcast_ratio": f["broadcast_ratio"],
-        "final_estimation_error": max(f["final"]["estimation_error"]),
-        "max_estimation_error": max(f["max_estimation_error"]),
-        "final_centroid_error": f["final"]["centroid_error"],
-        "final_formation_error": f["final"]["formation_error"],
-        "integral_estimation_error": f["integral_estimation_error"],
-        "converged": f["converged"],
-    }
+    return {**point.values, **_seed(point), "error": None, **ensemble.figures_of(res)}
 
 
 def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
@@ -233,11 +246,12 @@ def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
 
 
 def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=None) -> list[dict]:
-    """Run every point; rows come back in grid order."""
-    parts = chunks(points, size=max(1, min(CHUNK, math.ceil(len(points) / (2 * max(jobs, 1))))))
+    """Run every valid point; rows come back in grid order (an invalid point's row holds its ``error``)."""
+    rows: dict[int, dict] = {p.index: {**p.values, **_seed(p), "error": p.error} for p in points if p.error}
+    valid = [p for p in points if not p.error]
+    parts = chunks(valid, size=max(1, min(CHUNK, math.ceil(len(valid) / (2 * max(jobs, 1))))))
     packed = [pack(c) for c in parts]
-    rows: dict[int, dict] = {}
-    done = 0
+    done = len(rows)
 
     def collect(c, out):
         nonlocal done
@@ -273,6 +287,10 @@ def run(points: list[Point], *, jobs: int = 1, backend: str = "local", progress=
     return [rows[i] for i in range(len(points))]
 
 
+def _seed(point: Point) -> dict:
+    return {} if point.seed is None else {"seed": int(point.seed)}
+
+
 def _indexed_run(item):
     i, a = item
     return i, run_packed(a)
@@ -286,52 +304,154 @@ def pareto_front(cost_a, cost_b) -> np.ndarray:
     return ~np.any(le & lt, axis=1)
 
 
-def best_point(rows: list[dict]) -> int | None:
-    """Index of the point with the fewest broadcasts among those that converge (ties: smaller error)."""
-    ok = [i for i, r in enumerate(rows) if r["converged"]]
+def front_mask(rows: list[dict], error_key: str) -> np.ndarray:
+    """The Pareto front (broadcast ratio against ``error_key``, both minimised) among the converged points with
+    finite figures only: a point that did not converge is never on it."""
+    ok = np.array([bool(r.get("converged")) and _finite(r.get("broadcast_ratio")) and _finite(r.get(error_key))
+                   for r in rows])
+    mask = np.zeros(len(rows), dtype=bool)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        mask[idx] = pareto_front([rows[i]["broadcast_ratio"] for i in idx], [rows[i][error_key] for i in idx])
+    return mask
+
+
+def _finite(v) -> bool:
+    return v is not None and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+DEFAULT_BUDGET_FACTOR = 1.5  # default budget: converged, and an integral error within this of the best one
+
+
+def parse_budget(specs) -> dict:
+    """``--budget FIGURE=MAX`` (repeatable) -> ``{figure: max}``."""
+    out = {}
+    for spec in specs:
+        key, _, value = spec.partition("=")
+        key = key.strip()
+        if key not in ROW_FIGURES or key in ("converged", "broadcasts", "broadcast_ratio"):
+            raise SweepSpecError(f"--budget {spec!r}: a budget is an error figure at most a value, one of "
+                                 + ", ".join(f for f in ROW_FIGURES if "error" in f))
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise SweepSpecError(f"--budget {spec!r}: {value!r} is not a number") from None
+    return out
+
+
+def budget_of(rows: list[dict], budget: dict) -> tuple[dict, str]:
+    """The budget the best point must keep (the user's, else the default), and its words."""
+    if budget:
+        return budget, ", ".join(f"{k} <= {v:g}" for k, v in budget.items())
+    ok = [r["integral_estimation_error"] for r in rows if r.get("converged") and _finite(r.get("integral_estimation_error"))]
+    if not ok:
+        return {}, "none (no point converged)"
+    limit = DEFAULT_BUDGET_FACTOR * min(ok)
+    return {"integral_estimation_error": limit}, (f"integral_estimation_error <= {limit:.4g}, the default: "
+                                                  f"{DEFAULT_BUDGET_FACTOR:g} x the smallest among the converged")
+
+
+def best_point(rows: list[dict], budget: dict | None = None) -> int | None:
+    """Index of the converged point with the fewest broadcasts whose figures keep ``budget`` ({figure: max};
+    ties: the smaller integral error), or None."""
+    budget = budget or {}
+    ok = [i for i, r in enumerate(rows) if r.get("converged")
+          and all(_finite(r.get(k)) and r[k] <= v for k, v in budget.items())]
     if not ok:
         return None
     return min(ok, key=lambda i: (rows[i]["broadcasts"], rows[i]["integral_estimation_error"]))
 
 
+def on_boundary(rows: list[dict], best: int, params: list[tuple[str, list]]) -> list[str]:
+    """The swept numeric keys whose best value is the smallest or largest swept: the best point may lie outside
+    the range."""
+    out = []
+    for key, values in params:
+        nums = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        if len(nums) < 2 or key not in rows[best]:
+            continue
+        v = rows[best][key]
+        if v in (min(nums), max(nums)):
+            out.append(f"{key} = {v!r} is the {'largest' if v == max(nums) else 'smallest'} swept")
+    return out
+
+
+def aggregate(rows: list[dict], keys_: list[str]) -> list[dict]:
+    """Rows of a sweep run over seeds, one per point: each figure's mean, standard deviation and 95 % interval
+    (``<figure>_std``, ``<figure>_ci95_lo``/``_hi``), ``converged`` only if every seed converged."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(tuple(repr(r[k]) for k in keys_), []).append(r)
+    out = []
+    for group in groups.values():
+        head = {k: group[0][k] for k in keys_}
+        errors = [r["error"] for r in group if r.get("error")]
+        if errors:
+            out.append({**head, "error": errors[0], "seeds": len(group)})
+            continue
+        row = {**head, "error": None, "seeds": len(group)}
+        for fig in ROW_FIGURES:
+            if fig == "converged":
+                row[fig] = all(r[fig] for r in group)
+                continue
+            iv = stats.interval([r[fig] for r in group])
+            row[fig] = iv["mean"]
+            row[f"{fig}_std"] = iv["std"]
+            row[f"{fig}_ci95_lo"], row[f"{fig}_ci95_hi"] = iv["ci95"] or (None, None)
+        out.append(row)
+    return out
+
+
 # ----------------------------------------------------------------------------- outputs (I/O only)
 
 
-def write_csv(path: Path, rows: list[dict], keys_: list[str]) -> None:
-    """``sweep.csv``: a column per swept key, then :data:`ROW_FIGURES`; booleans as true/false."""
-    cols = list(keys_) + list(ROW_FIGURES)
+def write_csv(path: Path, rows: list[dict], keys_: list[str], *, front=None) -> None:
+    """``sweep.csv``: a column per swept key, then :data:`ROW_FIGURES` (and their spread over seeds, if any),
+    ``pareto`` (on the front of the converged) and ``error`` (why a point did not run); booleans true/false."""
+    extra = [c for c in rows[0] if c.endswith(("_std", "_ci95_lo", "_ci95_hi"))] if rows else []
+    seeds = ["seed"] if any("seed" in r for r in rows) and "seed" not in keys_ else []
+    counts = ["seeds"] if any("seeds" in r for r in rows) else []
+    cols = list(keys_) + seeds + counts + list(ROW_FIGURES) + extra + ["pareto", "error"]
+    front = np.zeros(len(rows), dtype=bool) if front is None else front
 
     def fmt(v):
-        return ("true" if v else "false") if isinstance(v, bool) else v
+        if v is None:
+            return ""
+        return ("true" if v else "false") if isinstance(v, bool | np.bool_) else v
 
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(cols)
-        w.writerows([fmt(r[c]) for c in cols] for r in rows)
+        for r, on in zip(rows, front):
+            w.writerow([fmt(bool(on)) if c == "pareto" else fmt(r.get(c)) for c in cols])
 
 
-def write_best(path: Path, point: Point) -> None:
+def write_best(path: Path, point: Point, budget_words: str) -> None:
     swept = ", ".join(f"{k} = {v!r}" for k, v in point.values.items())
-    path.write_text(f"# best sweep point: fewest broadcasts among the converged ({swept})\n"
-                    + tomli_w.dumps(point.scn.to_dict()))
+    path.write_text(f"# best sweep point: fewest broadcasts among the converged within the budget {budget_words}\n"
+                    f"# ({swept})\n" + tomli_w.dumps(point.scn.to_dict()))
 
 
-def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str, helper=None) -> None:
-    """``pareto.png``: broadcast ratio against error, the Pareto front marked (:func:`etswarm.plots.pareto`).
+def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str, helper=None,
+                best=None, formats=("png",)) -> None:
+    """``pareto.png``: broadcast ratio against error, the front of the converged points marked
+    (:func:`etswarm.plots.pareto`), the ``best`` row starred.
 
     ``helper``: a :class:`etswarm.runfolder.PlotHelper` started with the sweep (its matplotlib import
     overlaps the runs) draws it; if it does not deliver, it is drawn here.
     """
-    x = [r["broadcast_ratio"] for r in rows]
-    front = pareto_front(x, [r[error_key] for r in rows]).tolist()
-    args = {"path": str(path), "rows": rows, "keys": list(keys_), "error_key": error_key, "title": title,
-            "front": front}
+    front = front_mask(rows, error_key).tolist()
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    args = {"path": str(path), "rows": clean, "keys": list(keys_), "error_key": error_key, "title": title,
+            "front": front, "best": best}
     path = Path(path)
-    path.unlink(missing_ok=True)
-    if helper is not None and helper.send({"pareto": args}):
+    for fmt in formats:
+        path.with_suffix("." + fmt).unlink(missing_ok=True)
+    if helper is not None and helper.send({"pareto": args, "formats": list(formats)}):
         helper.wait()
-        if path.exists():
+        if all(path.with_suffix("." + f).exists() for f in formats):
             return
     from etswarm import plots
 
-    plots.pareto(path, rows, list(keys_), error_key=error_key, title=title, front=front)
+    plots.set_formats(formats)
+    plots.pareto(path, clean, list(keys_), error_key=error_key, title=title, front=front, best=best)

@@ -99,6 +99,18 @@ def reliable_publisher(session, key: str):
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def put(session, publisher, payload: bytes) -> bool:
+    """Publish ``payload``; False, and nothing sent, when the session is already closed (a callback still
+    running while its process shuts down must not end in a traceback). Any other failure is raised."""
+    try:
+        publisher.put(payload)
+        return True
+    except Exception:
+        if session.is_closed():
+            return False
+        raise
+
+
 def has_subscriber(publisher) -> bool:
     """Whether a publisher currently reaches at least one subscriber."""
     return bool(publisher.matching_status.matching)

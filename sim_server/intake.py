@@ -22,7 +22,7 @@ import numpy as np
 
 from etswarm import graph as graphs
 from etswarm import layout, wire
-from etswarm.network.accounting import COUNTER_NAMES
+from etswarm.network import accounting
 
 logger = logging.getLogger(__name__)
 
@@ -194,12 +194,16 @@ def _links(value, mine, who) -> dict:
         raise wire.WireError("malformed", f"robot {who}'s link report {value!r}")
     out = {}
     for name, row in value.items():
-        if row.__class__ is not dict or not all(_count(row.get(c, 0)) for c in COUNTER_NAMES):
+        if row.__class__ is not dict or not all(_count(row.get(c, 0)) for c in accounting.FIELDS):
             raise wire.WireError("malformed", f"robot {who}'s link report of {name}")
+        counted = {c: row.get(c, 0) for c in accounting.FIELDS}
+        if accounting.unaccounted(counted):
+            raise wire.WireError("malformed", f"robot {who}'s link report of {name} does not add up (sent "
+                                 f"{counted['sent']}, ended {counted['sent'] - accounting.unaccounted(counted)})")
         mean, mx = row.get("mean_delay_steps"), row.get("max_delay_steps")
         if mean is not None and (mean.__class__ not in (int, float) or not math.isfinite(mean) or mean < 0):
             raise wire.WireError("malformed", f"robot {who}'s mean delay on {name}: {mean!r}")
         if mx is not None and not _count(mx):
             raise wire.WireError("malformed", f"robot {who}'s max delay on {name}: {mx!r}")
-        out[name] = {**{c: row.get(c, 0) for c in COUNTER_NAMES}, "mean_delay_steps": mean, "max_delay_steps": mx}
+        out[name] = {**counted, "mean_delay_steps": mean, "max_delay_steps": mx}
     return out

@@ -11,6 +11,9 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
+from etswarm import noise
 from etswarm.network import links as netlinks
 
 PROGRESS_EVERY = 256  # ticks between progress-bar updates
@@ -22,6 +25,8 @@ class LockstepClock:
     def __init__(self, scn, run, reports, steps, outbox, presence, supervisor, intake, bar=None):
         self.scn, self.run, self.reports, self.steps = scn, run, reports, steps
         self.outbox, self.presence, self.sup, self.intake, self.bar = outbox, presence, supervisor, intake, bar
+        self.noise_on, _, self.act = noise.arrays(scn)  # actuator noise, the batch engine's draws
+        self.nobody = np.zeros(scn.n_robots, dtype=np.bool_)
         self.restarting = None  # robot whose fresh agent is joining (main thread)
         self.restart_queue: list = []
         self.resume = threading.Event()  # that agent's init report is in
@@ -60,11 +65,14 @@ class LockstepClock:
             k = 0
         else:
             u = rep.u
+            gone = pr.gone(run.step) if pr.any_down else self.nobody
             if pr.any_down:  # a crashed robot follows the crash policy; its agent broadcasts nothing
-                gone = pr.gone(run.step)
                 u = rep.u.copy()
                 netlinks.apply_crash_policy(u, gone, pr.hold_last, rep.u)
                 rep.silence(gone)
+            if self.noise_on:  # the inputs as the robots apply them
+                u = u.copy() if u is rep.u else u
+                noise.actuate(u, self.act[run.step], gone)
             run.x += self.scn.dt * u
             run.step = k = run.step + 1
             if run.left_bound(k):

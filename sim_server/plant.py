@@ -17,6 +17,7 @@ This module wires the parts to Zenoh and runs them: :mod:`sim_server.intake`
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import signal
@@ -24,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from etswarm import acl, keys, procargs, record, runfolder, scenario, stopping, transport
+from etswarm import acl, keys, procargs, realtime, record, runfolder, scenario, scheduling, stopping, transport
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.progress import Progress
@@ -68,6 +69,8 @@ def parse_args(argv=None):
                         "agents' parts are complete (the launcher then merges them while the run folder is written)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-plots", action="store_true")
+    procargs.add_format(p)
+    p.add_argument("--verdict-by-launcher", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="count", default=0)
     args = p.parse_args(argv)
     if args.agent_commands is not None:
@@ -85,14 +88,15 @@ class ZenohPort:
     """The plant's publishers (each agent's state key, the run's control key): the outbox's port."""
 
     def open(self, session, run: str, n_robots: int) -> None:
+        self.session = session
         self.pubs = [transport.reliable_publisher(session, keys.state(run, i + 1)) for i in range(n_robots)]
         self.ctl = transport.reliable_publisher(session, keys.control(run))
 
     def put_state(self, i: int, payload: bytes) -> None:
-        self.pubs[i].put(payload)
+        transport.put(self.session, self.pubs[i], payload)
 
     def put_control(self, payload: bytes) -> None:
-        self.ctl.put(payload)
+        transport.put(self.session, self.ctl, payload)
 
     def reaches(self, i: int) -> bool:
         return transport.has_subscriber(self.pubs[i])
@@ -124,6 +128,7 @@ class Plant:
         else:
             self.clock = LockstepClock(*parts, bar=bar)
         self.t0 = time.monotonic()
+        self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
 
     # ------------------------------------------------------------------ callbacks
     def on_alive(self, sample):
@@ -204,10 +209,18 @@ class Plant:
         logger.info("run %s waiting for %d agents", self.run_id, self.scn.n_robots)
         self.start()
         if self.realtime:
+            if not getattr(self.args, "no_realtime_priority", False):
+                self.priority = realtime_priority()
+                refused = [f"{who}: {got}" for who, got in self.priority.items() if got.startswith("no realtime")]
+                if refused:
+                    print(f"sim_server: {'; '.join(refused)}: deadlines may be missed on a loaded machine",
+                          file=sys.stderr)
             try:
                 self.clock.run_loop()
             except Aborted as exc:
                 raise RunAborted(str(exc), exc.missing) from None
+            finally:
+                scheduling.ordinary_thread()  # the run folder and the plots are no realtime work
         self.supervise()
 
     def close(self, *, complete: bool, wall_s: float, error=None, missing=()):
@@ -229,8 +242,19 @@ class Plant:
         if self.realtime:
             rt, series = self.clock.figures(self.intake)
             extra.update(rt)
+            extra["realtime_priority"] = self.priority or "left as it was (--no-realtime-priority)"
         self.sup.release()
         return res, extra, series
+
+
+def realtime_priority() -> dict:
+    """Realtime mode, on the clock's thread once every agent is in: the clock at a realtime priority above
+    the transport's threads (which take the agents' reports) and on one CPU of its own choosing, and quick
+    hand-overs between threads. What each got, in words (``summary.json``'s ``realtime_priority``)."""
+    scheduling.quick_thread_switches()
+    transport_got = scheduling.realtime_transport()
+    return {"clock": scheduling.realtime_clock_thread(), "clock_cpu": scheduling.pin_thread(),
+            "transport": transport_got}
 
 
 def main(argv=None) -> int:
@@ -250,7 +274,7 @@ def main(argv=None) -> int:
                                  access_control=rules)  # (a bad endpoint or setting is said now)
         if args.observe:
             transport.session_config(args.zenoh_config, listen=[args.observe], tls=tls)
-        out = Path(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
+        out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
     except (EtswarmError, ValueError) as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
@@ -304,8 +328,11 @@ def main(argv=None) -> int:
                 pass
         try:
             summary_ = runfolder.write(res, out, extra_summary=extra, plots=not args.no_plots and res.steps_done > 1,
-                                       extra_series=series)
+                                       extra_series=series, formats=args.format)
             print(runfolder.headline(out, summary_))
+            if args.mode == "realtime" and not args.verdict_by_launcher and summary_.get("steps_done", 0) > 1:
+                held, line = realtime.verdict(summary_)
+                print(line if held else f"sim_server: {line}", file=sys.stdout if held else sys.stderr)
         finally:
             plant.mirror.close()
             session.close()

@@ -40,7 +40,10 @@ def link_summary(scn, intake, recorder, supervisor) -> dict:
     rows = [m.get("links", {}) for m in intake.finals.values()]
     rows += [m.get("links", {}) for ms in intake.crash_finals.values() for m in ms]
     rows.append(accounting.sent_to_nobody(scn.network, recorder.fired_hist[:recorder.steps_done], links))
-    out = {**accounting.merge_accounting(rows, links), "faults": accounting.fault_timeline(scn)}
+    # what each sender broadcast, by its own count (a realtime step may hold several broadcasts of a robot)
+    sent = recorder.counts
+    out = {**accounting.reconcile(accounting.merge_accounting(rows, links), lambda j, i: sent[j]),
+           "faults": accounting.fault_timeline(scn)}
     for f in out["faults"]:
         if f["kind"] == "crash":
             robot = int(f["what"].split()[-1])

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from etswarm import realtime, stopping
+from etswarm import noise, realtime, stopping
 from etswarm.network import links as netlinks
 
 HOUSEKEEPING_S = 0.02  # supervision at most this often [s]
@@ -38,6 +38,7 @@ class RealtimeClock:
         self.agent_timeout = agent_timeout
         self.clock = clock  # realtime.DeadlineClock, made when the loop starts unless given
         self.late = np.zeros(scn.n_robots, dtype=np.int64)  # inputs that arrived after their step was integrated
+        self.noise_on, _, self.act = noise.arrays(scn)  # actuator noise, the batch engine's draws
         self.ready = threading.Event()  # every step-0 report is in
 
     def on_report(self, kind: str, report) -> bool:
@@ -109,6 +110,8 @@ class RealtimeClock:
                         gone[i] = pr.absent(i, k - 1) or (i + 1) in pr.joining
                     netlinks.apply_crash_policy(u, gone, pr.hold_last, rep.u)
                     rep.silence(gone)
+                if self.noise_on:
+                    noise.actuate(u, self.act[k - 1], gone)
                 run.x += scn.dt * u
                 run.step = k
                 if run.left_bound(k):

@@ -268,10 +268,13 @@ def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, r
     the scenario and kernels, or waiting for the others. Exit 130 or 143, two lines at most, no traceback."""
     cmd = [sys.executable, "-m", who, str(e2e.THESIS), "--run", run_id, "--listen",
            f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun", "--insecure"]
-    cmd += ["--out", str(tmp_path / "run"), "--quiet", "--no-plots"] if who == "sim_server" else ["--id", "1"]
     for delay in (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
         for sig in (signal.SIGINT, signal.SIGTERM):
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=e2e.ROOT)
+            # (a fresh run folder each time: a folder with a result in it is refused)
+            own = ["--out", str(tmp_path / f"run-{delay}-{sig}"), "--quiet", "--no-plots"] if who == "sim_server" \
+                else ["--id", "1"]
+            proc = subprocess.Popen(cmd + own, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    cwd=e2e.ROOT)
             try:
                 time.sleep(delay)
                 proc.send_signal(sig)
@@ -346,6 +349,9 @@ def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
      "network.links=[{from = 4, to = 1, delay_steps = 12}]"],
     ['faults=[{kind = "crash", robot = 3, at = 0.4, restart = 0.9}]'],
     ['faults=[{kind = "crash", robot = 2, at = 0.6, policy = "last"}]'],
+    # noise on, random initial estimates, and a delay that leaves messages in flight at the end
+    ["noise.position_std=0.02", "noise.input_std=0.05", "network.delay_steps=40",
+     'robots.initial_estimates={random = "normal", mean = "true", std = 0.5}'],
 ])
 def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, sets):
     """SPEC §7 in both engines: same trajectories, decisions and message accounting with every fault kind."""
@@ -358,6 +364,9 @@ def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, 
     _assert_equal_to_batch(ts, res)
     assert summary["network"]["links"] == res.network["links"]
     assert summary["network"]["totals"] == res.network["totals"]
+    for name, row in [*summary["network"]["links"].items(), ("totals", summary["network"]["totals"])]:
+        assert row["sent"] == sum(row[c] for c in ("delivered", "lost", "cut", "stale", "dropped",
+                                                   "in_flight_at_end")), name
     for f in summary["network"]["faults"]:
         if f["kind"] == "crash":
             assert f["crash_detected_step"] is not None and f["crash_detected_step"] >= f["start_step"]

@@ -150,15 +150,19 @@ def test_compare_prints_a_table_and_draws_overlays(tmp_path):
     img = mpimg.imread(tmp_path / "lossy" / "plots" / "messages_lost.png")
     assert img[..., :3].std() > 0.02
     proc = subprocess.run(ETSWARM.split() + ["compare", str(tmp_path / "base"), str(tmp_path / "lossy"),
-                                             "--out", str(tmp_path / "cmp")], capture_output=True, text=True,
-                          timeout=120)
+                                             "--out", str(tmp_path / "cmp"), "--csv", str(tmp_path / "cmp.csv")],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0].split()[:3] == ["run", "mode", "trigger"]
-    base, lossy = (ln.split() for ln in lines[2:4])
-    cols = lines[0].split()
-    assert int(lossy[cols.index("lost")]) == s["network"]["totals"]["lost"] + s["network"]["totals"]["cut"] \
-        + s["network"]["totals"]["dropped"]
-    assert int(base[cols.index("lost")]) == 0
+    # both runs are of the config "thesis": told apart by their folders
+    assert lines[2].startswith("thesis [base]") and lines[3].startswith("thesis [lossy]")
+    import csv
+
+    with open(tmp_path / "cmp.csv") as fh:
+        base, lossy = csv.DictReader(fh)
+    tot = s["network"]["totals"]
+    assert int(lossy["lost"]) == tot["lost"] + tot["cut"] + tot["dropped"] and int(base["lost"]) == 0
+    assert lossy["folder"] == str(tmp_path / "lossy") and float(lossy["final_est"]) == max(s["final"]["estimation_error"])
     for name in ("estimation_errors.png", "centroid_errors.png", "formation_errors.png"):
         assert mpimg.imread(tmp_path / "cmp" / name)[..., :3].std() > 0.02

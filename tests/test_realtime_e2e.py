@@ -14,7 +14,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from etswarm import batch, scenario
+from etswarm import batch, realtime, scenario
 
 import e2e
 from test_rerun import _check as check_recording
@@ -102,8 +102,28 @@ def test_a_realtime_run_tracks_the_batch_run_and_reports_its_timing(tmp_path, ru
         assert obs.count("plant", None, "state", "state") == 4 * steps
         img = mpimg.imread(tmp_path / "run" / "plots" / "latency.png")
         assert img[..., :3].std() > 0.02
+        # the last line says whether the run held, with its figures; the OS granted what the summary says
+        held, line = realtime.verdict(summary)
+        last = (proc.stdout if held else proc.stderr).strip().splitlines()[-1]
+        assert last.endswith(line)
+        prio = summary["realtime_priority"]
+        assert set(prio) == {"clock", "clock_cpu", "transport"}
+        if os.geteuid() == 0:
+            assert prio["clock"] == "SCHED_FIFO priority 10" and prio["transport"].startswith("SCHED_FIFO priority 5")
     finally:
         obs.close()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_a_realtime_run_that_cannot_keep_up_says_so(tmp_path, run_id):
+    """A step far below what the machine holds (0.2 ms): the run completes and its last line warns in words."""
+    proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", "duration=0.4", "--set", "dt=0.0002")
+    assert proc.returncode == 0, proc.stderr
+    summary, _ = e2e.load_run(tmp_path / "run")
+    held, line = realtime.verdict(summary)
+    assert not held
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last == f"etswarm: {line}" and "did not keep up" in last and "larger dt" in last
     e2e.assert_no_process_left(run_id)
 
 
@@ -133,6 +153,12 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     assert summary["complete"] is True and summary["mode"] == "realtime"
     net = summary["network"]
     tot = net["totals"]
+    for name, row in [*net["links"].items(), ("totals", tot)]:  # every message accounted for
+        assert row["sent"] == sum(row[c] for c in ("delivered", "lost", "cut", "stale", "dropped",
+                                                   "in_flight_at_end")), name
+    # sent is what the senders broadcast (a ring: each broadcast on one link), not only what arrived
+    for j in range(1, 5):
+        assert net["links"][f"{j}->{j % 4 + 1}"]["sent"] == summary["broadcasts"][j - 1]
     assert 0.2 < tot["lost"] / max(tot["sent"] - tot["cut"] - tot["dropped"], 1) < 0.4
     assert net["links"]["1->2"]["cut"] > 0
     # the partition cuts the two links between the groups (2 -> 3 and 4 -> 1), and no other link after 0.6 s

@@ -83,12 +83,46 @@ def test_pareto_front_on_a_hand_made_table():
     assert sweep.pareto_front(ratio, error).tolist() == [True, True, True, False, False, True]
 
 
-def test_best_point_is_the_fewest_broadcasts_among_the_converged():
-    rows = [{"broadcasts": 10, "converged": False, "integral_estimation_error": 1.0},
-            {"broadcasts": 30, "converged": True, "integral_estimation_error": 2.0},
-            {"broadcasts": 20, "converged": True, "integral_estimation_error": 3.0}]
+def test_best_point_is_the_fewest_broadcasts_among_the_converged_within_the_budget():
+    rows = [{"broadcasts": 10, "converged": False, "integral_estimation_error": 1.0, "final_estimation_error": 1.0},
+            {"broadcasts": 30, "converged": True, "integral_estimation_error": 2.0, "final_estimation_error": 1e-4},
+            {"broadcasts": 20, "converged": True, "integral_estimation_error": 3.0, "final_estimation_error": 1e-2}]
     assert sweep.best_point(rows) == 2
+    assert sweep.best_point(rows, {"final_estimation_error": 1e-3}) == 1
+    assert sweep.best_point(rows, {"final_estimation_error": 1e-5}) is None
     assert sweep.best_point([rows[0]]) is None
+    # the default budget: within 1.5 x the smallest integral error among the converged (2.0 -> 3.0 kept)
+    limits, words = sweep.budget_of(rows, {})
+    assert limits == {"integral_estimation_error": 3.0} and "default" in words
+    assert sweep.best_point(rows, limits) == 2
+    rows[2]["integral_estimation_error"] = 3.5
+    assert sweep.best_point(rows, sweep.budget_of(rows, {})[0]) == 1
+
+
+def test_the_front_holds_converged_points_only():
+    # the grid of the issue: large delta_bar points do not converge, and they have the fewest broadcasts
+    params = [sweep.parse_param("trigger.sigma=0.5,0.9,0.99"), sweep.parse_param("trigger.delta_bar=10,100,1000")]
+    rows = sweep.run(sweep.build_points(THESIS, params), jobs=1)
+    conv = [r["converged"] for r in rows]
+    assert 0 < sum(conv) < len(rows)
+    mask = sweep.front_mask(rows, "integral_estimation_error")
+    assert mask.any() and not any(m and not c for m, c in zip(mask, conv))
+    # over all points the front would hold the unconverged ones (what the old pareto.png drew)
+    everything = sweep.pareto_front([r["broadcast_ratio"] for r in rows],
+                                    [r["integral_estimation_error"] for r in rows])
+    assert any(m and not c for m, c in zip(everything, conv))
+    # the front is the pareto front of the converged rows, exactly
+    idx = [i for i, c in enumerate(conv) if c]
+    sub = sweep.pareto_front([rows[i]["broadcast_ratio"] for i in idx], [rows[i]["integral_estimation_error"] for i in idx])
+    assert [i for i in idx if sub[idx.index(i)]] == list(mask.nonzero()[0])
+
+
+def test_the_boundary_of_the_swept_range():
+    params = [("trigger.sigma", [0.5, 0.9, 0.99]), ("trigger.delta_bar", [10.0, 100.0])]
+    rows = [{"trigger.sigma": 0.9, "trigger.delta_bar": 10.0}]
+    assert sweep.on_boundary(rows, 0, params) == ["trigger.delta_bar = 10.0 is the smallest swept"]
+    rows = [{"trigger.sigma": 0.99, "trigger.delta_bar": 100.0}]
+    assert len(sweep.on_boundary(rows, 0, params)) == 2
 
 
 @pytest.mark.parametrize("spec,needle", [
@@ -111,8 +145,8 @@ def _cli(*args):
 @pytest.mark.parametrize("param,needles", [
     ("trigger.sigma=0.1:0.9", ["start:stop:count"]),
     ("trigger.sgima=0.1,0.2", ["unknown key", "trigger.sgima"]),
-    ("trigger.sigma=0.5,1.2", ["trigger.sigma = 1.2", "(0, 1)"]),
-    ("trigger.epsilon=0.2,0.9", ["trigger.epsilon = 0.9", "lambda_M"]),
+    ("trigger.sigma=1.2,1.5", ["no point", "trigger.sigma = 1.2", "(0, 1)"]),
+    ("trigger.epsilon=0.9,0.95", ["no point", "trigger.epsilon = 0.9", "lambda_M"]),
 ])
 def test_bad_sweeps_give_one_line_and_exit_2(tmp_path, param, needles):
     proc = _cli("sweep", THESIS, "--param", param, "--out", tmp_path / "sw", "--quiet")
@@ -124,10 +158,26 @@ def test_bad_sweeps_give_one_line_and_exit_2(tmp_path, param, needles):
     assert not (tmp_path / "sw" / "sweep.csv").exists()
 
 
+@pytest.mark.parametrize("param,bad,needle", [
+    ("trigger.sigma=0.5,1.2", "1.2", "(0, 1)"),
+    ("trigger.epsilon=0.2,0.9", "0.9", "lambda_M"),
+])
+def test_an_invalid_point_is_a_row_with_its_reason(tmp_path, param, bad, needle):
+    proc = _cli("sweep", THESIS, "--param", param, "--set", "duration=1.0", "--out", tmp_path / "sw", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 invalid" in proc.stdout
+    with open(tmp_path / "sw" / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    key = param.split("=")[0]
+    good, wrong = rows
+    assert good["error"] == "" and int(good["broadcasts"]) > 0 and good["pareto"] in ("true", "false")
+    assert wrong[key] == bad and needle in wrong["error"] and wrong["broadcasts"] == "" and wrong["pareto"] == "false"
+
+
 def test_sweep_folder_from_the_cli(tmp_path):
     out = tmp_path / "sw"
     proc = _cli("sweep", THESIS, "--param", "trigger.sigma=0.3:0.9:3", "--param", "trigger.delta_bar=0.5,4",
-                "--set", "duration=3.0", "--jobs", "2", "--out", out)
+                "--set", "duration=3.0", "--set", "tolerance=0.4", "--jobs", "2", "--out", out, "--format", "png,pdf")
     assert proc.returncode == 0, proc.stderr
     assert "sweep folder" in proc.stdout.strip().splitlines()[-1]
     with open(out / "sweep.csv") as fh:
@@ -139,7 +189,7 @@ def test_sweep_folder_from_the_cli(tmp_path):
         assert col in rows[0]
     # a row equals `etswarm simulate` of that point, run separately
     r = rows[4]  # sigma 0.9, delta_bar 0.5
-    sim = _cli("simulate", THESIS, "--set", "duration=3.0", "--set", f"trigger.sigma={r['trigger.sigma']}",
+    sim = _cli("simulate", THESIS, "--set", "duration=3.0", "--set", "tolerance=0.4", "--set", f"trigger.sigma={r['trigger.sigma']}",
                "--set", f"trigger.delta_bar={r['trigger.delta_bar']}", "--out", tmp_path / "one", "--no-plots",
                "--quiet")
     assert sim.returncode == 0, sim.stderr
@@ -147,17 +197,54 @@ def test_sweep_folder_from_the_cli(tmp_path):
     assert int(r["broadcasts"]) == s["broadcasts_total"]
     assert float(r["integral_estimation_error"]) == s["integral_estimation_error"]
     assert float(r["final_estimation_error"]) == max(s["final"]["estimation_error"])
-    # best.toml: the fewest broadcasts among converged points, and it runs
+    # best.toml: the fewest broadcasts among converged points within the default budget, and it runs
     converged = [x for x in rows if x["converged"] == "true"]
-    assert (out / "best.toml").exists() == bool(converged)
-    if converged:
-        fewest = min(int(x["broadcasts"]) for x in converged)
-        best = scenario.load(out / "best.toml")
-        assert int(batch.simulate(best).broadcasts.sum()) == fewest
+    assert converged
+    limit = 1.5 * min(float(x["integral_estimation_error"]) for x in converged)
+    fewest = min(int(x["broadcasts"]) for x in converged if float(x["integral_estimation_error"]) <= limit)
+    best = scenario.load(out / "best.toml")
+    assert int(batch.simulate(best).broadcasts.sum()) == fewest
+    assert "default" in (out / "best.toml").read_text().splitlines()[0]
+    front = [x for x in rows if x["pareto"] == "true"]
+    assert front and all(x["converged"] == "true" for x in front)
     import matplotlib.image as mpimg
 
     img = mpimg.imread(out / "pareto.png")
     assert img.shape[0] > 200 and img[..., :3].std() > 0.02
+    assert (out / "pareto.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+def test_a_sweep_over_seeds(tmp_path):
+    out = tmp_path / "sw"
+    proc = _cli("sweep", THESIS, "--param", "trigger.sigma=0.5,0.9", "--seeds", "3", "--seed-start", "4",
+                "--set", "duration=2.0", "--set", "noise.position_std=0.01", "--out", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    with open(out / "sweep_seeds.csv") as fh:
+        runs = list(csv.DictReader(fh))
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["seed"] for r in runs] == ["4", "5", "6"] * 2  # integers, not 4.0
+    assert len(rows) == 2 and rows[0]["seeds"] == "3"
+    for row in rows:
+        mine = [r for r in runs if r["trigger.sigma"] == row["trigger.sigma"]]
+        for fig in ("broadcasts", "final_estimation_error", "integral_estimation_error"):
+            values = [float(r[fig]) for r in mine]
+            assert float(row[fig]) == pytest.approx(sum(values) / 3, rel=1e-12)
+        values = [float(r["final_estimation_error"]) for r in mine]
+        assert len(set(values)) == 3  # the seeds differ (the noise is seeded)
+        lo, hi = float(row["final_estimation_error_ci95_lo"]), float(row["final_estimation_error_ci95_hi"])
+        assert lo < min(values) and max(values) < hi  # t(2) = 4.3: the 95 % interval of 3 holds all 3
+        assert row["converged"] == ("true" if all(r["converged"] == "true" for r in mine) else "false")
+    # one seed's row is that seed run alone
+    one = _summary_of({"trigger.sigma": 0.9, "seed": 5}, "duration=2.0", "noise.position_std=0.01")
+    assert int(runs[4]["broadcasts"]) == one["broadcasts_total"]
+
+
+def test_a_swept_integer_key_is_written_as_an_integer():
+    rows = sweep.run(sweep.build_points(THESIS, [sweep.parse_param("seed=0:2:3")],
+                                        overrides=["duration=0.3", "noise.position_std=0.01"]), jobs=1)
+    assert [r["seed"] for r in rows] == [0, 1, 2] and all(type(r["seed"]) is int for r in rows)
+    assert len({r["final_estimation_error"] for r in rows}) == 3
 
 
 def test_ray_backend_on_a_local_instance():

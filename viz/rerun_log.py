@@ -138,7 +138,10 @@ def process_logger(args, run_id: str, scn):
         return None
     rec = open_stream(run_id, n_robots=scn.n_robots, save=save, connect=args.rerun_connect, spawn=args.spawn,
                       serve=args.serve, headless=args.headless)
-    return RunLogger(rec, scn, every=procargs.rerun_every(args, scn.dt)) if rec is not None else None
+    # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
+    background = getattr(args, "mode", "lockstep") == "realtime"
+    return (RunLogger(rec, scn, every=procargs.rerun_every(args, scn.dt), background=background)
+            if rec is not None else None)
 
 
 def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int) -> Path | None:
@@ -166,7 +169,7 @@ def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int) -> Pat
 class RunLogger:
     """Buffers frames of one process's part and sends them as columns. Every method is failure-safe."""
 
-    def __init__(self, rec, scn, *, every: int):
+    def __init__(self, rec, scn, *, every: int, background: bool = False):
         self.rec = rec
         self.scn = scn
         self.every = every
@@ -179,6 +182,32 @@ class RunLogger:
         self.trail: list = []
         self.frame_no = 0
         self.ok = rec is not None
+        self.queue = None  # background: the frames go to a sender thread, off the caller's (a clock's) path
+        if background and self.ok:
+            import queue
+            import threading
+
+            self.queue = queue.SimpleQueue()
+            self.sender = threading.Thread(target=self._send_queued, name="rerun-sender", daemon=True)
+            self.sender.start()
+
+    def _send_queued(self):
+        """The sender thread: it logs what the caller queued, at a lower priority than the caller."""
+        from etswarm import scheduling
+
+        scheduling.background_thread()
+        while True:
+            job = self.queue.get()
+            if job is None:
+                return
+            self._guard(*job)
+
+    def _run(self, fn, *a):
+        """``fn(*a)`` now, or on the sender thread."""
+        if self.queue is not None:
+            self.queue.put((fn, *a))
+        else:
+            self._guard(fn, *a)
 
     def _guard(self, fn, *a):
         if not self.ok:
@@ -240,18 +269,18 @@ class RunLogger:
         if len(self.trail) > self.trail_len:
             self.trail.pop(0)
         if self.frame_no % SLOW_EVERY == 0:
-            self._guard(self._slow, k, s1d)
+            self._run(self._slow, k, np.asarray(s1d).copy(), np.stack(self.trail))
         self.frame_no += 1
         if len(self.frames.get("errors/centroid", ())) >= FLUSH_FRAMES:
             self.flush()
 
-    def _slow(self, k, s1d):
+    def _slow(self, k, s1d, path):
         import rerun as rr
 
         rec = self.rec
         rec.set_time("step", sequence=int(k))
         rec.set_time("sim_time", duration=k * self.scn.dt)
-        path = np.stack(self.trail)  # (T, N, 2)
+        # path: the trail (T, N, 2)
         for i in range(self.n):
             rec.log(f"world/robots/{i + 1}/trail", rr.LineStrips2D([path[:, i]]))
         poly = self.scn.offsets[:, :2] + np.asarray(s1d[:2])
@@ -270,12 +299,13 @@ class RunLogger:
             self._buf(f"events/{robot}", k, float(robot))
 
     def flush(self):
-        self._guard(self._flush)
+        frames, self.frames = self.frames, {}
+        if frames:
+            self._run(self._flush, frames)
 
-    def _flush(self):
+    def _flush(self, frames):
         import rerun as rr
 
-        frames, self.frames = self.frames, {}
         dt = self.scn.dt
         for entity, items in frames.items():
             if not items:
@@ -296,6 +326,10 @@ class RunLogger:
         """Send what is buffered and end this process's stream: a file part gets its footer now (a part
         read while its process lives on would otherwise be an unfinished file), a viewer sees the end."""
         self.flush()
+        if self.queue is not None:
+            self.queue.put(None)
+            self.sender.join()
+            self.queue = None
         if self.rec is not None:
             try:
                 self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)

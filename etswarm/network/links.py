@@ -140,14 +140,25 @@ def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, 
     if jit > jitter[e]:
         jit = jitter[e]
     usable = k + delay[e] + jit
+    free, oldest = -1, -1
     for q in range(pend_stamp.shape[1]):
         if pend_stamp[e, q] < 0:
-            pend_stamp[e, q] = k
-            pend_usable[e, q] = usable
-            for j in range(n_robots):
-                for d in range(dims):
-                    pend_val[e, q, j, d] = value[j, d]
-            return
+            free = q
+            break
+        if oldest < 0 or pend_stamp[e, q] < pend_stamp[e, oldest]:
+            oldest = q
+    if free < 0:
+        # every slot holds a message: only a realtime receiver that fell behind gets here (the batch and
+        # lockstep engines never hold more than delay + 1). The oldest stamp is the one a newer one supersedes.
+        counters[e, STALE] += 1
+        if pend_stamp[e, oldest] > k:
+            return  # this message is the oldest: it is the stale one
+        free = oldest
+    pend_stamp[e, free] = k
+    pend_usable[e, free] = usable
+    for j in range(n_robots):
+        for d in range(dims):
+            pend_val[e, free, j, d] = value[j, d]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -185,6 +196,11 @@ def deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, de
             else:
                 counters[e, STALE] += 1
             pend_stamp[e, best] = -1
+
+
+def in_flight(pend_stamp) -> np.ndarray:
+    """Messages still in flight per link (E,): sent, and neither delivered nor known lost yet."""
+    return (np.asarray(pend_stamp) >= 0).sum(axis=1)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
