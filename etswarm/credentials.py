@@ -119,7 +119,10 @@ def observer_session(cred_dir, endpoint: str, path) -> Path:
     """Write the JSON5 session file of an observer: peer mode, it connects to ``endpoint`` (the plant's
     observer endpoint) with the observer's identity, and listens nowhere."""
     body = {"mode": "peer", "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            "listen": {"endpoints": []}, "connect": {"endpoints": [endpoint]},
+            "listen": {"endpoints": []},
+            # an observer started before the run retries quickly, so it does not miss the run's start
+            "connect": {"endpoints": [endpoint],
+                        "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}},
             "transport": {"link": {"tls": tls(cred_dir, "observer")}}}
     path = Path(path)
     path.write_text("// An observer of one etswarm run: zenoh.Config.from_file(this file), then subscribe to the\n"

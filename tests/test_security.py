@@ -242,6 +242,9 @@ def test_the_observer_credential_reads_the_mirror_and_cannot_write(tmp_path, run
     try:
         obs = zenoh.open(zenoh.Config.from_file(str(launch.observer_file)))
         mirror = Seen(obs, f"etswarm/{run_id}/mirror/**")
+        deadline = time.monotonic() + 20
+        while not list(obs.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.02)  # the session file's quick retries find the plant once it listens
         time.sleep(1.5)
         _forgeries(obs, run_id, 300)  # on the run's keys: no link carries them anywhere
         obs.put(keys.mirror(run_id, keys.estimate(run_id, 1)), b"\x00")  # and on the mirror: nobody takes it
