@@ -110,14 +110,17 @@ class Robot:
         self.t_start = time.monotonic()
         self.startup_s = None
         self.zero_u = np.zeros(scn.dims)
-        self.viz = None  # viz.rerun_log.RunLogger when this agent logs to rerun
+        self.viz = None  # viz.rerun_log.RunLogger when this (realtime) agent logs to rerun
+        self.viz_seen: dict = {}  # realtime: latency and age samples already in the recording
         self.waiting = False
         self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
         self.wait_s = 0.0
         self.wait_t0 = 0.0
         self.status_sent: dict = {}
         # the layouts of a tick's messages (fixed width, cheap to write and to read)
-        self.lay_report = {k: layout.input_layout(k, scn.n_robots, scn.dims) for k in ("init", "input")}
+        self.detect = scn.detection is not None
+        self.lay_report = {k: layout.input_layout(k, scn.n_robots, scn.dims, self.detect) for k in ("init", "input")}
+        self.no_residual = np.zeros(scn.n_robots)  # (an init report has run no detector step yet)
         self.lay_est = layout.estimate_layout(scn.n_robots, scn.dims, stamped=self.realtime)
         self.latency_ms = {j: array.array("d") for j in self.in_nb}
         self.age_ms = array.array("d")
@@ -268,7 +271,8 @@ class Robot:
             self._replay_early()
             fired = self.local.trigger(k, x)
             self._report("init", k, self.zero_u, fired)
-            self._visualise(k, fired)
+            if self.viz is not None:
+                self._visualise(k, fired)
         elif kind == "state":  # this agent's process dies before step k+1 (a crash fault): no trigger for k+1
             self.local.deliver(k)  # sub-step 2 of step k: the link model decides what is usable now
             u = self.local.step(k, x)
@@ -281,7 +285,8 @@ class Robot:
                 self.viz.close()
             self._end(0, None)
         else:  # stop
-            self.local.deliver(k)  # the last step has its delivery too (SPEC §3)
+            self.local.deliver(k)  # the last step has its delivery too (SPEC §3), and its detector step
+            self.local.detect(k, x)
             if self.realtime:  # neighbours' last broadcasts may still be in flight; take them, then leave
                 threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
             else:  # every broadcast up to the last step is in; report and leave
@@ -299,8 +304,14 @@ class Robot:
         The report first: the plant's tick waits for it, while a broadcast is used only at the next step,
         whose tick carries the count a receiver waits for (SPEC §6)."""
         lo = self.local
-        self.port.put_input(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0],
-                                                         lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0]))
+        if self.detect:  # with the detector's residual norms and alarm of this step, for the record
+            self.port.put_input(self.lay_report[kind].encode(
+                self.rid, step, self.seq_input, u, lo.xhat[0], lo.residual if kind == "input" else self.no_residual,
+                lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0], lo.alarm if kind == "input" else 0))
+        else:
+            self.port.put_input(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0],
+                                                             lo.broadcasts, fired, lo.missed(), lo.dnorm[0],
+                                                             lo.thr[0]))
         self.seq_input += 1
         if fired:
             k_next = step + 1 if kind == "input" else step
@@ -327,12 +338,23 @@ class Robot:
         return out
 
     def _visualise(self, k, fired):
-        """This agent's part of the recording at step k: its view of the team, and its broadcasts."""
-        if self.viz is not None:
-            if k % self.viz.every == 0:
-                self.viz.agent_frame(self.rid, k, self.local.xhat[0])
-            if fired:
-                self.viz.event(self.rid, k)
+        """A realtime agent's part of the recording at step k: the latency and information age of what it
+        received since its last frame (the plant logs the estimates and broadcasts every agent reports)."""
+        if self.viz is not None and k % self.viz.every == 0:
+            self._timing(k)
+
+    def _timing(self, k):
+        seen = self.viz_seen
+        lat = {}
+        for j, a in self.latency_ms.items():
+            if len(a) > seen.get(j, 0):
+                lat[f"{j}-{self.rid}"] = float(np.median(np.frombuffer(a, dtype=np.float64)[seen.get(j, 0):]))
+                seen[j] = len(a)
+        age = None
+        if len(self.age_ms) > seen.get("age", 0):
+            age = float(np.median(np.frombuffer(self.age_ms, dtype=np.float64)[seen.get("age", 0):]))
+            seen["age"] = len(self.age_ms)
+        self.viz.timing(self.rid, k, lat, age)
 
     def _bye(self, step):
         delivered = {f"{j}->{self.rid}": self.inbox.heard(j) for j in self.in_nb}
@@ -342,7 +364,15 @@ class Robot:
                                         links=self.local.link_report(),
                                         rejected=dict(self.rejected), startup_s=self.startup_s,
                                         estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
-                                        wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0)))
+                                        wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0),
+                                        **self._last_detection()))
+
+    def _last_detection(self) -> dict:
+        """The final report's residual norms and alarm of the last step (a detecting run), if computed."""
+        res = self.local.residual
+        if not self.detect or not np.isfinite(res).all():
+            return {}
+        return {"residual": res.tolist(), "alarm": self.local.alarm}
 
     def status(self, now: float | None = None) -> bytes | None:
         """The agent's status for the plant while the run goes on, if there is news: its rejection counts, and
@@ -462,7 +492,8 @@ def main(argv=None) -> int:
             if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
-        robot.viz = rerun_log.process_logger(args, args.run, scn)
+        # the plant logs every agent's estimates and broadcasts; only a realtime agent has figures of its own
+        robot.viz = rerun_log.process_logger(args, args.run, scn) if args.mode == "realtime" else None
         scheme, tls = procargs.security(args, acl.agent_role(args.id))
         listen = args.listen or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
         connect = args.connect or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT}"]

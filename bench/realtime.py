@@ -1,7 +1,10 @@
 """Realtime-mode figures (SPEC §6): deadline misses, transport latency, information age and the final errors
 against the batch engine at the same step, for the thesis scenario with N = 4, 8, 16 robots (ring).
 
-    python bench/realtime.py [--sizes 4,8,16] [--dts 0.002] [--duration 12] [--repeat 1]
+    python bench/realtime.py [--sizes 4,8,16] [--dts 0.002] [--duration 12] [--repeat 1] [--recording on|off|both]
+
+With ``--recording both`` each repeat runs with and without the rerun recording, interleaved, and the
+last lines give the median deadline misses and late inputs of each and their difference.
 
 Each run is a real `etswarm launch --mode realtime` (plant + N agent processes over Zenoh on loopback).
 Prints figures; asserts nothing. The machine is shared and noisy: run it on a quiet machine.
@@ -10,6 +13,7 @@ Prints figures; asserts nothing. The machine is shared and noisy: run it on a qu
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -53,18 +57,21 @@ def main():
     ap.add_argument("--dts", default="0.002", help="steps [s] to try, e.g. 0.001,0.002,0.005")
     ap.add_argument("--duration", type=float, default=12.0, help="simulated = wall seconds per run")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--no-recording", action="store_true",
-                    help="runs without the rerun recording (by default each run records, as a launch does)")
+    ap.add_argument("--recording", choices=("on", "off", "both"), default="on",
+                    help="runs with the rerun recording (on, as a launch does), without it, or both interleaved")
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     print(f"machine: {os.cpu_count()} cores; {args.duration:g} s runs of the thesis scenario (ring, both tasks, "
           "estimation_error trigger)")
-    print(f"{'N':>3} {'dt ms':>5} {'misses':>8} {'worst ms':>8} {'lat med':>7} {'p99':>6} {'max':>6} "
+    modes = {"on": [True], "off": [False], "both": [True, False]}[args.recording]
+    tally = {}
+    print(f"{'N':>3} {'dt ms':>5} {'rec':>3} {'misses':>8} {'worst ms':>8} {'lat med':>7} {'p99':>6} {'max':>6} "
           f"{'age med':>7} {'p99':>6} {'late in':>7} {'final est rt/batch':>18} {'centroid':>8} {'formation':>9}")
     for n in (int(v) for v in args.sizes.split(",")):
         for dt in (float(v) for v in args.dts.split(",")):
-            for _ in range(args.repeat):
-                s, ref = one(n, dt, args.duration, record=not args.no_recording)
+            for _, record in ((r, m) for r in range(args.repeat) for m in modes):
+                s, ref = one(n, dt, args.duration, record=record)
+                rec = "on" if record else "off"
                 if not s.get("complete", True):
                     print(f"{n:3d} {dt * 1e3:5.1f}  run incomplete: {s.get('error', '?')}")
                     continue
@@ -74,13 +81,21 @@ def main():
                           fin["centroid_error"] / float(ref.centroid_error[-1]),
                           fin["formation_error"] / float(ref.formation_error[-1]))
                 late = s["late_inputs"] / (n * ref.scenario.steps)
-                print(f"{n:3d} {dt * 1e3:5.1f} {100 * dm['fraction']:7.2f}% {_f(dm['worst_late_ms'], 8, 2)} "
+                tally.setdefault((n, dt, rec), []).append((100 * dm["fraction"], 100 * late))
+                print(f"{n:3d} {dt * 1e3:5.1f} {rec:>3} {100 * dm['fraction']:7.2f}% {_f(dm['worst_late_ms'], 8, 2)} "
                       f"{_f(lat['median'], 7, 3)} {_f(lat['p99'], 6, 2)} {_f(lat['max'], 6, 1)} "
                       f"{_f(age['median'], 7, 2)} {_f(age['p99'], 6, 1)} "
                       f"{100 * late:6.2f}% {ratios[0]:18.2f} {ratios[1]:8.2f} {ratios[2]:9.2f}")
     print("misses: steps whose work ended after the next step was due; lat: one-way estimate latency [ms]; "
           "age: age of the neighbour values used [ms]; late in: inputs that missed their step; "
           "final errors as realtime / batch at the same dt")
+    for (n, dt, rec), v in sorted(tally.items()):
+        if rec == "on" and (n, dt, "off") in tally:
+            on = [statistics.median(c) for c in zip(*v)]
+            off = [statistics.median(c) for c in zip(*tally[(n, dt, "off")])]
+            print(f"N = {n}, dt = {dt * 1e3:g} ms, medians: misses {on[0]:.2f} % with the recording, {off[0]:.2f} % "
+                  f"without ({on[0] - off[0]:+.2f} pp); late inputs {on[1]:.2f} % and {off[1]:.2f} % "
+                  f"({on[1] - off[1]:+.2f} pp)")
 
 
 if __name__ == "__main__":

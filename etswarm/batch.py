@@ -25,13 +25,14 @@ import time
 import numpy as np
 from numba import njit
 
+from etswarm import actuator, detection
 from etswarm import graph as graphs
 from etswarm import noise
 from etswarm.network import accounting, links as netlinks
 from etswarm import trigger as triggers
 from etswarm.analysis import Design, design
 from etswarm.metrics import aggregate_step, finish_aggregates, record_step
-from etswarm.observer import advance
+from etswarm.observer import advance, residuals
 from etswarm.record import Recorder, RunResult, diverged
 
 logger = logging.getLogger(__name__)
@@ -50,14 +51,20 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 counts, last_time, x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
                 rec_every, xhat_rec, keep_history, agg, agg_sq, missed_hist,
                 net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni,
-                link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last):
+                link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last,
+                act_robot, act_start, act_end, act_gain, act_bias,
+                det_on, det_params, det_r, det_norms, det_above, det_below, det_flagged, det_alarm, det_latched,
+                det_bhat, res_hist, alarm_hist):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
 
     Arguments: the scenario and graph, the noise (:func:`etswarm.noise.arrays`:
     with ``noise_on`` each agent works from its measured own position and each
     robot applies its input with actuator noise), the engine's state, the
     recorder's arrays (:meth:`etswarm.record.Recorder.kernel_args`), then the
-    link state (:class:`etswarm.network.links.LinkState`). With ``net_on`` every broadcast goes
+    link state (:class:`etswarm.network.links.LinkState`), the actuator faults
+    (:meth:`etswarm.actuator.Faults.arrays`), then the detectors (:mod:`etswarm.detection`: with
+    ``det_on`` each agent's residuals, alarm and accommodation after sub-step 2, recorded into
+    ``res_hist`` (rows like the error records) and ``alarm_hist`` (K+1 rows)). With ``net_on`` every broadcast goes
     through the link model and the fault schedule (SPEC §7); without, the
     network is perfect. Without history (sweeps) the metrics are only
     aggregated (:func:`aggregate_step`, the same numbers) and row 0 of the
@@ -85,6 +92,8 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                     xhat[i] = xhat0[i]
                     last[i] = xhat0[i]
                     netlinks.reset_links(in_ptr[i], in_ptr[i + 1], link_src, xhat0, held, held_stamp, ge_bad)
+                    if det_on:
+                        detection.reset(i, det_above, det_below, det_flagged, det_alarm, det_latched, det_bhat)
         # 1. trigger
         triggers.evaluate(kind, k, t, xhat, last, ids, xm, n_robots, params, fired, dnorm, thr)
         if net_on:
@@ -103,8 +112,16 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
         # 2. delivery
         if net_on:
             netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
-        # metrics of step k
+        # fault detection of step k, from what each agent holds now (etswarm.detection)
         h = k if keep_history else 0
+        if det_on:
+            for i in range(n_agents):
+                gone[i] = net_on and down[i, k]
+            residuals(xhat, ids, xm, held, in_ptr, gone, det_r, det_norms)
+            detection.detect(t, det_norms, gone, det_params, det_above, det_below, det_flagged, det_alarm)
+            res_hist[h] = det_norms
+            alarm_hist[k] = det_alarm
+        # metrics of step k
         if net_on:  # messages that did not get through so far (lost, cut, or to a crashed agent)
             missed_hist[h] = netlinks.missed(counters)
         if lean:
@@ -122,6 +139,8 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 if down[i, k]:
                     frozen[i] = xhat[i]
         advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
+        if det_on:  # (gone: as at the detection above)
+            detection.accommodate(dt, ko, ids, det_r, det_alarm, gone, det_params, det_latched, det_bhat, u_app)
         if net_on:  # a crashed agent computes nothing; its robot follows the crash policy
             for i in range(n_agents):
                 if down[i, k]:
@@ -134,6 +153,7 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
             for i in range(n_agents):
                 gone[i] = net_on and down[i, k]
             noise.actuate(u_app, act[k], gone)
+        actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
         diverged = False
         for i in range(n_agents):
             for d in range(dims):
@@ -160,6 +180,10 @@ class BatchEngine:
         self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
         self.noise = noise.arrays(scn)  # (on, measurement, actuation)
+        self.actuator = (scn.actuator or actuator.none(scn.dims)).arrays()
+        self.det = scn.detection
+        self.det_state = detection.State(scn.n_robots, scn.n_robots, scn.dims)
+        self.det_params = self.det.params if self.det is not None else np.zeros(6)
         self.x_meas = np.zeros((scn.n_robots, scn.dims))
         # state
         self.x = scn.x0.copy()
@@ -196,7 +220,8 @@ class BatchEngine:
                     topo.link_src, topo.out_ptr, topo.out_links, scn.xhat0, scn.divergence_bound_m,
                     *self.noise, self.x_meas,
                     self.x, self.xhat, self.last, self.held, self.held_stamp, self.u_app, self.fired, self.dnorm,
-                    self.thr, *rec.kernel_args(), *self.net)
+                    self.thr, *rec.kernel_args(), *self.net, *self.actuator, self.det is not None, self.det_params,
+                    *self.det_state.arrays(), rec.res_hist, rec.alarm_hist)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_stop - self.k
         self.k = k_stop

@@ -58,6 +58,7 @@ def cmd_simulate(args) -> int:
     every = procargs.rerun_every(args, scn.dt)
     out = (runfolder.fresh_out(args.out) if args.out
            else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
+    viewer = _web_viewer(args)
     engine = batch.BatchEngine(scn, record_every=every)
     _announce(scn)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
@@ -69,8 +70,9 @@ def cmd_simulate(args) -> int:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # the data is out: Ctrl-C may stop the plots
         if not args.no_rerun:
             recording.append(launch.record_run(run_dir, save=args.save or str(out / "recording.rrd"),
-                                               connect=args.rerun_connect, spawn=args.spawn, serve=args.serve,
-                                               headless=args.headless, every=every))
+                                               connect=viewer.grpc_url if viewer else args.rerun_connect,
+                                               spawn=args.spawn, serve=args.serve, headless=args.headless,
+                                               every=every))
 
     if not res.complete and "diverged" not in res.extra:
         print(f"etswarm: interrupted at step {res.steps_done} of {scn.steps + 1}; the run folder keeps the steps "
@@ -81,6 +83,11 @@ def cmd_simulate(args) -> int:
     for proc in recording:
         proc.wait()
     print(runfolder.headline(out, summary))
+    if viewer is not None:
+        try:
+            _keep_serving(viewer)
+        finally:
+            viewer.stop()
     if "diverged" in res.extra:
         print(f"etswarm: {res.extra['diverged']['message']}", file=sys.stderr)
         return EXIT_FAILED
@@ -98,7 +105,7 @@ def _simulate_seeds(args) -> int:
     if "seed" in {o.split("=", 1)[0].strip() for o in args.overrides}:
         raise EtswarmError("--seeds and --set seed=... both set the seed: give one (--seed-start moves the seeds)")
     scn = _load(args)
-    if args.save or args.spawn or args.rerun_connect or args.serve:
+    if args.save or args.spawn or args.rerun_connect or args.serve or args.serve_web:
         print("etswarm: an ensemble is not recorded for the viewer (simulate one seed with --set seed=S for that)",
               file=sys.stderr)
     resources.check(f"an ensemble of {len(seeds)} seeds", resources.ensemble_bytes(scn, len(seeds), args.jobs),
@@ -215,16 +222,51 @@ def cmd_launch(args) -> int:
         return 0
     signal.signal(signal.SIGTERM, _raise_interrupt)
     _announce(scn, ticks_per_s=LAUNCH_TICKS_PER_S)
+    viewer = _web_viewer(args)
+    if viewer is not None:
+        plan_kw["rerun_url"] = viewer.grpc_url
     cred = None if args.insecure else _issue(scn)
     try:
-        return _launch_attempts(args, scn, plan_kw, cred)
+        status = _launch_attempts(args, scn, plan_kw, cred)
+        if viewer is not None:
+            _keep_serving(viewer)
+        return status
     finally:
+        if viewer is not None:
+            viewer.stop()
         if cred is not None and not args.keep_credentials:
             from etswarm import credentials
 
             credentials.remove(cred)
         elif cred is not None:
             print(f"etswarm: the run's credentials are kept in {cred}", file=sys.stderr)
+
+
+def _web_viewer(args):
+    """``--serve-web [ADDR]``: rerun's web viewer for this run, serving on ADDR (127.0.0.1 by default); its URL
+    is said at once."""
+    from etswarm import launch
+
+    if args.serve_web is None:
+        return None
+    if args.no_rerun:
+        raise EtswarmError("--serve-web and --no-rerun: the web viewer shows the recording; give one")
+    viewer = launch.serve_web(args.serve_web)
+    where = ("every interface: anyone who reaches this machine can watch the run" if args.serve_web in
+             ("0.0.0.0", "::") else f"{args.serve_web} only")
+    print(f"etswarm: watch the run in a browser: {viewer.url} (serving on {where})", file=sys.stderr, flush=True)
+    return viewer
+
+
+def _keep_serving(viewer) -> None:
+    """After the run: the web viewer keeps the recording for browsers until Ctrl-C."""
+    print(f"etswarm: the web viewer keeps serving the run at {viewer.url}; Ctrl-C stops it", file=sys.stderr,
+          flush=True)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        viewer.proc.wait()
+    except KeyboardInterrupt:
+        pass
 
 
 def _issue(scn):
@@ -406,6 +448,12 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _web_flag(p) -> None:
+    p.add_argument("--serve-web", nargs="?", const="127.0.0.1", default=None, metavar="ADDR",
+                   help="serve the run live to rerun's web viewer and print the URL to open; on 127.0.0.1 unless ADDR "
+                        "says otherwise (0.0.0.0: every interface); after the run it serves until Ctrl-C")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = procargs.Parser(prog="etswarm", description="Event-triggered controller-observer swarms: batch engine and Zenoh runtime.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
@@ -425,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes for --seeds (default: all cores)")
     procargs.add_viewer(s)
+    _web_flag(s)
     s.set_defaults(func=cmd_simulate)
 
     a = sub.add_parser("analyze", help="design-time analysis: connectivity, spectra, lambda_M, mu")
@@ -458,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the observer's credentials and session file here (default: with the run's, removed "
                          "at the end)")
     procargs.add_viewer(la, zenoh=True)
+    _web_flag(la)
     la.set_defaults(func=cmd_launch)
 
     sw = sub.add_parser("sweep", help="sweep parameters in the batch engine: messages against error")
@@ -469,8 +519,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="local processes, or a Ray cluster (pip install -e '.[ray]'; RAY_ADDRESS picks the cluster)")
     sw.add_argument("--objective", default="integral_estimation_error",
-                    choices=["integral_estimation_error", "max_estimation_error", "final_estimation_error"],
-                    help="the error plotted against the broadcast ratio in pareto.png")
+                    choices=["integral_estimation_error", "max_estimation_error", "final_estimation_error",
+                             "detection_delay_s", "false_alarms"],
+                    help="the figure plotted against the broadcast ratio in pareto.png (the detection figures need "
+                         "[detection] and an actuator fault)")
     sw.add_argument("--budget", action="append", default=[], metavar="FIGURE=MAX",
                     help="best.toml is the fewest-broadcasts converged point with FIGURE <= MAX (repeatable; default: "
                          f"integral_estimation_error within {1.5:g} x the smallest among the converged)")

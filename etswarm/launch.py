@@ -18,6 +18,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote
 
 from etswarm import keys, procargs, runfolder, scenario
 from etswarm.analysis import design
@@ -143,6 +144,7 @@ class Plan:
     restarts: list = field(default_factory=list)  # robots whose agent a crash fault restarts
     mode: str = "lockstep"  # or "realtime" (SPEC §6)
     credentials: str | None = None  # the run's identities (a private directory); None: --insecure
+    dims: int = 2  # the scenario's (the recording's blueprint is 3-D for a 3-D run)
 
     @property
     def scheme(self) -> str:
@@ -158,11 +160,12 @@ class Plan:
         if not self.rerun_save or self.rerun_off:
             return {}
         d = Path(self.out) / "rerun"
-        return {"plant": str(d / "plant.rrd"), **{i: str(d / f"agent-{i}.rrd") for i in range(1, self.n_robots + 1)}}
+        agents = range(1, self.n_robots + 1) if self.mode == "realtime" else ()  # (their latency and age)
+        return {"plant": str(d / "plant.rrd"), **{i: str(d / f"agent-{i}.rrd") for i in agents}}
 
     def _viz_args(self, who) -> list[str]:
         out = []
-        if self.rerun_off:
+        if self.rerun_off or (who != "plant" and self.mode != "realtime"):  # (the plant logs the agents' reports)
             return out
         if who == "plant" and self.rerun_serve:
             out.append("--serve")
@@ -184,7 +187,7 @@ class Plan:
         if not self.rerun_parts:
             return None
         return [sys.executable, "-m", "viz", "merge", self.rerun_save, self.run_id, str(self.n_robots),
-                str(Path(self.out) / "rerun")]
+                str(self.dims), str(Path(self.out) / "rerun")]
 
     @property
     def observe_endpoint(self) -> str:
@@ -232,6 +235,59 @@ def spawn_viewer() -> bool:
     return subprocess.run([sys.executable, "-m", "viz", "spawn"], env=procargs.child_env()).returncode == 0
 
 
+WEB_PORT = 9090  # where --serve-web hosts the web viewer (or the next free port)
+WEB_GRPC_PORT = 9877  # and the gRPC server the run's processes stream to (9876 is a native viewer's)
+
+
+@dataclass
+class WebViewer:
+    """rerun's web viewer and the gRPC server behind it, serving a run to browsers (``--serve-web``)."""
+
+    proc: subprocess.Popen
+    bind: str
+    grpc_url: str  # what the run's processes stream to
+    url: str  # what a browser opens
+
+    def stop(self) -> None:
+        _stop([self.proc], signal.SIGTERM, 5.0)
+        _stop([self.proc], signal.SIGKILL, 2.0)
+
+
+def _free_from(port: int, host: str) -> int:
+    while not port_free(port, host):
+        port += 1
+    return port
+
+
+def serve_web(bind: str = "127.0.0.1") -> WebViewer:
+    """Start rerun's web viewer and its gRPC server on ``bind`` (``rerun --serve-web --bind``; rerun's own
+    default would be every interface); returns once both accept connections."""
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    grpc = _free_from(WEB_GRPC_PORT, bind)
+    web = _free_from(WEB_PORT if WEB_PORT != grpc else WEB_PORT + 1, bind)
+    cmd = [sys.executable, "-m", "rerun", "--serve-web", "--bind", bind, "--port", str(grpc),
+           "--web-viewer-port", str(web)]
+    proc = subprocess.Popen(cmd, env=procargs.child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # (its own session: a Ctrl-C of the run does not end it)
+    grpc_url = f"rerun+http://{host}:{grpc}/proxy"
+    viewer = WebViewer(proc, bind, grpc_url, f"http://{host}:{web}/?url={quote(grpc_url, safe='')}")
+    deadline = time.monotonic() + 30.0
+    while not all(_accepts(host, p) for p in (grpc, web)):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            viewer.stop()
+            raise EtswarmError(f"the web viewer did not start on {bind} (ports {grpc}, {web})")
+        time.sleep(0.1)
+    return viewer
+
+
+def _accepts(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
 def record_run(run_dir, *, save: str, connect: str | None = None, spawn: bool = False, serve: bool = False,
                headless: bool = False, every: int | None = None) -> subprocess.Popen:
     """Start the process that makes a batch run's recording from its run folder (``python -m viz record``)."""
@@ -271,7 +327,7 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
     for o in overrides:
         sargs += ["--set", o]
     return Plan(config=str(config), scenario_args=sargs, run_id=run_id, port=base, n_robots=scn.n_robots,
-                out=str(out), lambda_m=dsg.lambda_M, mu=dsg.mu, plant_args=list(plant_args),
+                dims=scn.dims, out=str(out), lambda_m=dsg.lambda_M, mu=dsg.mu, plant_args=list(plant_args),
                 agent_args=list(agent_args), connect=list(connect), rerun_url=rerun_url, rerun_serve=rerun_serve,
                 rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
                 rerun_every=rerun_every, rerun_off=rerun_off,

@@ -216,10 +216,28 @@ _MAKE = {"int": int, "float": float, "bool": bool}  # a meta value of a layout's
 INPUT_META = (("count", "int"), ("fired", "bool"), ("missed", "int"), ("delta_norm", "float"), ("threshold", "float"))
 
 
+#: A report's values as the plant reads them: the layout's, with a detecting run's residual and alarm moved to
+#: the end (sender, step, seq, u, xhat, count, fired, missed, delta_norm, threshold[, residual, alarm]).
+REPORT_BASE = 10
+
+
 @lru_cache(maxsize=None)
-def input_layout(kind: str, n_robots: int, dims: int) -> Layout:
-    """An agent's report to the plant (``init`` or ``input``): its input ``u`` and its estimate ``xhat``."""
-    return Layout(kind, {"u": (dims,), "xhat": (n_robots, dims)}, INPUT_META)
+def input_layout(kind: str, n_robots: int, dims: int, detect: bool = False) -> Layout:
+    """An agent's report to the plant (``init`` or ``input``): its input ``u`` and its estimate ``xhat``; with
+    ``detect`` (a run with ``[detection]``) also its residual norms ``residual`` (N,) [m] and its ``alarm``
+    (the robot it isolates, 0 for none), for the record."""
+    if not detect:
+        return Layout(kind, {"u": (dims,), "xhat": (n_robots, dims)}, INPUT_META)
+    return Layout(kind, {"u": (dims,), "xhat": (n_robots, dims), "residual": (n_robots,)},
+                  INPUT_META + (("alarm", "int"),))
+
+
+def report_values(values, detect: bool):
+    """A report's values (:meth:`Layout.match` or :meth:`Layout.values` of :func:`input_layout`) in the
+    plant's order, :data:`REPORT_BASE` first and a detecting run's residual (raw bytes) and alarm after."""
+    if not detect:
+        return values
+    return (*values[:5], *values[6:11], values[5], values[11])
 
 
 @lru_cache(maxsize=None)

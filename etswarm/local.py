@@ -7,28 +7,44 @@ one agent (M = 1). Robot numbers here are 0-based.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from numba import njit
 
+from etswarm import actuator, detection
 from etswarm import graph as graphs
 from etswarm import noise
 from etswarm.network import accounting, links as netlinks
 from etswarm import trigger as triggers
 from etswarm.analysis import Design
-from etswarm.observer import advance
+from etswarm.observer import advance, residuals
+
+
+@njit(cache=True, error_model="numpy")
+def _detect(t, ids, xm, held, in_ptr, xhat, det_params, r, norms, above, below, flagged, alarm):
+    """The detector's step (:mod:`etswarm.detection`) of one agent, after sub-step 2."""
+    up = np.zeros(1, dtype=np.bool_)
+    residuals(xhat, ids, xm, held, in_ptr, up, r, norms)
+    detection.detect(t, norms, up, det_params, above, below, flagged, alarm)
 
 
 @njit(cache=True, error_model="numpy")
 def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
           noise_on, meas, act, x_meas,
           xhat, last, held, x_own, u, x_next, fired, dnorm, thr,
-          held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
-    """Sub-step 2 (if ``deliver``), sub-steps 3-4 of step k, then sub-step 1 of step k+1, for one agent (M = 1).
+          held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max,
+          det_on, det_params, r, norms, above, below, flagged, alarm, latched, bhat,
+          act_robot, act_start, act_end, act_gain, act_bias):
+    """Sub-step 2 (if ``deliver``), the detector, sub-steps 3-4 of step k, then sub-step 1 of step k+1, for
+    one agent (M = 1).
 
     ``x_own`` is the true position the plant sent; with ``noise_on`` the agent
     works from its measurement ``x_own + meas[k]``. ``x_next = x_own + dt (u +
-    act[k])`` is the plant's own Euler step (the same bits, the same actuator
-    noise), so the trigger of k+1 sees the position the agent will measure.
+    act[k])``, with the robot's actuator faults, is the plant's own Euler step
+    (the same bits), so the trigger of k+1 sees the position the agent will
+    measure (it stands in for that measurement; nothing else of the agent sees
+    the faults).
     """
     if deliver:
         netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
@@ -37,16 +53,21 @@ def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_d
     if noise_on:
         noise.measure(x_own, meas[k:k + 1], x_meas)
         xm = x_meas
+    up = np.zeros(1, dtype=np.bool_)
+    if det_on:
+        _detect(k * dt, ids, xm, held, in_ptr, xhat, det_params, r, norms, above, below, flagged, alarm)
     advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
-    if noise_on:  # the plant's step with the applied (noisy) input, then what the agent will measure there
-        u_app = u.copy()
-        noise.actuate(u_app, act[k:k + 1], np.zeros(1, dtype=np.bool_))
-        for d in range(dims):
-            x_next[0, d] = x_own[0, d] + dt * u_app[0, d]
+    if det_on:
+        detection.accommodate(dt, ko, ids, r, alarm, up, det_params, latched, bhat, u)
+    # the plant's step with the applied input (its noise and its actuator's faults), then the measurement there
+    u_app = u.copy()
+    if noise_on:
+        noise.actuate(u_app, act[k:k + 1], up)
+    actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
+    for d in range(dims):
+        x_next[0, d] = x_own[0, d] + dt * u_app[0, d]
+    if noise_on:
         noise.measure(x_next, meas[k + 1:k + 2], x_next)
-    else:
-        for d in range(dims):
-            x_next[0, d] = x_own[0, d] + dt * u[0, d]
     triggers.evaluate(kind, k + 1, (k + 1) * dt, xhat, last, ids, x_next, n_robots, params, fired, dnorm, thr)
     if fired[0]:
         for j in range(nr):
@@ -91,6 +112,12 @@ class LocalAgent:
         self.u = np.zeros((1, dims))
         self.x_next = np.zeros((1, dims))
         self.broadcasts = 0
+        self.det_on = scn.detection is not None
+        self.det_params = scn.detection.params if self.det_on else np.zeros(6)
+        self.det = detection.State(1, scn.n_robots, dims)
+        faults = scn.actuator if scn.actuator is not None else actuator.none(dims)
+        mine = faults.robot == robot  # only its own robot's faults: what the plant will do to its input
+        self.act_faults = tuple(np.ascontiguousarray(a[mine]) for a in faults.arrays())
         self._init_links(scn, robot)
         self._bind()
 
@@ -108,7 +135,8 @@ class LocalAgent:
                            float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
                            self.noise_on, self.meas, self.act, self.x_meas, self.xhat,
                            self.last, self.held, self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr,
-                           *self._deliver_args[1:])
+                           *self._deliver_args[1:], self.det_on, self.det_params, *self.det.arrays(),
+                           *self.act_faults)
 
     def _init_links(self, scn, robot):
         """The link model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
@@ -157,6 +185,7 @@ class LocalAgent:
         probe = LocalAgent.__new__(LocalAgent)
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
         probe.links = netlinks.LinkState(*(v.copy() if isinstance(v, np.ndarray) else v for v in self.links))
+        probe.det = copy.deepcopy(self.det)  # (the detector's state too: the probe's tick must not count)
         probe._bind()  # its own copies
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])
@@ -198,13 +227,43 @@ class LocalAgent:
         self.held[self.slot[sender]] = value
 
     def step(self, k: int, x_own) -> np.ndarray:
-        """Sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the estimate."""
+        """The detector and sub-steps 3-4 at step k: returns the applied input ``u_i(k)`` [m/s] and advances the
+        estimate."""
         scn = self.scn
         self._check_step(k, scn.steps - 1)
         self._set_own(x_own)
-        advance(self.xhat, self.ids, self._measured(k), self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
+        self.detect(k)
+        xm = self._measured(k)
+        advance(self.xhat, self.ids, xm, self.held, self.in_ptr, self.s1d[k], self.s1d_dot[k], scn.offsets,
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
+        if self.det_on:
+            st = self.det
+            detection.accommodate(scn.dt, scn.ko, self.ids, st.r, st.alarm, np.zeros(1, dtype=np.bool_),
+                                  self.det_params, st.latched, st.bhat, self.u)
         return self.u[0].copy()
+
+    def detect(self, k: int, x_own=None) -> None:
+        """The detector's step k (after sub-step 2) at own position ``x_own`` as the plant sent it (default:
+        the last one set), measured as the agent measures it; :attr:`residual` and :attr:`alarm` then hold its
+        result. Nothing without ``[detection]``."""
+        if not self.det_on:
+            return
+        self._check_step(k, self.scn.steps)
+        if x_own is not None:
+            self._set_own(x_own)
+        st = self.det
+        _detect(k * self.scn.dt, self.ids, self._measured(k), self.held, self.in_ptr, self.xhat, self.det_params,
+                st.r, st.norms, st.above, st.below, st.flagged, st.alarm)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """(N,) this agent's residual norms ‖ⁱr_k‖ of the last detector step [m] (NaN before the first)."""
+        return self.det.norms[0]
+
+    @property
+    def alarm(self) -> int:
+        """The robot this agent isolates (1..N), 0 for none."""
+        return int(self.det.alarm[0])
 
     def tick(self, k: int, x_own, deliver: bool = True) -> tuple[np.ndarray, bool]:
         """Sub-step 2 at step k (unless ``deliver`` is False: the caller ran :meth:`deliver`), sub-steps 3-4,

@@ -9,6 +9,7 @@ and ``Π_i x`` agent i's own measured position only.
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from etswarm.controller import input_component, task_means
@@ -27,15 +28,41 @@ def euler(xh, dt, r):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
-    """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
+def bracket(xhat, m, i, j, d, x_own, held, e0, e1):
+    """Component (j, d) of the bracket of (2.57) for agent m (robot i): ``Σ_{l ∈ N_i} (^l x̂_j,held - ^i x̂_j)
+    + [j = i] (x_i - ^i x̂_i)``. It is also agent i's residual of robot j, ``^i r_j`` (:mod:`etswarm.detection`)."""
     xh = xhat[m, j, d]
     c = 0.0
     for e in range(e0, e1):
         c += held[e, j, d] - xh
     if j == i:
         c += x_own[m, d] - xh
-    return rate(ko, c, u)
+    return c
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
+    """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
+    return rate(ko, bracket(xhat, m, i, j, d, x_own, held, e0, e1), u)
+
+
+@njit(cache=True, error_model="numpy")
+def residuals(xhat, ids, x_own, held, in_ptr, skip, r, norms):
+    """Each agent's residual of every robot, the bracket of (2.57) block by block (:func:`bracket`): ``r``
+    (M, N, n) [m] and its norms ``norms`` (M, N) [m]; an agent with ``skip[m]`` (gone) gets NaN norms."""
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
+        if skip[m]:
+            for j in range(n_robots):
+                norms[m, j] = np.nan
+            continue
+        for j in range(n_robots):
+            s = 0.0
+            for d in range(dims):
+                c = bracket(xhat, m, ids[m], j, d, x_own, held, in_ptr[m], in_ptr[m + 1])
+                r[m, j, d] = c
+                s += c * c
+            norms[m, j] = np.sqrt(s)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -301,6 +301,57 @@ FIGURES = {
 }
 
 
+def _threshold_curve(settings, t):
+    """The detection threshold [m] at times ``t`` from ``summary.json``'s ``detection.settings``."""
+    thr = settings["threshold"]
+    if "constant_m" in thr:
+        return np.full_like(t, thr["constant_m"], dtype=float)
+    return thr["floor_m"] + (thr["initial_m"] - thr["floor_m"]) * np.exp(-thr["decay_per_s"] * t)
+
+
+def residuals(ts, summary, path):
+    """Fault detection (etswarm.detection): per agent, each robot's residual ``‖ⁱr_k‖`` against the threshold,
+    the actuator faults shaded and the first step each agent isolated the faulty robot marked."""
+    t, r = ts["t"], ts["residual"]
+    n = r.shape[1]
+    det, dt = summary["detection"], summary.get("dt", float(t[1] - t[0]) if len(t) > 1 else 1.0)
+    cols = 2 if n > 1 else 1
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(11, 2.3 * rows + 1.0), sharex=True, sharey=True, squeeze=False)
+    thr = _threshold_curve(det["settings"], t)
+    colours = _colours(n)
+    faults = summary.get("actuator_faults", [])
+    for m in range(rows * cols):
+        ax = axes[m // cols, m % cols]
+        if m >= n:
+            ax.set_visible(False)
+            continue
+        for k, c in enumerate(colours):
+            ax.semilogy(t, np.maximum(r[:, m, k], 1e-9), color=c, lw=0.9, label=f"robot {k + 1}")
+        ax.semilogy(t, thr, color="k", lw=1.0, ls="--", label="threshold")
+        for f in faults:
+            ax.axvspan(f["start_step"] * dt, min(f["end_step"], len(t) - 1) * dt, color="salmon", alpha=0.15,
+                       label=f"robot {f['robot']}: {f['what']}" if m == 0 else None)
+        for f in det.get("faults", []):
+            d = f["delay_s"].get(str(m + 1))
+            if d is not None:
+                ax.axvline(f["start_step"] * dt + d, color="tab:red", lw=0.8, ls=":",
+                           label="isolated" if m == 0 else None)
+        ax.set_title(f"agent {m + 1}: ‖$^{{{m + 1}}}r_k$‖", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        if m % cols == 0:
+            ax.set_ylabel("residual [m] (log)")
+        if m // cols == rows - 1 or m + cols >= n:
+            ax.set_xlabel("time [s]")
+        ax.set_ylim(bottom=1e-6)
+    fig.suptitle(_title(summary, "Fault detection residuals"), fontsize=10)
+    handles, labels = axes[0, 0].get_legend_handles_labels()  # (the fault and isolation labels are agent 1's)
+    if len(labels) <= 16:
+        axes[0, cols - 1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                                 fontsize=8)
+    return _save(fig, path)
+
+
 HELPER_SHARE = ("time_update.png", "paths.png", "latency.png")  # what a helper process draws (about half)
 
 
@@ -311,6 +362,8 @@ def figures(ts: dict) -> dict:
         figs["messages_lost.png"] = messages_lost
     if "latency_ms" in ts:
         figs["latency.png"] = latency
+    if "residual" in ts:
+        figs["residuals.png"] = residuals
     return figs
 
 

@@ -148,7 +148,7 @@ def add_viewer(p: argparse.ArgumentParser, *, zenoh: bool = False) -> None:
     p.set_defaults(rerun_connect=None, zenoh_endpoints_allowed=zenoh)
 
 
-VIEWER_FRAME_S = 0.01  # default frame period of a recording [s of simulated time]
+VIEWER_FRAME_S = 0.02  # default frame period of a recording [s of simulated time]: 50 frames a simulated second
 
 
 def rerun_every(args, dt: float) -> int:

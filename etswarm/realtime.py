@@ -34,6 +34,7 @@ class DeadlineClock:
     worst_late_s: float = 0.0
     steps: int = 0
     wake_late: list = field(default_factory=list)
+    last_late_s: float = 0.0  # how late step k's work ended after step k+1 was due, at the last done(k) [s]
 
     def start(self) -> float:
         self.t0 = self.clock()
@@ -57,6 +58,7 @@ class DeadlineClock:
         """Step ``k``'s work is finished: True (and counted) if it overran step k+1's start."""
         self.steps += 1
         late = self.clock() - self.due(k + 1)
+        self.last_late_s = late
         if late > 0.0:
             self.misses += 1
             self.worst_late_s = max(self.worst_late_s, late)

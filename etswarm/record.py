@@ -46,6 +46,8 @@ class RunResult:
     extra: dict = field(default_factory=dict)
     network: dict | None = None  # summary.json's "network": per-link accounting and the faults (None: perfect)
     missed: np.ndarray | None = None  # (K+1,) cumulative messages lost, cut or dropped
+    residual: np.ndarray | None = None  # (K+1, N, N) ‖ⁱr_k‖ of agent i, robot k [m] (NaN: agent gone); with detection
+    alarm: np.ndarray | None = None  # (K+1, N) the robot each agent isolates (1..N, 0 none); with detection
 
     @property
     def broadcasts(self) -> np.ndarray:
@@ -85,6 +87,10 @@ class Recorder:
         self.rec_every = record_every if keep_history else 0
         n_rec = n_steps // self.rec_every + 1 if self.rec_every else 0
         self.xhat_rec = np.zeros((n_rec, n_robots, n_robots, dims))
+        # fault detection (etswarm.detection): residual norms with the history, alarms always (a sweep's figures)
+        self.detect = scn.detection is not None
+        self.res_hist = np.full((rows if self.detect else 1, n_robots, n_robots), np.nan)
+        self.alarm_hist = np.zeros((n_steps + 1 if self.detect else 1, n_robots), dtype=np.int64)
         self.steps_done = 0
 
     def kernel_args(self) -> tuple:
@@ -115,6 +121,12 @@ class Recorder:
         """Messages that did not get through up to step k (lost, cut or dropped), for the plots."""
         self.missed_hist[k] = total
 
+    def set_detection(self, k: int, robot: int, norms, alarm: int) -> None:
+        """0-based agent ``robot``'s residual norms ``norms`` (N,) [m] and alarm at step k, as it reported them
+        (a distributed run; rows never reported stay NaN and 0, like an agent that is gone)."""
+        self.res_hist[k, robot] = norms
+        self.alarm_hist[k, robot] = alarm
+
     def mark_fired(self, k: int, robot: int) -> None:
         """0-based ``robot`` broadcast at step ``k``, which is recorded already (a realtime report that came
         after the last step)."""
@@ -137,6 +149,8 @@ class Recorder:
             steps_done=n, wall_time_s=wall_time_s, complete=complete and n == self.scn.steps + 1,
             aggregates=self.agg.copy(), counts=self.counts.copy(), network=network,
             missed=self.missed_hist[:n].copy() if missed and self.keep_history else None,
+            residual=self.res_hist[:n].copy() if self.detect and self.keep_history else None,
+            alarm=self.alarm_hist[:n].copy() if self.detect else None,
         )
 
 

@@ -154,6 +154,13 @@ def summarize(res, *, extra: dict | None = None) -> dict:
     }
     if res.network is not None:
         summary["network"] = res.network
+    if scn.actuator is not None and scn.actuator.any:
+        summary["actuator_faults"] = [dict(f) for f in scn.actuator.described]
+    if res.alarm is not None:
+        from etswarm import detection  # (numba, as above)
+
+        summary["detection"] = {"settings": scn.detection.describe(),
+                                **detection.summary(res.alarm[:n], scn.dt, scn.actuator, scn.steps)}
     summary.update(res.extra)
     if extra:
         summary.update(extra)
@@ -179,6 +186,8 @@ def timeseries(res) -> dict:
         "xhat_every": np.array(res.rec_every),
         "xhat": res.xhat_rec,
         **({"missed_messages": res.missed[:n]} if res.missed is not None else {}),
+        **({"residual": res.residual[:n]} if res.residual is not None else {}),
+        **({"alarm": res.alarm[:n]} if res.alarm is not None else {}),
     }
 
 

@@ -19,6 +19,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from etswarm import actuator as actuators
+from etswarm import detection as detections
 from etswarm import graph as graphs
 from etswarm import resources
 from etswarm.errors import ScenarioError
@@ -148,7 +150,7 @@ class NetworkModel(LinkParams):
 
 
 class FaultModel(_Strict):
-    kind: Literal["cut", "partition", "crash"]
+    kind: Literal["cut", "partition", "crash", "actuator"]
     from_: int | None = Field(default=None, alias="from", ge=1)
     to: int | None = Field(default=None, ge=1)
     groups: list[list[int]] | None = None
@@ -158,8 +160,32 @@ class FaultModel(_Strict):
     at: float | None = Field(default=None, ge=0)
     restart: float | None = Field(default=None, ge=0)
     policy: Literal["hold", "last"] = "hold"
+    # an actuator fault (etswarm.actuator): one of these
+    bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = None  # added to the applied input [m/s]
+    gain: float | None = Field(default=None, ge=0, le=1e3)  # the applied input scaled (loss of effectiveness)
+    stuck: bool | None = None  # the robot stops moving
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
                               ser_json_inf_nan="constants")
+
+
+class ThresholdModel(_Strict):
+    """An adaptive detection threshold ``floor + (initial - floor) e^{-decay t}`` [m]."""
+
+    initial: float = Field(gt=0, le=1e6)  # [m]
+    decay: float = Field(ge=0, le=1e6)  # [1/s]
+    floor: float = Field(gt=0, le=1e6)  # [m]
+
+
+class DetectionModel(_Strict):
+    """Fault detection and isolation in every agent (etswarm.detection)."""
+
+    # on ‖ⁱr_k‖ [m]: a constant, or decaying from the initial estimation error's scale to a floor above the
+    # residual's fault-free level (noise and the trigger's threshold included)
+    threshold: Annotated[float, Field(gt=0, le=1e6)] | ThresholdModel = ThresholdModel(initial=1.5, decay=1.0,
+                                                                                       floor=0.025)
+    persistence: int = Field(default=20, ge=1, le=10**7)  # consecutive steps above (or below, to clear)
+    accommodate: bool = False  # a robot that isolates itself cancels its estimated bias
+    accommodation_rate: float = Field(default=2.0, gt=0, le=1e6)  # how fast the bias estimate follows [1/s]
 
 
 class ScenarioModel(_Strict):
@@ -177,6 +203,7 @@ class ScenarioModel(_Strict):
     noise: NoiseModel = NoiseModel()
     network: NetworkModel = NetworkModel()
     faults: list[FaultModel] = []
+    detection: DetectionModel | None = None
 
     @field_validator("name")
     @classmethod
@@ -231,6 +258,8 @@ class Scenario:
     k2: float
     trigger: TriggerModel
     network: object = None  # etswarm.network.schedule.Network: the link model and the fault schedule
+    actuator: object = None  # etswarm.actuator.Faults: the actuator faults (none: an empty table)
+    detection: object = None  # etswarm.detection.Detection, or None: no fault detection
     position_std: float = 0.0  # measurement noise on each robot's own position [m]
     input_std: float = 0.0  # actuator noise [m/s]
     source: str = ""
@@ -552,8 +581,12 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
                                             network=_network_active(m), max_delay=min(_max_delay(m), steps),
                                             record_every=max(1, int(round(0.01 / m.dt)))),
                         hint=f"dt = {m.dt:g} s for {m.duration:g} s")
-        net = _network(m.network.model_dump_json(), tuple(f.model_dump_json() for f in m.faults), a.tobytes(),
+        net = _network(m.network.model_dump_json(),
+                       tuple(f.model_dump_json() for f in m.faults if f.kind != "actuator"), a.tobytes(),
                        n_robots, m.dt, steps, m.seed)
+        act = actuators.resolve([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
+                                steps=steps)
+        det = detections.resolve(m.detection) if m.detection is not None else None
     except (ScenarioError, ResourceError) as exc:
         fail(str(exc))
 
@@ -562,6 +595,6 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
         s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
         path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
-        trigger=m.trigger, network=net, source=source, position_std=m.noise.position_std,
-        input_std=m.noise.input_std,
+        trigger=m.trigger, network=net, actuator=act, detection=det, source=source,
+        position_std=m.noise.position_std, input_std=m.noise.input_std,
     )

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from etswarm import (batch, ensemble, graph as graphs, points as point_kernel, resources, scenario, stats,
+from etswarm import (batch, detection, ensemble, graph as graphs, points as point_kernel, resources, scenario, stats,
                      trigger as triggers)
 from etswarm.analysis import design
 from etswarm.errors import ScenarioError
@@ -32,6 +32,8 @@ from etswarm.record import RunResult
 logger = logging.getLogger(__name__)
 
 ROW_FIGURES = ensemble.FIGURES  # the figures of a row, as summary.json holds them
+#: a row's detection figures (summary.json's ``detection``), in a sweep of a scenario with ``[detection]``
+DETECTION_FIGURES = ("false_alarms", "detection_delay_s")
 CHUNK = 32  # points per compiled call, the unit of progress and of distribution
 
 
@@ -185,7 +187,8 @@ def pack(points: list[Point]) -> dict:
         "out_ptr": topo.out_ptr, "out_links": topo.out_links,
         # points with a network model or noise run one by one through the engine (their draws differ)
         "scenarios": [(p.scn, p.dsg) for p in points]
-        if any(p.scn.network.active or p.scn.position_std or p.scn.input_std for p in points) else None,
+        if any(p.scn.network.active or p.scn.position_std or p.scn.input_std or p.scn.detection is not None
+               or (p.scn.actuator is not None and p.scn.actuator.any) for p in points) else None,
     }
 
 
@@ -198,9 +201,13 @@ def run_packed(a: dict) -> dict:
     a = {k: (np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v) for k, v in a.items()}
     t0 = time.perf_counter()
     if a.get("scenarios"):
+        out["detection"] = [None] * n_points
         for p, (scn, dsg) in enumerate(a["scenarios"]):
             res = batch.BatchEngine(scn, dsg=dsg, keep_history=False).run()
             out["counts"][p], out["agg"][p] = res.counts, res.aggregates
+            if res.alarm is not None:
+                d = detection.summary(res.alarm, scn.dt, scn.actuator, scn.steps)
+                out["detection"][p] = {k: d[k] for k in DETECTION_FIGURES}
             out["final_est"][p], out["final_c"][p], out["final_f"][p] = (
                 res.estimation_error[-1], res.centroid_error[-1], res.formation_error[-1])
     else:
@@ -231,7 +238,8 @@ def _row(point: Point, out: dict, j: int) -> dict:
         last_update=np.zeros((1, scn.n_robots)), delta_norm=np.zeros((1, scn.n_robots)),
         threshold=np.zeros((1, scn.n_robots)), xhat_rec=np.zeros((0,)), rec_every=0, steps_done=scn.steps + 1,
         wall_time_s=0.0, complete=True, aggregates=out["agg"][j], counts=out["counts"][j])
-    return {**point.values, **_seed(point), "error": None, **ensemble.figures_of(res)}
+    det = out.get("detection", [None] * (j + 1))[j] or {}
+    return {**point.values, **_seed(point), "error": None, **ensemble.figures_of(res), **det}
 
 
 def chunks(points: list[Point], size: int = CHUNK) -> list[list[Point]]:
@@ -329,9 +337,9 @@ def parse_budget(specs) -> dict:
     for spec in specs:
         key, _, value = spec.partition("=")
         key = key.strip()
-        if key not in ROW_FIGURES or key in ("converged", "broadcasts", "broadcast_ratio"):
-            raise SweepSpecError(f"--budget {spec!r}: a budget is an error figure at most a value, one of "
-                                 + ", ".join(f for f in ROW_FIGURES if "error" in f))
+        if key not in ROW_FIGURES + DETECTION_FIGURES or key in ("converged", "broadcasts", "broadcast_ratio"):
+            raise SweepSpecError(f"--budget {spec!r}: a budget is an error or detection figure at most a value, "
+                                 "one of " + ", ".join([f for f in ROW_FIGURES if "error" in f] + list(DETECTION_FIGURES)))
         try:
             out[key] = float(value)
         except ValueError:
@@ -390,7 +398,7 @@ def aggregate(rows: list[dict], keys_: list[str]) -> list[dict]:
             out.append({**head, "error": errors[0], "seeds": len(group)})
             continue
         row = {**head, "error": None, "seeds": len(group)}
-        for fig in ROW_FIGURES:
+        for fig in ROW_FIGURES + tuple(f for f in DETECTION_FIGURES if all(_finite(r.get(f)) for r in group)):
             if fig == "converged":
                 row[fig] = all(r[fig] for r in group)
                 continue
@@ -411,7 +419,8 @@ def write_csv(path: Path, rows: list[dict], keys_: list[str], *, front=None) -> 
     extra = [c for c in rows[0] if c.endswith(("_std", "_ci95_lo", "_ci95_hi"))] if rows else []
     seeds = ["seed"] if any("seed" in r for r in rows) and "seed" not in keys_ else []
     counts = ["seeds"] if any("seeds" in r for r in rows) else []
-    cols = list(keys_) + seeds + counts + list(ROW_FIGURES) + extra + ["pareto", "error"]
+    det = [c for c in DETECTION_FIGURES if any(c in r for r in rows)]
+    cols = list(keys_) + seeds + counts + list(ROW_FIGURES) + det + extra + ["pareto", "error"]
     front = np.zeros(len(rows), dtype=bool) if front is None else front
 
     def fmt(v):

@@ -37,8 +37,11 @@ class Intake:
     def __init__(self, scn, counts):
         self.n, self.steps = scn.n_robots, scn.steps
         self.counts = counts
-        self.lay_input = layout.input_layout("input", scn.n_robots, scn.dims)
+        self.detect = scn.detection is not None
+        self.lay_input = layout.input_layout("input", scn.n_robots, scn.dims, self.detect)
         self.shapes = {"u": (scn.dims,), "xhat": (scn.n_robots, scn.dims)}
+        if self.detect:
+            self.shapes["residual"] = (scn.n_robots,)
         self.in_nb = [(graphs.in_neighbours(scn.adjacency, i) + 1).tolist() for i in range(scn.n_robots)]
         self.links_of = [{f"{j}->{i + 1}" for j in self.in_nb[i]} for i in range(scn.n_robots)]
         self.rejected: Counter = Counter()
@@ -56,6 +59,7 @@ class Intake:
         try:
             report = self.lay_input.match(payload)  # a tick's report, read at fixed width
             if report is not None and report[0] == who:
+                report = layout.report_values(report, self.detect)
                 self._check(who, report)
                 return "input", report
             msg = wire.decode(payload, kinds=KINDS_IN)
@@ -67,9 +71,10 @@ class Intake:
                     if a is None or a.shape != shape:
                         raise wire.WireError("shape", f"array {name!r}: expected {list(shape)}")
                 try:
-                    values = self.lay_input.values(msg)  # the values the fixed-width path reads
+                    values = layout.report_values(self.lay_input.values(msg), self.detect)  # as the fixed-width path
                 except (TypeError, ValueError, OverflowError):
-                    raise wire.WireError("malformed", "count, missed, delta_norm or threshold is not a number") from None
+                    raise wire.WireError("malformed", "count, missed, delta_norm, threshold or alarm is not a "
+                                                      "number") from None
                 self._check(who, values)
                 return msg.kind, values
             if msg.kind == "status":
@@ -79,6 +84,7 @@ class Intake:
         except wire.WireError as exc:
             self.reject(exc.reason, str(exc), who=who)
             return None, None
+        meta["step"] = msg.step  # (decode checked it is an int; the plant uses it only if it is the last step)
         if meta.get("crash"):
             self.crash_finals.setdefault(who, []).append(meta)
             self.crash_arrays.setdefault(who, []).append(arrays)
@@ -114,7 +120,7 @@ class Intake:
 
     # ------------------------------------------------------------------ checks against the run
     def _check(self, who, report) -> None:
-        _, step, _, _, _, count, fired, missed, dn, thr = report
+        _, step, _, _, _, count, fired, missed, dn, thr = report[:layout.REPORT_BASE]
         if not 0 <= step <= self.steps:
             raise wire.WireError("out_of_range", f"robot {who}'s report of step {step} (run of {self.steps} steps)")
         have = int(self.counts[who - 1])
@@ -127,6 +133,12 @@ class Intake:
             raise wire.WireError("nonfinite", f"robot {who}'s delta_norm {dn} or threshold {thr}")
         if dn < 0 or thr < 0:
             raise wire.WireError("out_of_range", f"robot {who}'s delta_norm {dn} or threshold {thr} below 0")
+        if self.detect:
+            residual, alarm = report[layout.REPORT_BASE:]
+            if not 0 <= alarm <= self.n:
+                raise wire.WireError("out_of_range", f"robot {who}'s alarm {alarm} (robots 1..{self.n}, 0: none)")
+            if min(np.frombuffer(residual)) < 0:  # (finite: checked with the layout)
+                raise wire.WireError("out_of_range", f"robot {who}'s residual norms below 0")
 
     def _status(self, who, meta) -> dict:
         out = {"rejected": _reasons(meta.get("rejected", {}), who)}
@@ -160,6 +172,15 @@ class Intake:
                 out[key] = value
             elif key in ("startup_s", "wait_s", "cpu_s"):
                 out[key] = _seconds(value, who, key)
+            elif key == "residual" and self.detect:  # the last step's residual norms and alarm (etswarm.detection)
+                if value.__class__ is not list or len(value) != self.n or not all(
+                        v.__class__ in (int, float) and math.isfinite(v) and v >= 0 for v in value):
+                    raise wire.WireError("malformed", f"robot {who}'s final report: residual {value!r}")
+                out[key] = [float(v) for v in value]
+            elif key == "alarm" and self.detect:
+                if value.__class__ is not int or not 0 <= value <= self.n:
+                    raise wire.WireError("malformed", f"robot {who}'s final report: alarm {value!r}")
+                out[key] = value
             # anything else is not read: left out
         arrays = {}
         cap = (self.steps + 2) * max(1, len(self.in_nb[who - 1]))

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from etswarm import noise
+from etswarm import actuator, noise
 from etswarm.network import links as netlinks
 
 PROGRESS_EVERY = 256  # ticks between progress-bar updates
@@ -26,6 +26,8 @@ class LockstepClock:
         self.scn, self.run, self.reports, self.steps = scn, run, reports, steps
         self.outbox, self.presence, self.sup, self.intake, self.bar = outbox, presence, supervisor, intake, bar
         self.noise_on, _, self.act = noise.arrays(scn)  # actuator noise, the batch engine's draws
+        self.faults = scn.actuator.arrays() if scn.actuator is not None and scn.actuator.any else None
+        self.ids = np.arange(scn.n_robots, dtype=np.int64)
         self.nobody = np.zeros(scn.n_robots, dtype=np.bool_)
         self.restarting = None  # robot whose fresh agent is joining (main thread)
         self.restart_queue: list = []
@@ -38,7 +40,7 @@ class LockstepClock:
         sender, step = report[0], report[1]
         if run.phase == "restart":
             if kind == "init" and sender == self.restarting:
-                self.reports.take(report)
+                self.reports.take(report, kind="init")
                 self.resume.set()
                 return True
             return False  # simulated time is paused
@@ -49,7 +51,7 @@ class LockstepClock:
         if sender not in expected:
             self.intake.reject("stale", who=sender)
             return False
-        self.reports.take(report)
+        self.reports.take(report, kind=kind)
         if len(self.reports.got) == len(expected):
             self.tick()
         return True
@@ -73,6 +75,9 @@ class LockstepClock:
             if self.noise_on:  # the inputs as the robots apply them
                 u = u.copy() if u is rep.u else u
                 noise.actuate(u, self.act[run.step], gone)
+            if self.faults is not None:  # and what their actuators make of them (etswarm.actuator)
+                u = u.copy() if u is rep.u else u
+                actuator.apply(run.step, self.ids, u, *self.faults)
             run.x += self.scn.dt * u
             run.step = k = run.step + 1
             if run.left_bound(k):
@@ -96,7 +101,7 @@ class LockstepClock:
         else:
             run.loop_ended()
             run.phase = "bye"
-            self.outbox.stop(k, self.reports.counts)
+            self.outbox.stop(k, self.reports.counts, run.x)
             run.bye_deadline = time.monotonic() + 5.0
         self.steps.record(k, run.x)
 

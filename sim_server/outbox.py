@@ -66,9 +66,10 @@ class Outbox:
             if self.mirror is not None:
                 self.mirror.state(i, payload)
 
-    def stop(self, step: int, counts) -> None:
-        """The stop of the last step (every agent reports and leaves)."""
-        self.send("stop", step, np.zeros((self.n, self.scn.dims)), counts)
+    def stop(self, step: int, counts, x=None) -> None:
+        """The stop of the last step (every agent reports and leaves), with each robot's position ``x`` (N, n)
+        [m] there (the detector's last step uses it)."""
+        self.send("stop", step, np.zeros((self.n, self.scn.dims)) if x is None else x, counts)
 
     def ask_hello(self, robot: int, step: int) -> None:
         """Ask 1-based ``robot``'s agent to say hello on its estimate key (a fresh neighbour listens)."""

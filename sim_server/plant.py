@@ -111,8 +111,8 @@ class Plant:
         self.realtime = getattr(args, "mode", "lockstep") == "realtime"
         self.port = port if port is not None else ZenohPort()
         self.run = RunState(scn)
-        self.reports = TickReports(scn.n_robots, scn.dims)
         self.recorder = record.Recorder(scn, dsg)
+        self.reports = TickReports(scn.n_robots, scn.dims, self.recorder)
         self.viz = viz
         self.steps = StepRecorder(scn, self.recorder, self.reports, viz)
         self.intake = Intake(scn, self.reports.counts)
@@ -129,6 +129,8 @@ class Plant:
             self.clock = LockstepClock(*parts, bar=bar)
         self.t0 = time.monotonic()
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
+        if viz is not None:
+            self.sup.on_event = viz.event
 
     # ------------------------------------------------------------------ callbacks
     def on_alive(self, sample):
@@ -150,7 +152,9 @@ class Plant:
                 pass  # kept by the intake, for the summary and a failure's evidence
             elif kind == "crash":
                 self.reports.agent_died(who)
-            elif kind == "bye" and self.run.phase == "bye" \
+            elif kind == "bye" and "residual" in value and value.get("step") == self.scn.steps:
+                self.recorder.set_detection(self.scn.steps, who - 1, value["residual"], value.get("alarm", 0))
+            if kind == "bye" and self.run.phase == "bye" \
                     and len(self.intake.finals) == len(self.presence.expected(self.scn.steps)):
                 self.run.finish()  # the main thread ends the run now, not at its next look
 

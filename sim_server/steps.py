@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from etswarm import record
+from etswarm import layout, record
 from etswarm.network import links as netlinks
 
 logger = logging.getLogger(__name__)
@@ -90,8 +90,11 @@ class TickReports:
     ``u`` and ``xhat``, count, fired, missed, delta_norm, threshold.
     """
 
-    def __init__(self, n_robots: int, dims: int):
+    def __init__(self, n_robots: int, dims: int, recorder=None):
         self.got: dict = {}  # robots whose report of this step is in
+        # a detecting run: each input report's residual norms and alarm go straight into the record, at the
+        # report's own step (the other values are the next step's)
+        self.detect = recorder if recorder is not None and recorder.detect else None
         self.u = np.zeros((n_robots, dims))  # inputs [m/s]
         self.xhat = np.zeros((n_robots, n_robots, dims))  # estimates [m]
         self.fired = np.zeros(n_robots, dtype=np.bool_)
@@ -106,10 +109,14 @@ class TickReports:
         self._u_rows = [memoryview(row).cast("B") for row in self.u]
         self._xhat_rows = [memoryview(row).cast("B") for row in self.xhat]
 
-    def take(self, report, *, accumulate: bool = False) -> None:
-        """Keep an agent's report; ``accumulate``: broadcasts since the last record add up (realtime)."""
-        sender, _, _, u, xhat, count, fired, missed, dn, thr = report
+    def take(self, report, *, accumulate: bool = False, kind: str = "input") -> None:
+        """Keep an agent's report (of ``kind`` init or input); ``accumulate``: broadcasts since the last record
+        add up (realtime)."""
+        sender, step, _, u, xhat, count, fired, missed, dn, thr = report[:layout.REPORT_BASE]
         i = sender - 1
+        if self.detect is not None and kind == "input":  # (an init report has run no step yet)
+            residual, alarm = report[layout.REPORT_BASE:]
+            self.detect.set_detection(step, i, np.frombuffer(residual), alarm)
         self.got[sender] = True
         self._u_rows[i][:] = u
         self._xhat_rows[i][:] = xhat
@@ -155,7 +162,7 @@ class StepRecorder:
         self.net_active = net.active
         self.links_to_crashing = [(int(j), int(i)) for j, i in net.links if net.down[i].any()]
         self.nobody = 0  # broadcasts sent to an agent that was gone, so far
-        self.viz_count = 0
+        self.viz_k = -1  # the last step the recording has a frame of
         self.flush()  # (nothing yet) loads the compiled recorder now, not in the middle of the run
 
     def record(self, k: int, x) -> None:
@@ -173,15 +180,20 @@ class StepRecorder:
                 if (net.down[i, k] or net.restart[i, k]) and rep.fired[j]:
                     self.nobody += 1
             self.rec.set_missed(k, int(rep.missed.sum()) + self.nobody)
-        frame = self.viz is not None and k % self.viz.every == 0
+        frame = self.viz is not None and (k % self.viz.every == 0 or k == self.scn.steps)
         if r + 1 == REC_CHUNK or k == self.scn.steps or frame:
             self.flush()
         if frame:
-            total = int(rep.counts.sum())
-            rate = (total - self.viz_count) / (self.viz.every * self.scn.dt) if k else 0.0
-            self.viz_count = total
             cen, form, est = self.rec.step_errors(k)
-            self.viz.plant_frame(k, x, self.rec.s1d[k], cen, form, est, rate)
+            # the broadcasts of every step since the last frame: the recording shows each one on its links
+            since = slice(self.viz_k + 1, k + 1)
+            self.viz.plant_frame(k, x, self.rec.s1d[k], cen, form, est, self.rec.fired_hist[since], rep.counts,
+                                 xhat=rep.xhat, dn_since=self.rec.dn_hist[since], thr_since=self.rec.thr_hist[since])
+            if self.rec.detect and k > 0:  # (an agent's residual of step k comes with its report of k: the next)
+                done = slice(self.viz_k, k)
+                self.viz.detection_frame(k - 1, self.rec.res_hist[k - 1], self.rec.alarm_hist[done],
+                                         max(self.viz_k, 0))
+            self.viz_k = k
 
     def flush(self) -> None:
         """Hand the kept steps to the compiled recorder."""

@@ -81,6 +81,7 @@ class Supervisor:
         self.evidence = evidence or (lambda robot: "")  # what else is known of a robot's trouble (the intake)
         self.alive: set = set()  # robots whose liveliness token is up
         self.crash_seen: dict = {}  # robot -> step at which its token vanished (a scheduled crash)
+        self.on_event = lambda step, level, text: None  # what it saw happen, for the recording's event log
         self.rejoined: dict = {}  # robot -> step at which a fresh agent rejoined
         self.rejoin_s: dict = {}  # robot -> wall time from starting its fresh agent to resuming [s]
         self.spawn_queue: list = []  # robots whose fresh agent should be started now (main thread)
@@ -101,7 +102,9 @@ class Supervisor:
         self.alive.discard(robot)
         run = self.run
         if self.presence.scheduled_down(robot, run.step):
-            self.crash_seen.setdefault(robot, run.step)
+            if robot not in self.crash_seen:
+                self.crash_seen[robot] = run.step
+                self.on_event(run.step, "WARN", f"robot {robot}'s agent is gone (its liveliness token vanished)")
             if self.presence.restart_at[robot - 1, run.step:].any() and robot not in self.standby:
                 self.spawn_queue.append(robot)  # start its successor now, so the restart is quick
                 run.wake.set()
@@ -254,6 +257,8 @@ class Supervisor:
             return False
         self.rejoined[robot] = k
         self.rejoin_s[robot] = time.monotonic() - t_spawn  # how long simulated time stood still
+        self.on_event(k, "INFO", f"robot {robot}'s fresh agent rejoined (simulated time stood still "
+                                 f"{self.rejoin_s[robot]:.3f} s)")
         self.standby.pop(robot, None)
         return True
 
@@ -262,6 +267,8 @@ class Supervisor:
         t_sent = self.presence.joining.pop(robot)
         self.rejoined[robot] = step
         self.rejoin_s[robot] = time.monotonic() - self.standby_t.pop(robot, t_sent)
+        self.on_event(step, "INFO", f"robot {robot}'s fresh agent rejoined ({self.rejoin_s[robot]:.3f} s after it "
+                                    "was woken)")
         self.standby.pop(robot, None)
 
     def release(self) -> None:

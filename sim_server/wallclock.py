@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from etswarm import noise, realtime, stopping
+from etswarm import actuator, noise, realtime, stopping
 from etswarm.network import links as netlinks
 
 HOUSEKEEPING_S = 0.02  # supervision at most this often [s]
@@ -39,6 +39,8 @@ class RealtimeClock:
         self.clock = clock  # realtime.DeadlineClock, made when the loop starts unless given
         self.late = np.zeros(scn.n_robots, dtype=np.int64)  # inputs that arrived after their step was integrated
         self.noise_on, _, self.act = noise.arrays(scn)  # actuator noise, the batch engine's draws
+        self.faults = scn.actuator.arrays() if scn.actuator is not None and scn.actuator.any else None
+        self.ids = np.arange(scn.n_robots, dtype=np.int64)
         self.ready = threading.Event()  # every step-0 report is in
 
     def on_report(self, kind: str, report) -> bool:
@@ -48,12 +50,12 @@ class RealtimeClock:
         i = sender - 1
         if kind == "init":
             if run.phase == "init" and step == 0 and sender not in rep.got:
-                rep.take(report)
+                rep.take(report, kind="init")
                 if len(rep.got) == self.scn.n_robots:
                     self.ready.set()
                 return True
             if sender in pr.joining:  # a fresh agent of a crash fault has joined
-                rep.take(report, accumulate=True)
+                rep.take(report, accumulate=True, kind="init")
                 self.sup.joined(sender, run.step)
                 return True
             return False
@@ -112,6 +114,8 @@ class RealtimeClock:
                     rep.silence(gone)
                 if self.noise_on:
                     noise.actuate(u, self.act[k - 1], gone)
+                if self.faults is not None:  # what the robots' actuators make of it (etswarm.actuator)
+                    actuator.apply(k - 1, self.ids, u, *self.faults)
                 run.x += scn.dt * u
                 run.step = k
                 if run.left_bound(k):
@@ -122,11 +126,12 @@ class RealtimeClock:
                 else:
                     run.loop_ended()
                     run.phase = "bye"
-                    self.outbox.stop(k, rep.counts)
+                    self.outbox.stop(k, rep.counts, run.x)
                     run.bye_deadline = time.monotonic() + 5.0
                 self.steps.record(k, run.x)
                 rep.fired[:] = False
-            clk.done(k)
+            if clk.done(k) and self.steps.viz is not None:
+                self.steps.viz.deadline_miss(k, clk.last_late_s * 1e3)
             if self.bar is not None and k % PROGRESS_EVERY == 0:
                 self.bar(k + 1, scn.steps + 1)
             now = time.monotonic()

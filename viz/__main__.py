@@ -1,7 +1,7 @@
 """``python -m viz merge|record|spawn``: the recording processes of a run (rerun is only imported here).
 
-- ``merge OUT RUN_ID N PART...``: merge the per-process parts of a launched run into one recording;
-- ``record RUN_DIR [--save PATH] [--connect URL] [--spawn] [--serve] [--headless] [--rerun-every K]``:
+- ``merge OUT RUN_ID N DIMS PART...``: merge the per-process parts of a launched run into one recording;
+- ``record RUN_DIR [--save PATH] [--connect URL] [--spawn] [--serve] [--headless] [--rerun-every K] [--until S]``:
   a batch run's recording, made from its run folder;
 - ``spawn``: start a rerun viewer on this machine; exit 0 once it accepts connections.
 """
@@ -15,18 +15,18 @@ from etswarm import stopping
 
 
 def merge(argv) -> int:
-    if len(argv) < 3:
-        print("usage: python -m viz merge OUT.rrd RUN_ID N_ROBOTS PART.rrd ...", file=sys.stderr)
+    if len(argv) < 4:
+        print("usage: python -m viz merge OUT.rrd RUN_ID N_ROBOTS DIMS PART.rrd ...", file=sys.stderr)
         return 2
     from viz.rerun_log import merge_parts
 
-    out, run_id, n = Path(argv[0]), argv[1], int(argv[2])
+    out, run_id, n, dims = Path(argv[0]), argv[1], int(argv[2]), int(argv[3])
     parts = []
-    for p in map(Path, argv[3:]):  # files, or folders of parts
+    for p in map(Path, argv[4:]):  # files, or folders of parts
         parts += sorted(p.glob("*.rrd")) if p.is_dir() else [p]
-    if merge_parts(parts, out, run_id, n) is None:
+    if merge_parts(parts, out, run_id, n, dims) is None:
         return 1
-    for d in {p.parent for p in parts} | {Path(a) for a in argv[3:] if Path(a).is_dir()}:
+    for d in {p.parent for p in parts} | {Path(a) for a in argv[4:] if Path(a).is_dir()}:
         if d.name == "rerun":
             shutil.rmtree(d, ignore_errors=True)
     print(f"recording: {out}", file=sys.stderr)
@@ -40,6 +40,8 @@ def record(argv) -> int:
     p = argparse.ArgumentParser(prog="python -m viz record")
     p.add_argument("run_dir")
     procargs.add_viewer(p)
+    p.add_argument("--until", type=float, default=None, metavar="SECONDS",
+                   help="record the run up to this simulated time only (a viewer then opens at that moment)")
     args = p.parse_args(argv)
     try:
         _, ts = runfolder.load(args.run_dir)
@@ -50,11 +52,12 @@ def record(argv) -> int:
     from viz import rerun_log
 
     save = args.save or str(Path(args.run_dir) / "recording.rrd")
-    rec = rerun_log.open_stream(Path(args.run_dir).name, n_robots=scn.n_robots, save=save,
+    rec = rerun_log.open_stream(Path(args.run_dir).name, n_robots=scn.n_robots, dims=scn.dims, save=save,
                                 connect=args.rerun_connect, spawn=args.spawn, serve=args.serve,
                                 headless=args.headless)
     if rec is not None:
-        rerun_log.log_run(scn, ts, rec, every=procargs.rerun_every(args, scn.dt))
+        until = None if args.until is None else int(round(args.until / scn.dt))
+        rerun_log.log_run(scn, ts, rec, every=procargs.rerun_every(args, scn.dt), until=until)
     return 0
 
 

@@ -1,18 +1,29 @@
 """rerun logging of a run: one recording per run, each process logging its own part (SPEC §8).
 
-Entities (robots 1..N):
+Entities (robots 1..N, links ``j-i``; 3-D archetypes when the scenario is 3-D, 2-D otherwise):
 
-- ``world/robots/<i>/true`` points, one colour per robot, labelled; ``world/robots/<i>/trail`` the last
-  second of its path; ``world/desired/centroid``; ``world/desired/formation`` the desired polygon
-  around the desired centroid; ``world/graph`` the communication graph as arrows (static);
-- ``world/estimates/<i>`` where robot i believes every robot is (faded points in robot i's colour);
-- ``errors/estimation/<i>``, ``errors/centroid``, ``errors/formation``, ``messages/per_second``;
-- ``events/<i>``: a marker at each broadcast of robot i.
+- the world: ``world/robots/<i>/true`` (one colour per robot, labelled), ``world/robots/<i>/trail`` (the
+  last second of its path), ``world/robots/crashed`` (a ring on each robot whose agent is gone),
+  ``world/desired/centroid`` and ``world/desired/formation`` (the desired polygon, when those tasks are on),
+  ``world/estimates/<i>`` (where agent i believes every robot is, faded, logged by agent i);
+- the network, between the robots' current positions: ``world/network/links`` every link of the graph,
+  ``world/network/cut`` the links a cut or partition blocks now, ``world/network/messages/<fate>`` each
+  broadcast on each link it travels, in the frame after what happened to it (``delivered``,
+  ``delivered_late`` (after a delay), ``lost``, ``cut``, ``stale``, ``dropped``); ``network/links/<j>-<i>/counts``
+  the link's messages so far (sent, delivered, lost, cut, stale, dropped);
+- time series: ``errors/estimation/<i>``, ``errors/centroid``, ``errors/formation``,
+  ``messages/per_second/<i>`` (robot i's broadcasts per second); realtime runs add
+  ``realtime/latency_ms/<j>-<i>``, ``realtime/age_ms/<i>`` (logged by the receiving agent) and
+  ``realtime/deadline_misses``;
+- text logs: ``log/events`` (crash, restart, rejoin, cut and partition start and end, deadline misses, with
+  levels) and ``log/broadcasts/<i>`` (each broadcast of robot i, level DEBUG).
 
-Two timelines: ``sim_time`` (seconds) and ``step``. Frames are buffered and
-sent as columns (``send_columns``); only the trail and the formation polygon
-go through ``log``, at a tenth of the frame rate. Visualisation is a sink: any
-failure is reported once and logging stops, the run goes on.
+The network view is :class:`etswarm.network.replay.Replay` of the run's broadcasts: the link model's fate of
+each message, the same counts as ``summary.json`` in the batch and lockstep engines. Frames are logged every
+``every`` steps and buffered, then sent as columns (``send_columns``); the messages of the steps between two
+frames are drawn together in the later frame, so every broadcast is in the recording once per link. Two
+timelines: ``sim_time`` (seconds) and ``step``. Visualisation is a sink: any failure is reported once and
+logging stops, the run goes on.
 """
 
 from __future__ import annotations
@@ -27,8 +38,16 @@ logger = logging.getLogger(__name__)
 APP_ID = "etswarm"
 FLUSH_FRAMES = 50  # frames buffered before a send_columns
 TRAIL_S = 1.0  # seconds of path in each trail
-SLOW_EVERY = 10  # trail and formation polygon: every SLOW_EVERY-th frame
+SLOW_EVERY = 10  # trails and the formation polygon: every SLOW_EVERY-th frame
 FLUSH_TIMEOUT_S = 5.0  # a viewer that stopped reading never holds a process longer than this
+FATES = ("delivered", "delivered_late", "lost", "cut", "stale", "dropped")
+FATE_COLOURS = {"delivered": (44, 160, 44, 255), "delivered_late": (31, 119, 180, 255), "lost": (214, 39, 40, 255),
+                "cut": (255, 127, 14, 255), "stale": (148, 103, 189, 255), "dropped": (40, 40, 40, 255)}
+LANES = {"delivered": 0, "delivered_late": 1, "lost": -1, "cut": 2, "stale": -2, "dropped": 3}  # beside the link
+LINK_COLOUR = (150, 150, 150, 160)
+CUT_COLOUR = (255, 127, 14, 110)
+COUNT_NAMES = ("sent", "delivered", "lost", "cut", "stale", "dropped")  # (the accounting's counter columns)
+LEVELS = ("DEBUG", "INFO", "WARN", "ERROR")
 
 
 def colours(n: int) -> np.ndarray:
@@ -40,29 +59,51 @@ def colours(n: int) -> np.ndarray:
     return (rgba * 255).astype(np.uint8)
 
 
+def link_name(j: int, i: int) -> str:
+    """``"j-i"`` of the 0-based link ``j -> i`` (robots 1..N)."""
+    return f"{int(j) + 1}-{int(i) + 1}"
+
+
 # ----------------------------------------------------------------------------- streams
 
 
-def blueprint(n_robots: int):
-    """The default layout: the 2-D world large, errors and broadcast events beside it."""
+def blueprint(n_robots: int, dims: int = 2):
+    """The default layout, one for every kind of run: the world large (3-D for a 3-D scenario); beside it the
+    estimation and tracking errors, broadcasts per second, messages per link and the realtime figures (tabs),
+    and the event log. Time series show the whole run."""
     import rerun.blueprint as rrb
 
+    everything = dict(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    series = dict(time_ranges=[rrb.VisibleTimeRange(tl, **everything) for tl in ("sim_time", "step")],
+                  axis_x=rrb.TimeAxis(view_range=rrb.TimeRange(**everything)))  # the whole run, not a window
+    world = (rrb.Spatial3DView(origin="world", name="world (robots, links, messages) [m]") if dims >= 3
+             else rrb.Spatial2DView(origin="world", name="world (robots, links, messages) [m]"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="world", name="world"),
+            world,
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="errors/estimation", name="estimation errors [m]"),
+                rrb.TimeSeriesView(origin="errors/estimation", name="estimation errors ‖x − ⁱx̂‖ [m]",
+                                   **series),
                 rrb.TimeSeriesView(origin="errors", contents=["errors/centroid", "errors/formation"],
-                                   name="tracking errors [m]"),
-                rrb.TimeSeriesView(origin="events", name="broadcasts (robot number)"),
-                rrb.TimeSeriesView(origin="messages", name="messages per second"),
+                                   name="tracking errors ‖σd − Jx‖ [m]", **series),
+                rrb.TimeSeriesView(origin="messages/per_second", name="broadcasts per second per robot [1/s]",
+                                   **series),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(origin="network/links", name="messages per link, so far [messages]",
+                                       **series),
+                    rrb.TimeSeriesView(origin="realtime", name="realtime: latency, age [ms], misses [steps]",
+                                       **series),
+                    rrb.TimeSeriesView(origin="detection", name="fault detection: residuals ‖ⁱr_k‖ [m]", **series),
+                ),
+                rrb.TextLogView(origin="log", name="events and broadcasts"),
+                row_shares=[2, 2, 2, 2, 2],
             ),
             column_shares=[3, 2],
         ),
-        collapse_panels=True,
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
-
-
 
 
 def viewer_reachable(url: str, *, wait_s: float = 1.0) -> bool:
@@ -84,7 +125,7 @@ def viewer_reachable(url: str, *, wait_s: float = 1.0) -> bool:
             time.sleep(0.1)
 
 
-def open_stream(run_id: str, *, n_robots: int, save: str | None = None, connect: str | None = None,
+def open_stream(run_id: str, *, n_robots: int, dims: int = 2, save: str | None = None, connect: str | None = None,
                 spawn: bool = False, serve: bool = False, headless: bool = False):
     """A recording stream for this process's part of run ``run_id``, or None if no sink could be opened.
 
@@ -97,7 +138,7 @@ def open_stream(run_id: str, *, n_robots: int, save: str | None = None, connect:
         import rerun as rr
 
         rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-        bp = blueprint(n_robots)
+        bp = blueprint(n_robots, dims)
         sinks = []
         if save:
             Path(save).parent.mkdir(parents=True, exist_ok=True)
@@ -136,22 +177,22 @@ def process_logger(args, run_id: str, scn):
     save = args.rerun_part or (args.save if live else None)
     if not (live or save):
         return None
-    rec = open_stream(run_id, n_robots=scn.n_robots, save=save, connect=args.rerun_connect, spawn=args.spawn,
-                      serve=args.serve, headless=args.headless)
+    rec = open_stream(run_id, n_robots=scn.n_robots, dims=scn.dims, save=save, connect=args.rerun_connect,
+                      spawn=args.spawn, serve=args.serve, headless=args.headless)
     # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
     background = getattr(args, "mode", "lockstep") == "realtime"
     return (RunLogger(rec, scn, every=procargs.rerun_every(args, scn.dt), background=background)
             if rec is not None else None)
 
 
-def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int) -> Path | None:
+def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int, dims: int = 2) -> Path | None:
     """Merge the per-process ``.rrd`` parts of one run into one recording file ``out``."""
     try:
         import rerun as rr
         import rerun.chunk as rch
 
         rec = rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=False)
-        rec.set_sinks(rr.FileSink(str(out)), default_blueprint=blueprint(n_robots))
+        rec.set_sinks(rr.FileSink(str(out)), default_blueprint=blueprint(n_robots, dims))
         for p in parts:
             if p.exists() and p.stat().st_size:
                 rec.send_chunks(rch.RrdReader(str(p)).stream())
@@ -167,20 +208,34 @@ def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int) -> Pat
 
 
 class RunLogger:
-    """Buffers frames of one process's part and sends them as columns. Every method is failure-safe."""
+    """Buffers frames of one process's part and sends them as columns. Every method is failure-safe; with
+    ``background`` the work is done by a sender thread at a low priority (a realtime process's clock and
+    ticks never wait for rerun)."""
 
     def __init__(self, rec, scn, *, every: int, background: bool = False):
+        from etswarm import graph as graphs
+
         self.rec = rec
         self.scn = scn
         self.every = every
         self.n = scn.n_robots
+        self.d3 = scn.dims >= 3
         self.col = colours(self.n)
         self.faded = self.col.copy()
         self.faded[:, 3] = 90
-        self.frames: dict[str, list] = {}
+        self.links = graphs.links(scn.adjacency)
+        self.frames: dict[str, list] = {}  # entity -> [(step, payload)]
+        self.kinds: dict[str, str] = {}  # entity -> scalar | vector | points | arrows | text
         self.trail_len = max(2, int(round(TRAIL_S / (scn.dt * every))))
         self.trail: list = []
         self.frame_no = 0
+        self.shown: dict[str, bool] = {}  # sparse entity -> whether its last frame showed anything
+        self.alarm_prev = None  # each agent's alarm at the last detection frame
+        self.replay = None  # the network view (plant and batch recordings), made at the first frame
+        self.rate_prev = (0, np.zeros(self.n))  # (step, counts) of the previous frame: broadcasts per second
+        self.schedule = _schedule_events(scn)
+        self.next_event = 0
+        self.misses = 0
         self.ok = rec is not None
         self.queue = None  # background: the frames go to a sender thread, off the caller's (a clock's) path
         if background and self.ok:
@@ -218,61 +273,189 @@ class RunLogger:
             self.ok = False
             logger.warning("rerun logging failed (%s); the run goes on without it", exc)
 
+    def _p(self, a) -> np.ndarray:
+        """World coordinates of positions ``a`` (..., n): x, y, z for a 3-D run, else x, y (a 1-D run on y = 0)."""
+        a = np.asarray(a, dtype=float)
+        d = 3 if self.d3 else 2
+        if a.shape[-1] >= d:
+            return a[..., :d]
+        return np.concatenate([a, np.zeros(a.shape[:-1] + (d - a.shape[-1],))], axis=-1)
+
+    def _buf(self, entity, kind, k, value):
+        self.kinds[entity] = kind
+        self.frames.setdefault(entity, []).append((int(k), value))
+
     # --- static
     def static(self):
-        self._guard(self._static)
+        self._run(self._static)
 
     def _static(self):
         import rerun as rr
 
         scn, rec = self.scn, self.rec
-        labels = [str(i + 1) for i in range(self.n)]
+        P, L, A = (rr.Points3D, rr.LineStrips3D, rr.Arrows3D) if self.d3 else (rr.Points2D, rr.LineStrips2D,
+                                                                                 rr.Arrows2D)
         for i in range(self.n):
-            rec.log(f"world/robots/{i + 1}/true", rr.Points2D.from_fields(colors=self.col[i], labels=labels[i],
-                                                                             radii=0.08, show_labels=True), static=True)
-            rec.log(f"world/robots/{i + 1}/trail", rr.LineStrips2D.from_fields(colors=self.col[i], radii=0.02),
+            rec.log(f"world/robots/{i + 1}/true", P.from_fields(colors=self.col[i], labels=str(i + 1), radii=0.08,
+                                                                 show_labels=True), static=True)
+            rec.log(f"world/robots/{i + 1}/trail", L.from_fields(colors=self.col[i], radii=0.01), static=True)
+            rec.log(f"world/estimates/{i + 1}", P.from_fields(colors=self.faded[i], radii=0.05), static=True)
+            rec.log(f"errors/estimation/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"robot {i + 1} [m]"),
                     static=True)
-            rec.log(f"world/estimates/{i + 1}", rr.Points2D.from_fields(colors=self.faded[i], radii=0.05), static=True)
-            rec.log(f"errors/estimation/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"robot {i + 1}"),
+            rec.log(f"messages/per_second/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"robot {i + 1} [1/s]"),
                     static=True)
-            rec.log(f"events/{i + 1}", rr.SeriesPoints(colors=self.col[i], names=f"robot {i + 1}", marker_sizes=2.0),
+            rec.log(f"realtime/age_ms/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"age at robot {i + 1} [ms]"),
                     static=True)
-        rec.log("world/desired/centroid", rr.Points2D.from_fields(colors=[0, 0, 0, 255], radii=0.06,
-                                                                   labels="desired centroid"), static=True)
-        rec.log("world/desired/formation", rr.LineStrips2D.from_fields(colors=[120, 120, 120, 255], radii=0.015),
+        rec.log("world/robots/crashed", P.from_fields(colors=[0, 0, 0, 90], radii=0.2, labels="crashed",
+                                                      show_labels=True), static=True)
+        rec.log("world/desired/centroid", P.from_fields(colors=[0, 0, 0, 255], radii=0.06, labels="desired centroid"),
                 static=True)
-        rec.log("errors/centroid", rr.SeriesLines(names="centroid ‖σ1d − J1 x‖"), static=True)
-        rec.log("errors/formation", rr.SeriesLines(names="formation ‖σ2d − J2 x‖"), static=True)
-        rec.log("messages/per_second", rr.SeriesLines(names="broadcasts per second"), static=True)
-        # the graph, drawn on the formation shape around the start of the desired path
-        base = scn.offsets[:, :2] + scn.path_start[:2]
-        src, dst = np.nonzero(scn.adjacency.T)  # j -> i
-        rec.log("world/graph", rr.Arrows2D(origins=base[src], vectors=(base[dst] - base[src]) * 0.9,
-                                           colors=self.col[src], radii=0.01), static=True)
+        rec.log("world/desired/formation", L.from_fields(colors=[120, 120, 120, 255], radii=0.015), static=True)
+        rec.log("world/network/links", A.from_fields(colors=LINK_COLOUR, radii=0.012), static=True)
+        rec.log("world/network/cut", A.from_fields(colors=CUT_COLOUR, radii=0.03, labels="cut", show_labels=False),
+                static=True)
+        for fate in FATES:
+            rec.log(f"world/network/messages/{fate}", A.from_fields(colors=FATE_COLOURS[fate], radii=0.028,
+                                                                    labels=fate.replace("_", " "), show_labels=False),
+                    static=True)
+        rec.log("errors/centroid", rr.SeriesLines(names="centroid ‖σ1d − J1 x‖ [m]"), static=True)
+        rec.log("errors/formation", rr.SeriesLines(names="formation ‖σ2d − J2 x‖ [m]"), static=True)
+        rec.log("realtime/deadline_misses", rr.SeriesLines(names="deadline misses so far [steps]"), static=True)
+        shades = [(127, 127, 127, 255), FATE_COLOURS["delivered"], FATE_COLOURS["lost"], FATE_COLOURS["cut"],
+                  FATE_COLOURS["stale"], FATE_COLOURS["dropped"]]
+        for j, i in self.links:
+            name = link_name(j, i)
+            rec.log(f"network/links/{name}/counts", rr.SeriesLines(
+                colors=shades, names=[f"{name} {c} [messages]" for c in COUNT_NAMES]), static=True)
+            rec.log(f"realtime/latency_ms/{name}", rr.SeriesLines(names=f"latency {name} [ms]"), static=True)
+        if scn.detection is not None:
+            for i in range(self.n):
+                rec.log(f"detection/residual/{i + 1}", rr.SeriesLines(
+                    colors=self.col, names=[f"agent {i + 1}: ‖r{k + 1}‖ [m]" for k in range(self.n)]), static=True)
+            rec.log("detection/threshold", rr.SeriesLines(colors=(0, 0, 0, 255), names="threshold [m]"),
+                    static=True)
 
-    # --- frames
-    def _buf(self, entity, k, value):
-        self.frames.setdefault(entity, []).append((k, value))
+    # --- fault detection (etswarm.detection)
+    def detection_frame(self, k, residual, alarm_rows, k0):
+        """At step k: each agent's residual norms ``residual`` (N, N) [m] and the threshold, and a text log
+        entry wherever an agent's alarm (``alarm_rows`` (R, N), steps ``k0 .. k0 + R - 1``) was raised, moved to
+        another robot, or cleared."""
+        self._run(self._detection_frame, int(k), np.array(residual, dtype=float), np.array(alarm_rows,
+                                                                                           dtype=np.int64), int(k0))
 
-    def plant_frame(self, k, x, s1d, cen, form, est, msgs_per_s):
-        """The plant's part at step k: true positions, desired centroid/formation, errors, message rate."""
-        if not self.ok:
-            return
+    def _detection_frame(self, k, residual, alarm_rows, k0):
+        from etswarm import detection
+
         for i in range(self.n):
-            self._buf(f"world/robots/{i + 1}/true", k, x[i, :2].copy())
-            self._buf(f"errors/estimation/{i + 1}", k, float(est[i]))
-        self._buf("world/desired/centroid", k, np.asarray(s1d[:2], float).copy())
-        self._buf("errors/centroid", k, float(cen))
-        self._buf("errors/formation", k, float(form))
-        self._buf("messages/per_second", k, float(msgs_per_s))
-        self.trail.append(x[:, :2].copy())
+            if np.isfinite(residual[i]).all():
+                self._buf(f"detection/residual/{i + 1}", "vector", k, residual[i])
+        self._buf("detection/threshold", "scalar", k,
+                  float(detection.threshold(k * self.scn.dt, self.scn.detection.params)))
+        prev = self.alarm_prev if self.alarm_prev is not None else np.zeros(self.n, dtype=np.int64)
+        for r, row in enumerate(alarm_rows):
+            for i in np.flatnonzero(row != prev):
+                ks, now, was = k0 + r, int(row[i]), int(prev[i])
+                text = (f"agent {i + 1} cleared its alarm (robot {was}) at step {ks}" if now == 0 else
+                        f"agent {i + 1} isolates robot {now} at step {ks} (t = {ks * self.scn.dt:.3f} s)")
+                self._buf("log/detection", "text", ks, (text, "INFO" if now == 0 else "WARN"))
+            prev = row
+        self.alarm_prev = prev.copy()
+
+    # --- the plant's (and a batch run's) frames
+    def plant_frame(self, k, x, s1d, cen, form, est, fired_since, counts, *, xhat=None, dn_since=None,
+                    thr_since=None):
+        """The plant's part at step k: true positions, the desired centroid and formation, the errors, each robot's
+        broadcasts per second, the agents' estimates ``xhat`` (N, N, n) if given, and the network: links between
+        the current positions, the fate of every message of the steps since the last frame (``fired_since``: who
+        broadcast at each of them, with their ‖δ‖ and thresholds ``dn_since``, ``thr_since`` [m] for the log of
+        broadcasts), crashed robots. The plant logs what the agents reported, so an agent needs no recording of
+        its own (a realtime agent adds its latency and information age)."""
+        rows = (lambda a: None if a is None else np.array(a, dtype=float))
+        self._run(self._plant_frame, int(k), np.array(x, dtype=float), np.array(s1d, dtype=float), float(cen),
+                  float(form), np.array(est, dtype=float), np.array(fired_since, dtype=np.bool_),
+                  np.array(counts, dtype=float), rows(xhat), rows(dn_since), rows(thr_since))
+
+    def _plant_frame(self, k, x, s1d, cen, form, est, fired_since, counts, xhat, dn_since, thr_since):
+        scn, dt = self.scn, self.scn.dt
+        p = self._p(x)
+        for i in range(self.n):
+            self._buf(f"world/robots/{i + 1}/true", "points", k, p[i:i + 1])
+            self._buf(f"errors/estimation/{i + 1}", "scalar", k, float(est[i]))
+        k0, c0 = self.rate_prev
+        rate = (counts - c0) / ((k - k0) * dt) if k > k0 else np.zeros(self.n)
+        self.rate_prev = (k, counts)
+        for i in range(self.n):
+            self._buf(f"messages/per_second/{i + 1}", "scalar", k, float(rate[i]))
+        if scn.s1:
+            self._buf("world/desired/centroid", "points", k, self._p(s1d[None, :]))
+        self._buf("errors/centroid", "scalar", k, cen)
+        self._buf("errors/formation", "scalar", k, form)
+        self._network(k, p, fired_since)
+        if xhat is not None:
+            for i in range(self.n):
+                self._buf(f"world/estimates/{i + 1}", "points", k, self._p(xhat[i]))
+        k0 = k - len(fired_since) + 1
+        for r, i in zip(*np.nonzero(fired_since)):
+            self._broadcast(i + 1, k0 + r, 0.0 if dn_since is None else dn_since[r, i],
+                            0.0 if thr_since is None else thr_since[r, i])
+        while self.next_event < len(self.schedule) and self.schedule[self.next_event][0] <= k:
+            ks, level, text = self.schedule[self.next_event]
+            self._buf("log/events", "text", ks, (text, level))
+            self.next_event += 1
+        self.trail.append(p.copy())
         if len(self.trail) > self.trail_len:
             self.trail.pop(0)
         if self.frame_no % SLOW_EVERY == 0:
-            self._run(self._slow, k, np.asarray(s1d).copy(), np.stack(self.trail))
+            self._slow(k, s1d, np.stack(self.trail))
         self.frame_no += 1
         if len(self.frames.get("errors/centroid", ())) >= FLUSH_FRAMES:
-            self.flush()
+            self._flush()
+
+    def _network(self, k, p, fired_since):
+        from etswarm.network import replay as rp
+
+        scn = self.scn
+        if self.replay is None:
+            self.replay = rp.Replay(scn)
+        events = self.replay.advance(fired_since) if len(fired_since) else np.zeros((0, 4), dtype=np.int64)
+        src, dst = self.links[:, 0], self.links[:, 1]
+        d = p[dst] - p[src]
+        span = np.linalg.norm(d, axis=1)
+        lane_w = 0.04 * float(span.mean()) if span.size else 0.0
+        # one geometry per frame: each link's arrow clear of the robots' markers at both ends, and its sideways
+        # unit, so messages of different fates on one link take different lanes and never hide each other
+        origin, vector = p[src] + 0.1 * d, 0.8 * d
+        perp = np.stack([-d[:, 1], d[:, 0]] + ([np.zeros(len(d))] if self.d3 else []), axis=1)
+        perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-12)
+
+        def arrows(e, lane=0):
+            return (origin[e] + (lane * lane_w) * perp[e] if lane else origin[e]), vector[e]
+
+        self._buf("world/network/links", "arrows", k, (origin, vector))
+        net = scn.network
+        on = net is not None and net.active
+        blocked = np.flatnonzero(net.blocked[:, min(k, net.blocked.shape[1] - 1)]) if on else np.zeros(0, int)
+        self._sparse("world/network/cut", "arrows", k, arrows(blocked), len(blocked))
+        fate = events[:, rp.FATE]
+        late = (fate == rp.DELIVERED) & (events[:, rp.STAMP] >= 0) & (events[:, rp.STAMP] < events[:, rp.STEP])
+        masks = {"delivered": (fate == rp.DELIVERED) & ~late, "delivered_late": late, "lost": fate == rp.LOST,
+                 "cut": fate == rp.CUT, "stale": fate == rp.STALE, "dropped": fate == rp.DROPPED}
+        for name in FATES:
+            e = events[masks[name], rp.LINK]
+            self._sparse(f"world/network/messages/{name}", "arrows", k, arrows(e, LANES[name]), len(e))
+        gone = net.down[:, k] if on else np.zeros(self.n, dtype=bool)  # (until the fresh agent starts)
+        self._sparse("world/robots/crashed", "points", k, p[gone], int(gone.sum()))
+        if self.frame_no % SLOW_EVERY == 0 or k == scn.steps:  # (counts so far: a slow series, and the end)
+            counters = self.replay.counters
+            for e, (j, i) in enumerate(self.links):
+                self._buf(f"network/links/{link_name(j, i)}/counts", "vector", k, counters[e].astype(float))
+
+    def _sparse(self, entity, kind, k, value, n):
+        """Buffer ``value`` (``n`` instances) only if it shows something or clears what the last one showed:
+        most frames have no lost, cut or stale message, and an empty frame costs as much to send as a full one."""
+        if n or self.shown.get(entity):
+            self._buf(entity, kind, k, value)
+        self.shown[entity] = n > 0
 
     def _slow(self, k, s1d, path):
         import rerun as rr
@@ -280,46 +463,74 @@ class RunLogger:
         rec = self.rec
         rec.set_time("step", sequence=int(k))
         rec.set_time("sim_time", duration=k * self.scn.dt)
-        # path: the trail (T, N, 2)
-        for i in range(self.n):
-            rec.log(f"world/robots/{i + 1}/trail", rr.LineStrips2D([path[:, i]]))
-        poly = self.scn.offsets[:, :2] + np.asarray(s1d[:2])
-        rec.log("world/desired/formation", rr.LineStrips2D([np.vstack([poly, poly[:1]])]))
+        L = rr.LineStrips3D if self.d3 else rr.LineStrips2D
+        for i in range(self.n):  # path: the trail (T, N, d)
+            rec.log(f"world/robots/{i + 1}/trail", L([path[:, i]]))
+        if self.scn.s2:
+            poly = self._p(self.scn.offsets + np.asarray(s1d))  # in the order formation_shape lists the vertices
+            rec.log("world/desired/formation", L([np.vstack([poly, poly[:1]])]))
 
-    def agent_frame(self, robot, k, xhat):
-        """Agent ``robot`` (1..N): where it believes every robot is, at step k."""
-        if self.ok:
-            self._buf(f"world/estimates/{robot}", k, np.asarray(xhat)[:, :2].copy())
-            if len(self.frames[f"world/estimates/{robot}"]) >= FLUSH_FRAMES:
-                self.flush()
+    # --- the agents' frames and what a process sees happen
+    def _broadcast(self, robot, k, delta_norm, threshold):
+        """Robot ``robot`` (1..N) broadcast at step k (its ‖δ‖ and threshold [m]): a DEBUG entry of its log."""
+        text = (f"robot {robot} broadcasts at step {int(k)} (t = {k * self.scn.dt:.3f} s): ‖δ‖ = {delta_norm:.3g} m, "
+                f"threshold {threshold:.3g} m")
+        self._buf(f"log/broadcasts/{robot}", "text", int(k), (text, "DEBUG"))
 
-    def event(self, robot, k):
-        """A broadcast of ``robot`` (1..N) at step k."""
-        if self.ok:
-            self._buf(f"events/{robot}", k, float(robot))
+    def event(self, k, level, text):
+        """Something the process saw happen at step k (``level``: DEBUG, INFO, WARN, ERROR)."""
+        self._run(self._buf, "log/events", "text", int(k), (str(text), level if level in LEVELS else "INFO"))
+
+    def deadline_miss(self, k, late_ms):
+        """The plant's step k overran the next step's start by ``late_ms``."""
+        self.misses += 1
+        self.event(k, "WARN", f"deadline missed at step {int(k)}: the step's work ended {late_ms:.2f} ms late")
+        self._run(self._buf, "realtime/deadline_misses", "scalar", int(k), float(self.misses))
+
+    def timing(self, robot, k, latency_ms: dict, age_ms):
+        """Realtime agent ``robot``: the median latency per in-link ``{"j-i": ms}`` and information age [ms]
+        of the samples since its last frame."""
+        for name, v in latency_ms.items():
+            self._run(self._buf, f"realtime/latency_ms/{name}", "scalar", int(k), float(v))
+        if age_ms is not None:
+            self._run(self._buf, f"realtime/age_ms/{robot}", "scalar", int(k), float(age_ms))
+
+    def _flush_if_full(self, entity):
+        if len(self.frames.get(entity, ())) >= FLUSH_FRAMES:
+            self._flush()
 
     def flush(self):
-        frames, self.frames = self.frames, {}
-        if frames:
-            self._run(self._flush, frames)
+        self._run(self._flush)
 
-    def _flush(self, frames):
+    def _flush(self):
         import rerun as rr
 
+        frames, self.frames = self.frames, {}
         dt = self.scn.dt
+        P, A = (rr.Points3D, rr.Arrows3D) if self.d3 else (rr.Points2D, rr.Arrows2D)
         for entity, items in frames.items():
             if not items:
                 continue
+            kind = self.kinds[entity]
             steps = np.array([k for k, _ in items], dtype=np.int64)
             idx = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=steps * dt)]
             values = [v for _, v in items]
-            if entity.startswith(("errors/", "events/", "messages/")):
+            if kind == "scalar":
                 cols = rr.Scalars.columns(scalars=np.array(values, dtype=float))
-            else:
-                arr = np.array(values, dtype=float)
-                pts = arr.reshape(-1, 2)
-                per = 1 if arr.ndim == 2 else arr.shape[1]
-                cols = rr.Points2D.columns(positions=pts).partition([per] * len(items))
+            elif kind == "vector":
+                arr = np.stack(values)
+                cols = rr.Scalars.columns(scalars=arr).partition([arr.shape[1]] * len(values))
+            elif kind == "text":
+                cols = rr.TextLog.columns(text=[t for t, _ in values], level=[lv for _, lv in values])
+            elif kind == "points":
+                d = 3 if self.d3 else 2
+                pts = np.concatenate([np.asarray(v, dtype=float).reshape(-1, d) for v in values])
+                cols = P.columns(positions=pts).partition([len(v) for v in values])
+            else:  # arrows: (origins, vectors)
+                d = 3 if self.d3 else 2
+                org = np.concatenate([np.asarray(o, dtype=float).reshape(-1, d) for o, _ in values])
+                vec = np.concatenate([np.asarray(v, dtype=float).reshape(-1, d) for _, v in values])
+                cols = A.columns(origins=org, vectors=vec).partition([len(o) for o, _ in values])
             self.rec.send_columns(entity, indexes=idx, columns=cols)
 
     def close(self):
@@ -339,27 +550,60 @@ class RunLogger:
             self.ok = False  # nothing is logged after the end
 
 
-def log_run(scn, ts: dict, rec, *, every: int) -> None:
+def _schedule_events(scn) -> list:
+    """The fault schedule as ``(step, level, text)`` log entries: crash and restart, cut and partition start
+    and end, actuator faults."""
+    from etswarm.network import accounting
+
+    out = []
+    for f in accounting.fault_timeline(scn):
+        what, k0, k1, end = f["what"], f["start_step"], f["end_step"], f["end_step"] <= scn.steps
+        if f["kind"] == "crash":
+            last = bool(scn.network.hold_last[int(what.split()[-1]) - 1])
+            out.append((k0, "ERROR", f"{what} crashes: its agent's process ends, its robot "
+                                     f"{'keeps its last input' if last else 'holds still'}"))
+            if end:
+                out.append((k1, "INFO", f"{what}: its fresh agent starts"))
+        else:
+            out.append((k0, "WARN", f"{f['kind']} {what} starts"))
+            if end:
+                out.append((k1, "INFO", f"{f['kind']} {what} ends"))
+    for f in (scn.actuator.described if scn.actuator is not None else ()):
+        out.append((f["start_step"], "ERROR", f"robot {f['robot']}'s actuators fail: {f['what']}"))
+        if f["end_step"] <= scn.steps:
+            out.append((f["end_step"], "INFO", f"robot {f['robot']}'s actuators work again"))
+    return sorted(out, key=lambda e: e[0])
+
+
+def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None) -> None:
     """A batch run's recording from its run folder's arrays (``timeseries.npz``): the same entities the
-    plant and the agents log live."""
+    plant and the agents log live (``until``: its steps up to that one only)."""
     lg = RunLogger(rec, scn, every=every)
     lg.static()
     t = ts["t"]
-    n = t.size
+    n = t.size if until is None else min(t.size, int(until) + 1)
     s1d, _ = scn.desired_centroid(t)
     fired = ts["fired"]
-    cum = np.cumsum(fired.sum(axis=1))
-    window = max(1, every)
+    cum = np.cumsum(fired, axis=0)
     xh_every, xhat = int(ts["xhat_every"]), ts["xhat"]
-    for k in range(0, n, every):
-        k0 = max(0, k - window)
-        rate = (cum[k] - cum[k0]) / (max(k - k0, 1) * scn.dt)
+    dn, thr = ts.get("delta_norm"), ts.get("threshold")
+    prev = -1
+    for k in frame_steps(n - 1, every):
+        kept = xh_every and k % xh_every == 0 and k // xh_every < len(xhat)  # (estimates are kept at ~100 Hz)
         lg.plant_frame(k, ts["x"][k], s1d[k], ts["centroid_error"][k], ts["formation_error"][k],
-                       ts["estimation_error"][k], rate)
-        if xh_every and k % xh_every == 0 and k // xh_every < len(xhat):
-            for i in range(scn.n_robots):
-                lg.agent_frame(i + 1, k, xhat[k // xh_every, i])
-    steps, robots = np.nonzero(fired)
-    for k, i in zip(steps.tolist(), robots.tolist()):
-        lg.event(i + 1, k)
+                       ts["estimation_error"][k], fired[prev + 1:k + 1], cum[k],
+                       xhat=xhat[k // xh_every] if kept else None,
+                       dn_since=None if dn is None else dn[prev + 1:k + 1],
+                       thr_since=None if thr is None else thr[prev + 1:k + 1])
+        if "residual" in ts and scn.detection is not None:
+            lg.detection_frame(k, ts["residual"][k], ts["alarm"][prev + 1:k + 1], prev + 1)
+        prev = k
     lg.close()
+
+
+def frame_steps(last: int, every: int):
+    """The steps a recording has a frame at: every ``every``-th, and the last one."""
+    steps = list(range(0, last + 1, every))
+    if steps[-1] != last:
+        steps.append(last)
+    return steps
