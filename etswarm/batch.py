@@ -25,7 +25,7 @@ import time
 import numpy as np
 from numba import njit
 
-from etswarm import actuator, detection
+from etswarm import actuator, detection, faultspec
 from etswarm import graph as graphs
 from etswarm import noise
 from etswarm.network import accounting, links as netlinks
@@ -62,7 +62,7 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
     robot applies its input with actuator noise), the engine's state, the
     recorder's arrays (:meth:`etswarm.record.Recorder.kernel_args`), then the
     link state (:class:`etswarm.network.links.LinkState`), the actuator faults
-    (:meth:`etswarm.actuator.Faults.arrays`), then the detectors (:mod:`etswarm.detection`: with
+    (:meth:`etswarm.faultspec.Faults.arrays`), then the detectors (:mod:`etswarm.detection`: with
     ``det_on`` each agent's residuals, alarm and accommodation after sub-step 2, recorded into
     ``res_hist`` (rows like the error records) and ``alarm_hist`` (K+1 rows)). With ``net_on`` every broadcast goes
     through the link model and the fault schedule (SPEC §7); without, the
@@ -180,7 +180,7 @@ class BatchEngine:
         self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
         self.noise = noise.arrays(scn)  # (on, measurement, actuation)
-        self.actuator = (scn.actuator or actuator.none(scn.dims)).arrays()
+        self.actuator = (scn.actuator or faultspec.none(scn.dims)).arrays()
         self.det = scn.detection
         self.det_state = detection.State(scn.n_robots, scn.n_robots, scn.dims)
         self.det_params = self.det.params if self.det is not None else np.zeros(6)

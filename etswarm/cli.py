@@ -388,8 +388,10 @@ def cmd_sweep(args) -> int:
             rows = sweep.aggregate(rows, keys_)
         front = sweep.front_mask(rows, args.objective)
         sweep.write_csv(out / "sweep.csv", rows, keys_, front=front)
-        limits, words = sweep.budget_of(rows, budget)
-        best = sweep.best_point(rows, limits)
+        detect = args.objective in sweep.DETECTION_FIGURES
+        limits, words = (budget, ", ".join(f"{k} <= {v:g}" for k, v in budget.items()) or "none") if detect \
+            else sweep.budget_of(rows, budget)
+        best = sweep.best_point(rows, limits, objective=args.objective)
         if best is not None:
             point = next(p for p in points if p.scn is not None and all(
                 repr(p.values[k]) == repr(rows[best][k]) for k in keys_))
@@ -404,7 +406,7 @@ def cmd_sweep(args) -> int:
     valid = [r for r in rows if not r.get("error")]
     n_conv = sum(bool(r["converged"]) for r in valid)
     bad = len(rows) - len(valid)
-    best_txt = (f"no converged point within the budget ({words}): no best.toml" if best is None else
+    best_txt = (f"no {'' if detect else 'converged '}point within the budget ({words}): no best.toml" if best is None else
                 "best: " + ", ".join(f"{k} = {rows[best][k]!r}" for k in keys_)
                 + f" ({rows[best]['broadcasts']:.0f} broadcasts, ratio {rows[best]['broadcast_ratio']:.3f}; budget "
                   f"{words})")

@@ -36,51 +36,11 @@ agent process (M = 1); the plant only records what agents report.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-#: Layout of the parameter vector handed to the kernels.
-P_INITIAL, P_DECAY, P_FLOOR, P_PERSISTENCE, P_ACCOMMODATE, P_RATE = range(6)
-
-
-@dataclass(frozen=True)
-class Detection:
-    """``[detection]``, resolved: the threshold [m, 1/s, m], the persistence [steps], accommodation."""
-
-    initial: float
-    decay: float
-    floor: float
-    persistence: int
-    accommodate: bool
-    rate: float  # accommodation rate γ [1/s]
-
-    @property
-    def params(self) -> np.ndarray:
-        p = np.zeros(6)
-        p[P_INITIAL], p[P_DECAY], p[P_FLOOR] = self.initial, self.decay, self.floor
-        p[P_PERSISTENCE], p[P_ACCOMMODATE], p[P_RATE] = self.persistence, float(self.accommodate), self.rate
-        return p
-
-    def describe(self) -> dict:
-        """``summary.json``'s ``detection.settings``."""
-        thr = ({"constant_m": self.floor} if self.initial == self.floor else
-               {"initial_m": self.initial, "decay_per_s": self.decay, "floor_m": self.floor})
-        return {"threshold": thr, "persistence_steps": self.persistence, "accommodate": self.accommodate,
-                "accommodation_rate_per_s": self.rate if self.accommodate else None}
-
-
-def resolve(model) -> Detection:
-    """A :class:`Detection` from a validated ``[detection]`` table (``etswarm.scenario.DetectionModel``)."""
-    t = model.threshold
-    if isinstance(t, int | float):
-        initial = floor = float(t)
-        decay = 0.0
-    else:
-        initial, decay, floor = float(t.initial), float(t.decay), float(t.floor)
-    return Detection(initial=initial, decay=decay, floor=floor, persistence=int(model.persistence),
-                     accommodate=bool(model.accommodate), rate=float(model.accommodation_rate))
+from etswarm.faultspec import P_ACCOMMODATE, P_DECAY, P_FLOOR, P_INITIAL, P_PERSISTENCE, P_RATE
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -180,7 +140,7 @@ def reset(m, above, below, flagged, alarm, latched, bhat):
 
 def summary(alarm: np.ndarray, dt: float, faults, n_steps: int) -> dict:
     """``summary.json``'s ``detection`` from the alarm record ``alarm`` (K+1, N) (0 = none) and the run's
-    actuator faults (:class:`etswarm.actuator.Faults`).
+    actuator faults (:class:`etswarm.faultspec.Faults`).
 
     Per agent: the first alarm (step, time, the robot isolated then), the alarm at the end, and its false
     alarms: alarms raised (none -> some robot) before the first actuator fault starts, or isolating a robot

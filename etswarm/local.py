@@ -12,7 +12,7 @@ import copy
 import numpy as np
 from numba import njit
 
-from etswarm import actuator, detection
+from etswarm import actuator, detection, faultspec
 from etswarm import graph as graphs
 from etswarm import noise
 from etswarm.network import accounting, links as netlinks
@@ -115,7 +115,7 @@ class LocalAgent:
         self.det_on = scn.detection is not None
         self.det_params = scn.detection.params if self.det_on else np.zeros(6)
         self.det = detection.State(1, scn.n_robots, dims)
-        faults = scn.actuator if scn.actuator is not None else actuator.none(dims)
+        faults = scn.actuator if scn.actuator is not None else faultspec.none(dims)
         mine = faults.robot == robot  # only its own robot's faults: what the plant will do to its input
         self.act_faults = tuple(np.ascontiguousarray(a[mine]) for a in faults.arrays())
         self._init_links(scn, robot)

@@ -19,8 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from etswarm import actuator as actuators
-from etswarm import detection as detections
+from etswarm import faultspec
 from etswarm import graph as graphs
 from etswarm import resources
 from etswarm.errors import ScenarioError
@@ -258,8 +257,8 @@ class Scenario:
     k2: float
     trigger: TriggerModel
     network: object = None  # etswarm.network.schedule.Network: the link model and the fault schedule
-    actuator: object = None  # etswarm.actuator.Faults: the actuator faults (none: an empty table)
-    detection: object = None  # etswarm.detection.Detection, or None: no fault detection
+    actuator: object = None  # etswarm.faultspec.Faults: the actuator faults (none: an empty table)
+    detection: object = None  # etswarm.faultspec.Detection, or None: no fault detection
     position_std: float = 0.0  # measurement noise on each robot's own position [m]
     input_std: float = 0.0  # actuator noise [m/s]
     source: str = ""
@@ -584,9 +583,9 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         net = _network(m.network.model_dump_json(),
                        tuple(f.model_dump_json() for f in m.faults if f.kind != "actuator"), a.tobytes(),
                        n_robots, m.dt, steps, m.seed)
-        act = actuators.resolve([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
+        act = faultspec.resolve_actuator([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
                                 steps=steps)
-        det = detections.resolve(m.detection) if m.detection is not None else None
+        det = faultspec.resolve_detection(m.detection) if m.detection is not None else None
     except (ScenarioError, ResourceError) as exc:
         fail(str(exc))
 

@@ -314,9 +314,11 @@ def pareto_front(cost_a, cost_b) -> np.ndarray:
 
 def front_mask(rows: list[dict], error_key: str) -> np.ndarray:
     """The Pareto front (broadcast ratio against ``error_key``, both minimised) among the converged points with
-    finite figures only: a point that did not converge is never on it."""
-    ok = np.array([bool(r.get("converged")) and _finite(r.get("broadcast_ratio")) and _finite(r.get(error_key))
-                   for r in rows])
+    finite figures only: a point that did not converge is never on it (for a detection figure, whose runs have
+    a fault and need not converge, every point with finite figures counts)."""
+    need = error_key not in DETECTION_FIGURES
+    ok = np.array([(bool(r.get("converged")) or not need) and _finite(r.get("broadcast_ratio"))
+                   and _finite(r.get(error_key)) for r in rows])
     mask = np.zeros(len(rows), dtype=bool)
     idx = np.flatnonzero(ok)
     if idx.size:
@@ -359,14 +361,19 @@ def budget_of(rows: list[dict], budget: dict) -> tuple[dict, str]:
                                                   f"{DEFAULT_BUDGET_FACTOR:g} x the smallest among the converged")
 
 
-def best_point(rows: list[dict], budget: dict | None = None) -> int | None:
+def best_point(rows: list[dict], budget: dict | None = None, objective: str | None = None) -> int | None:
     """Index of the converged point with the fewest broadcasts whose figures keep ``budget`` ({figure: max};
-    ties: the smaller integral error), or None."""
+    ties: the smaller integral error), or None. With a detection ``objective`` (a sweep of a faulty run, which
+    need not converge): the point with the smallest objective within the budget."""
     budget = budget or {}
-    ok = [i for i, r in enumerate(rows) if r.get("converged")
-          and all(_finite(r.get(k)) and r[k] <= v for k, v in budget.items())]
+    detect = objective in DETECTION_FIGURES
+    ok = [i for i, r in enumerate(rows) if (r.get("converged") or detect) and not r.get("error")
+          and all(_finite(r.get(k)) and r[k] <= v for k, v in budget.items())
+          and (not detect or _finite(r.get(objective)))]
     if not ok:
         return None
+    if detect:
+        return min(ok, key=lambda i: (rows[i][objective], rows[i]["broadcasts"]))
     return min(ok, key=lambda i: (rows[i]["broadcasts"], rows[i]["integral_estimation_error"]))
 
 

@@ -5,6 +5,7 @@ the same trigger decision at every step, and message counts that an
 independent Zenoh subscriber confirms.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -14,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from etswarm import batch, scenario
+from etswarm import batch, runfolder, scenario
 
 import e2e
 
@@ -372,4 +373,29 @@ def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, 
             assert f["crash_detected_step"] is not None and f["crash_detected_step"] >= f["start_step"]
             if f["end_step"] <= 1500:
                 assert f["rejoined_step"] == f["end_step"] and f["rejoin_wall_s"] < 30
+    e2e.assert_no_process_left(run_id)
+
+
+@pytest.mark.parametrize("trigger", ["estimation_error", "lyapunov"])
+def test_fault_detection_and_accommodation_in_agents_equal_the_batch_engine(tmp_path, run_id, trigger):
+    """Actuator faults applied by the plant, residuals, alarms and the accommodation computed in every agent
+    process: the same numbers as the batch engine, with noise and an agent that crashes and restarts (its
+    detector starts afresh). Lyapunov's trigger reads the own position the agent predicts: it must see the
+    faulty actuator as the plant applies it."""
+    sets = ["duration=7.0", "noise.position_std=0.01", "noise.input_std=0.02",
+            "detection={accommodate = true}",
+            'faults=[{kind = "actuator", robot = 3, start = 5.0, bias = [0.3, -0.2]}, '
+            '{kind = "actuator", robot = 1, start = 1.0, end = 1.5, gain = 0.5}, '
+            '{kind = "crash", robot = 2, at = 2.0, restart = 3.0}]']
+    proc = e2e.run_launch(tmp_path / "run", run_id, *[a for s in sets for a in ("--set", s)], "--trigger", trigger)
+    assert proc.returncode == 0, proc.stderr
+    summary, ts = e2e.load_run(tmp_path / "run")
+    res = _batch(7.0, *sets[1:], trigger=trigger)
+    _assert_equal_to_batch(ts, res)
+    np.testing.assert_array_equal(ts["alarm"], res.alarm)
+    np.testing.assert_allclose(ts["residual"], res.residual, atol=1e-12, rtol=0)  # NaN where agent 2 is gone
+    assert np.isnan(ts["residual"][2500, 1]).all() and not np.isnan(ts["residual"][3500, 1]).any()
+    assert (ts["alarm"][-1] != 0).any()  # (the detector did isolate)
+    batch_summary = runfolder.summarize(res)
+    assert summary["detection"] == json.loads(json.dumps(batch_summary["detection"]))
     e2e.assert_no_process_left(run_id)

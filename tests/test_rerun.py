@@ -1,7 +1,6 @@
 """rerun recordings, read back with rerun's own reader (rerun.chunk): every entity, both timelines."""
 
 import collections
-import json
 import os
 import signal
 import subprocess

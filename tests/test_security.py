@@ -5,9 +5,7 @@ real secure launches (real processes, real TLS), which must still equal simulate
 import itertools
 import json
 import os
-import signal
 import stat
-import subprocess
 import threading
 import time
 
