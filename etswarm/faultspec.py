@@ -56,7 +56,7 @@ def resolve_actuator(faults, *, n_robots: int, dims: int, dt: float, steps: int)
             raise ScenarioError("faults: an actuator fault needs robot and start [s]")
         if not 1 <= f.robot <= n_robots:
             raise ScenarioError(f"{where}: robots are numbered 1..{n_robots}")
-        given = [k for k in ("bias", "gain", "stuck") if getattr(f, k) not in (None, False)]
+        given = [k for k in ("bias", "gain") if getattr(f, k) is not None] + (["stuck"] if f.stuck else [])
         if len(given) != 1:
             raise ScenarioError(f"{where}: give exactly one of bias = [..] (m/s), gain = g or stuck = true, got "
                                 f"{', '.join(given) or 'none'}")

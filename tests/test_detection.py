@@ -224,3 +224,8 @@ def test_the_plant_checks_every_detection_field_of_a_report():
     # and a final report's residual and alarm are checked field by field
     bye = wire.encode("bye", 2, scn.steps, 1, residual=[0.1, 0.2, "x", 0.3], alarm=1)
     assert intake.read(2, bye) == (None, None) and intake.rejected["malformed"] >= 1
+
+
+def test_a_gain_of_zero_is_a_gain_not_a_missing_one():
+    scn = _load('faults=[{kind = "actuator", robot = 1, start = 1.0, gain = 0.0}]')
+    assert scn.actuator.gain.tolist() == [0.0] and scn.actuator.described[0]["what"] == "gain 0"
