@@ -505,7 +505,8 @@ def main(argv=None) -> int:
         return 2
     try:
         session = transport.open_session(args.zenoh_config, listen=listen, connect=connect, tls=tls,
-                                         access_control=rules)
+                                         access_control=rules, lease_s=scn.model.deployment.lease_s,
+                                         keep_alive=scn.model.deployment.keep_alive)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
         taken = transport.port_taken(exc)
         print(f"agent {args.id}: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"

@@ -55,6 +55,10 @@ def cmd_simulate(args) -> int:
     if args.seeds is not None:
         return _simulate_seeds(args)
     scn = _load(args)
+    real = sorted({f.kind for f in scn.model.faults if f.kind in ("host_down", "host_partition")})
+    if real:
+        print(f"etswarm: {' and '.join(real)} faults happen to real links between hosts: the batch engine has none "
+              "(etswarm launch --hosts K applies them)", file=sys.stderr)
     every = procargs.rerun_every(args, scn.dt)
     out = (runfolder.fresh_out(args.out) if args.out
            else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
@@ -179,6 +183,22 @@ def cmd_launch(args) -> int:
 
     if args.out and not args.print_plan:
         runfolder.fresh_out(args.out)
+    from etswarm import scenario
+
+    scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
+    dep_model = scn.model.deployment
+    hosts_spec = args.hosts if args.hosts is not None else dep_model.hosts
+    real = [f for f in scn.model.faults if f.kind in scenario.HOST_FAULTS]
+    if real and hosts_spec is None:
+        raise EtswarmError(f"faults: {real[0].kind} happens to real links between hosts: give --hosts K (or "
+                           "[deployment] hosts)")
+    if hosts_spec is not None and not args.print_plan:
+        from etswarm import hosts
+
+        hosts.require_admin()
+        hosts.plan_hosts(scn.n_robots, hosts_spec, dep_model.plant)  # (a wrong layout is said now)
+    if args.agent_timeout is None:
+        args.agent_timeout = dep_model.agent_timeout_s
     plant_args = ["--agent-timeout", str(args.agent_timeout), "--format", ",".join(args.format),
                   "--verdict-by-launcher"]
     if args.no_realtime_priority:
@@ -205,14 +225,14 @@ def cmd_launch(args) -> int:
                    rerun_url=None if url is None else (launch.VIEWER_URL if url == "default" else url),
                    rerun_serve=args.serve, rerun_save=args.save, rerun_every=every, rerun_off=args.no_rerun,
                    mode=args.mode)
-    from etswarm import scenario
-
-    scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
     if args.insecure:
         print("etswarm: --insecure: plain TCP links, no identities, no access control: any process that reaches an "
               "endpoint reads and writes the run", file=sys.stderr)
     elif any(not str(c).startswith("tls/") for c in args.connect):
         raise EtswarmError(f"--connect {args.connect[0]}: a secure run links over tls/ only (or give --insecure)")
+    if args.print_plan and hosts_spec is not None:  # the commands for real machines, one host at a time
+        print(launch.deployment_guide(args.config, scn, hosts_spec, plan_kw, insecure=args.insecure))
+        return 0
     if args.print_plan:  # (the shell script removes the credentials when the run ends)
         cred = None if args.insecure else _issue(scn)
         plan = launch.make_plan(args.config, out=args.out, port=args.port, credentials=cred, **plan_kw)
@@ -225,6 +245,9 @@ def cmd_launch(args) -> int:
     viewer = _web_viewer(args)
     if viewer is not None:
         plan_kw["rerun_url"] = viewer.grpc_url
+    from etswarm import credentials
+
+    credentials.cleanup()  # what killed launches left
     cred = None if args.insecure else _issue(scn)
     try:
         status = _launch_attempts(args, scn, plan_kw, cred)
@@ -234,11 +257,12 @@ def cmd_launch(args) -> int:
     finally:
         if viewer is not None:
             viewer.stop()
-        if cred is not None and not args.keep_credentials:
-            from etswarm import credentials
+        from etswarm import credentials
 
+        if cred is not None and not args.keep_credentials:
             credentials.remove(cred)
         elif cred is not None:
+            credentials.keep(cred)
             print(f"etswarm: the run's credentials are kept in {cred}", file=sys.stderr)
 
 
@@ -290,6 +314,46 @@ def _observer_set(cred, where, plan) -> Path:
     return credentials.observer_session(where, plan.observe_endpoint, Path(where) / "observer.json5")
 
 
+def _hosts(args, scn, plan):
+    """``--hosts``: the run's hosts in network namespaces (etswarm.hosts), its processes placed on them and the
+    plant told the real faults; None without hosts."""
+    from etswarm import hosts, scenario
+
+    dm = scn.model.deployment
+    spec = args.hosts if args.hosts is not None else dm.hosts
+    if spec is None:
+        return None
+    dep = hosts.create(plan.run_id, scn.n_robots, spec, plant=dm.plant, rate=dm.links.rate, limit=dm.links.limit)
+    plan.deployment = dep
+    try:
+        real = [f for f in scn.model.faults if f.kind in scenario.HOST_FAULTS]
+        if real:
+            plan.plant_args = [*plan.plant_args, "--host-faults", json.dumps(dep.fault_commands(real, scn.dt))]
+    except BaseException:
+        dep.remove()
+        raise
+    return dep
+
+
+def _hosts_done(dep, plan) -> None:
+    """After a run on hosts: what each host's link carried (the kernel's counters) into ``summary.json``'s
+    ``hosts``, beside the model's message counts; then every namespace and link is removed."""
+    try:
+        counters = dep.counters()
+        path = Path(plan.out) / "summary.json"
+        if path.exists():
+            summary = json.loads(path.read_text())
+            summary["hosts"] = {"layout": dep.describe(), "links": counters,
+                                "model_messages": (summary.get("network") or {}).get("totals")
+                                or {"broadcasts": summary.get("broadcasts_total")},
+                                "faults": summary.pop("host_faults", [])}
+            tmp = path.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(summary, indent=2))
+            os.replace(tmp, path)
+    finally:
+        dep.remove()
+
+
 def _launch_attempts(args, scn, plan_kw, cred) -> int:
     from etswarm import launch
 
@@ -297,10 +361,13 @@ def _launch_attempts(args, scn, plan_kw, cred) -> int:
     for _attempt in range(LAUNCH_ATTEMPTS):
         block = launch.PortBlock.take(args.port or procargs.DEFAULT_PORT, launch.ports_needed(scn.n_robots),
                                       explicit=args.port is not None, skip=skip)
+        dep = None
         try:
             plan = launch.make_plan(args.config, out=out, block=block, credentials=cred, **plan_kw)
-            print(f"etswarm: run {plan.run_id}: plant on {plan.scheme}/127.0.0.1:{plan.port}, {plan.n_robots} agents",
-                  file=sys.stderr)
+            dep = _hosts(args, scn, plan)
+            print(f"etswarm: run {plan.run_id}: plant on {plan.scheme}/{plan.address('plant')}:{plan.port}, "
+                  f"{plan.n_robots} agents" + (f" on {len(dep.hosts) - (dep.plant_host == 'p')} hosts (network "
+                                               f"namespaces {dep.tag})" if dep else ""), file=sys.stderr)
             if cred is not None:
                 where = Path(args.observer_credentials) if args.observer_credentials else Path(cred) / "observer"
                 session = _observer_set(cred, where, plan)
@@ -309,7 +376,11 @@ def _launch_attempts(args, scn, plan_kw, cred) -> int:
             else:
                 print(f"etswarm: observers: connect to {plan.observe_endpoint}, read etswarm/{plan.run_id}/mirror/**",
                       file=sys.stderr)
-            status = launch.run(plan)
+            try:
+                status = launch.run(plan)
+            finally:
+                if dep is not None:
+                    _hosts_done(dep, plan)
             _realtime_verdict(plan)
             return status
         except launch.PortTaken as exc:
@@ -340,6 +411,21 @@ def _realtime_verdict(plan) -> None:
 
 def _raise_interrupt(*_):
     raise KeyboardInterrupt
+
+
+def cmd_cleanup(args) -> int:
+    """``etswarm cleanup``: remove the network namespaces, bridges and links that launches with ``--hosts``
+    left behind (a launcher killed with SIGKILL cannot), and credential directories of runs no longer running."""
+    from etswarm import credentials, hosts
+
+    removed = []
+    if hosts.can_admin_network():
+        removed += hosts.cleanup()
+    elif hosts.leftovers():
+        raise EtswarmError("cleanup of network namespaces needs root or CAP_NET_ADMIN")
+    removed += credentials.cleanup()
+    print(f"etswarm: removed {len(removed)}: {', '.join(removed)}" if removed else "etswarm: nothing left behind")
+    return 0
 
 
 def cmd_credentials(args) -> int:
@@ -450,6 +536,16 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _hosts_count(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of hosts, got {text!r}") from None
+    if not 1 <= k <= 99:
+        raise argparse.ArgumentTypeError(f"between 1 and 99 hosts, got {k}")
+    return k
+
+
 def _web_flag(p) -> None:
     p.add_argument("--serve-web", nargs="?", const="127.0.0.1", default=None, metavar="ADDR",
                    help="serve the run live to rerun's web viewer and print the URL to open; on 127.0.0.1 unless ADDR "
@@ -494,12 +590,18 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--no-realtime-priority", action="store_true",
                     help="realtime mode: leave the scheduling as it is (by default the plant's clock and every "
                          "process's transport threads run at a realtime priority where the OS permits)")
-    la.add_argument("--agent-timeout", type=procargs.positive_seconds, default=10.0,
-                    help="seconds of silence before an agent is declared lost")
+    la.add_argument("--agent-timeout", type=procargs.positive_seconds, default=None,
+                    help="seconds of silence before an agent is declared lost (default: [deployment] "
+                         "agent_timeout_s, 10)")
+    la.add_argument("--hosts", type=_hosts_count, default=None, metavar="K",
+                    help="run the processes on K hosts: network namespaces joined by a bridge (needs root or "
+                         "CAP_NET_ADMIN; [deployment] in the scenario says more)")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     procargs.add_format(la)
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
+    la.add_argument("--plan", dest="print_plan", action="store_true",
+                    help="print the commands instead of running them (with --hosts: per host, for real machines)")
     la.add_argument("--insecure", action="store_true",
                     help="plain TCP, no identities, no access control (by default every link is TLS with per-run "
                          "certificates and each process's access control is derived from the graph)")
@@ -543,6 +645,10 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--host", action="append", default=[], metavar="ADDR",
                     help="an address or name the processes listen on (the certificates name it); repeatable")
     cr.set_defaults(func=cmd_credentials)
+
+    cu = sub.add_parser("cleanup", help="remove what killed launches left: network namespaces and links of "
+                                        "--hosts runs, credential directories")
+    cu.set_defaults(func=cmd_cleanup)
 
     c = sub.add_parser("compare", help="a table of runs' summaries and overlay plots of their errors")
     c.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")

@@ -30,10 +30,46 @@ VALID_DAYS = 7  # a run's certificates expire: they name nothing beyond the run
 DEFAULT_HOSTS = ("127.0.0.1", "localhost")
 
 
-def private_dir(prefix: str = "etswarm-credentials-") -> Path:
-    """A fresh directory only its owner can enter (0700), outside any run folder."""
-    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
-    return Path(tempfile.mkdtemp(prefix=prefix, dir=base))
+PRIVATE_PREFIX = "etswarm-credentials-"
+OWNER = ".owner"  # in a run's private directory: the pid of the launcher that removes it at the end
+
+
+def _base() -> Path:
+    return Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
+
+
+def private_dir(prefix: str = PRIVATE_PREFIX) -> Path:
+    """A fresh directory only its owner can enter (0700), outside any run folder, naming this process as the
+    one that removes it (:func:`cleanup` removes it if that process is gone without doing so)."""
+    d = Path(tempfile.mkdtemp(prefix=prefix, dir=_base()))
+    (d / OWNER).write_text(str(os.getpid()))
+    return d
+
+
+def keep(cred_dir) -> None:
+    """The user keeps this run's credentials: :func:`cleanup` leaves them alone."""
+    (Path(cred_dir) / OWNER).unlink(missing_ok=True)
+
+
+def cleanup() -> list[str]:
+    """Remove the private credential directories whose launcher is gone without removing them (killed);
+    returns their paths. Directories without an owner (kept ones) are left alone."""
+    removed = []
+    for d in _base().glob(PRIVATE_PREFIX + "*"):
+        try:
+            pid = int((d / OWNER).read_text())
+        except (OSError, ValueError):
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # its launcher still runs
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(str(d))
+    return removed
 
 
 def issue(out_dir, roles, *, hosts=DEFAULT_HOSTS) -> Path:

@@ -125,3 +125,19 @@ def resolve_detection(model) -> Detection:
         initial, decay, floor = float(t.initial), float(t.decay), float(t.floor)
     return Detection(initial=initial, decay=decay, floor=floor, persistence=int(model.persistence),
                      accommodate=bool(model.accommodate), rate=float(model.accommodation_rate))
+
+
+def check_host_fault(f, *, duration: float) -> None:
+    """A ``host_down`` (host, start, end) or ``host_partition`` (groups of hosts, start, end) is complete and
+    inside the run; which hosts exist is known only at launch (etswarm.hosts). ScenarioError if not."""
+    if f.start is None or f.end is None or not f.end > f.start:
+        raise ScenarioError(f"faults: a {f.kind} needs start < end [s]")
+    if f.start >= duration:
+        raise ScenarioError(f"faults: a {f.kind}'s start = {f.start:g} s is after the run ends (duration "
+                            f"{duration:g} s)")
+    if f.kind == "host_down" and f.host is None:
+        raise ScenarioError("faults: a host_down needs host (1..K, the hosts of etswarm launch --hosts K)")
+    if f.kind == "host_partition":
+        flat = [h for g in (f.groups or []) for h in g]
+        if len(f.groups or []) < 2 or len(flat) != len(set(flat)) or min(flat, default=0) < 1:
+            raise ScenarioError("faults: a host_partition needs two or more disjoint groups of hosts 1..K")

@@ -145,6 +145,15 @@ class Plan:
     mode: str = "lockstep"  # or "realtime" (SPEC §6)
     credentials: str | None = None  # the run's identities (a private directory); None: --insecure
     dims: int = 2  # the scenario's (the recording's blueprint is 3-D for a 3-D run)
+    deployment: object = None  # etswarm.hosts.Deployment: the processes on hosts in namespaces (--hosts)
+
+    def address(self, who) -> str:
+        """Where ``"plant"`` or 1-based robot ``who`` listens: its host's address, else loopback."""
+        return self.deployment.address(who) if self.deployment is not None else "127.0.0.1"
+
+    def on_host(self, who, cmd: list[str]) -> list[str]:
+        """``cmd`` run on ``who``'s host (``ip netns exec``), or as it is without hosts."""
+        return (self.deployment.prefix(who) + cmd) if self.deployment is not None else cmd
 
     @property
     def scheme(self) -> str:
@@ -192,18 +201,18 @@ class Plan:
     @property
     def observe_endpoint(self) -> str:
         """Where observers connect: the plant's mirror of the run (``etswarm/<run>/mirror/**``)."""
-        return f"{self.scheme}/127.0.0.1:{self.port + self.n_robots + 1}"
+        return f"{self.scheme}/{self.address('plant')}:{self.port + self.n_robots + 1}"
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
-               "--listen", f"{self.scheme}/127.0.0.1:{self.port}", "--out", self.out, "--mode", self.mode,
+               "--listen", f"{self.scheme}/{self.address('plant')}:{self.port}", "--out", self.out, "--mode", self.mode,
                *self._security(), *self.plant_args, "--observe", self.observe_endpoint, *self._viz_args("plant")]
         if self.parts_closed:
             cmd += ["--parts-closed", self.parts_closed]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
             cmds = {}
             for r in self.restarts:
-                c = self.agent_cmd(r)
+                c = self.on_host(r, self.agent_cmd(r))
                 if "--rerun-part" in c:
                     at = c.index("--rerun-part") + 1
                     c[at] = c[at].replace(".rrd", ".rejoined.rrd")
@@ -215,8 +224,9 @@ class Plan:
 
     def agent_cmd(self, robot: int) -> list[str]:
         cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
-               "--run", self.run_id, "--listen", f"{self.scheme}/127.0.0.1:{self.port + robot}",
-               "--connect", f"{self.scheme}/127.0.0.1:{self.port}", "--mode", self.mode, *self._security(),
+               "--run", self.run_id, "--listen", f"{self.scheme}/{self.address(robot)}:{self.port + robot}",
+               "--connect", f"{self.scheme}/{self.address('plant')}:{self.port}", "--mode", self.mode,
+               *self._security(),
                "--lambda-m", repr(self.lambda_m),
                *self.agent_args,
                *self._viz_args(robot)]
@@ -335,6 +345,69 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
                 credentials=None if credentials is None else str(credentials))
 
 
+class _Placeholders:
+    """A deployment on real machines for :func:`deployment_guide`: each host's address as a shell variable."""
+
+    def __init__(self, layout: dict, plant_host: str):
+        self.layout, self.plant_host = layout, plant_host
+
+    def var(self, name: str) -> str:
+        return "PLANT_HOST" if name == "p" else f"HOST_{name}"
+
+    def host_of(self, robot: int) -> str:
+        return next(n for n, robots in self.layout.items() if robot in robots)
+
+    def address(self, who) -> str:
+        return "$" + self.var(self.plant_host if who == "plant" else self.host_of(who))
+
+    def prefix(self, who) -> list:
+        return []
+
+
+def deployment_guide(config, scn, hosts_spec, plan_kw: dict, *, insecure: bool = False) -> str:
+    """``etswarm launch --plan --hosts K``: for real machines, what to run where (README "Deployment")."""
+    from etswarm import hosts
+
+    layout, plant_host = hosts.plan_hosts(scn.n_robots, hosts_spec, scn.model.deployment.plant)
+    kw = {k: v for k, v in plan_kw.items() if k not in ("rerun_url", "rerun_serve")}
+    plan = make_plan(config, out="run", port=procargs.DEFAULT_PORT, credentials=None if insecure else "creds",
+                     **kw)
+    where = _Placeholders(layout, plant_host)
+    plan.deployment = where
+    names = [n for n in layout if n != "p"]
+    variables = (["PLANT_HOST"] if plant_host == "p" else []) + [where.var(n) for n in names]
+    q = shlex.quote
+    lines = [f"# etswarm on real machines: {config}, {scn.n_robots} robots on {len(names)} hosts, the plant "
+             + ("on a host of its own" if plant_host == "p" else "on host 1") + f"; run id {plan.run_id}",
+             "# 0. set each host's address (one every machine can reach), on every machine:",
+             *[f"{v}=192.0.2.{i + 1}   # change me" for i, v in enumerate(variables)]]
+    if plant_host != "p":
+        lines.append("PLANT_HOST=$HOST_1")
+    if not insecure:
+        lines += ["# 1. on one machine: the run's identities, valid for every host's address",
+                  f"etswarm credentials {q(str(config))} --out creds "
+                  + " ".join(f"--host ${v}" for v in variables),
+                  "# 2. copy to each machine its own set only: creds/ca.pem and, for the plant, creds/plant.pem and",
+                  "#    creds/plant.key; for agent i, creds/agent-i.pem and creds/agent-i.key (and the scenario file)"]
+    ports = f"{plan.port} (plant), {plan.port + 1}..{plan.port + scn.n_robots} (agent i: {plan.port}+i), "             f"{plan.port + scn.n_robots + 1} (observers)"
+    lines += ["# 3. clocks: run chrony or PTP on every machine; realtime latency and information age compare send",
+              "#    and receive times of different machines (lockstep needs no common clock)",
+              f"# 4. firewall: let TCP in on {ports}",
+              "# 5. start the plant first, then the agents, each on its host:"]
+    lines.append(f"# on {'the plant host' if plant_host == 'p' else 'host 1'} ($PLANT_HOST):")
+    plant = [a for a in plan.plant_cmd()[2:] if a != "--verdict-by-launcher"]  # (no launcher: it says it)
+    lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) else a for a in ["python", "-m", *plant]))
+    for n in names:
+        lines.append(f"# on host {n} (${where.var(n)}):")
+        for r in layout[n]:
+            lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) else a
+                                  for a in ["python", "-m", *plan.agent_cmd(r)[2:]]) + " &")
+    lines += ["# 6. check the mesh came up: the plant's progress bar starts once every agent is in; an agent",
+              "#    that cannot reach the plant says so and exits 2; `ss -tn state established '( sport = :"
+              f"{plan.port} )'` on the plant host lists one link per agent"]
+    return "\n".join(lines)
+
+
 def shell_plan(plan: Plan) -> str:
     """The plan as shell assignments, for ``scripts/launch_swarm.sh``."""
     lines = [f"RUN={shlex.quote(plan.run_id)}", f"PORT={plan.port}", f"N={plan.n_robots}",
@@ -371,14 +444,14 @@ def run(plan: Plan, *, env=None) -> int:
     marked incomplete, and the status 1.
     """
     env = procargs.child_env(env)
-    plant = subprocess.Popen(plan.plant_cmd(), env=env, start_new_session=True)
+    plant = subprocess.Popen(plan.on_host("plant", plan.plant_cmd()), env=env, start_new_session=True)
     agents = []
     merge, merging = plan.merge_cmd(), None
     closed = Path(plan.parts_closed) if plan.parts_closed else None
     taken = None
     try:
         for i in range(1, plan.n_robots + 1):
-            agents.append(subprocess.Popen(plan.agent_cmd(i), env=env, start_new_session=True))
+            agents.append(subprocess.Popen(plan.on_host(i, plan.agent_cmd(i)), env=env, start_new_session=True))
         status = None
         while status is None:
             try:

@@ -33,6 +33,8 @@ NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run fo
 MAX_COORD_M = 1e9  # positions, offsets and path ends beyond this [m] are a mistake, not a scenario
 DIVERGENCE_FACTOR = 1e3  # a run whose robots go this many times beyond the scenario's scale has diverged
 TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
+MODEL_FAULTS = ("cut", "partition", "crash")  # the link model's (etswarm.network)
+HOST_FAULTS = ("host_down", "host_partition")  # the kernel's, between real hosts (etswarm.hosts)
 
 
 class _Strict(BaseModel):
@@ -149,7 +151,7 @@ class NetworkModel(LinkParams):
 
 
 class FaultModel(_Strict):
-    kind: Literal["cut", "partition", "crash", "actuator"]
+    kind: Literal["cut", "partition", "crash", "actuator", "host_down", "host_partition"]
     from_: int | None = Field(default=None, alias="from", ge=1)
     to: int | None = Field(default=None, ge=1)
     groups: list[list[int]] | None = None
@@ -159,12 +161,32 @@ class FaultModel(_Strict):
     at: float | None = Field(default=None, ge=0)
     restart: float | None = Field(default=None, ge=0)
     policy: Literal["hold", "last"] = "hold"
+    host: int | None = Field(default=None, ge=1)  # host_down: the host (etswarm.hosts), 1..K
     # an actuator fault (etswarm.actuator): one of these
     bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = None  # added to the applied input [m/s]
     gain: float | None = Field(default=None, ge=0, le=1e3)  # the applied input scaled (loss of effectiveness)
     stuck: bool | None = None  # the robot stops moving
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
                               ser_json_inf_nan="constants")
+
+
+class DeploymentLinks(_Strict):
+    """``[deployment.links]``: every host's uplink (``tc`` token bucket)."""
+
+    rate: str | None = Field(default=None, pattern=r"^[0-9]+(\.[0-9]+)?(bit|kbit|mbit|gbit|bps|kbps|mbps)$")
+    limit: str | None = Field(default=None, pattern=r"^[0-9]+(b|kb|mb)$")  # the queue [bytes]
+
+
+class DeploymentModel(_Strict):
+    """``[deployment]``: the run's processes on hosts (``etswarm launch --hosts``; etswarm.hosts), and the
+    timing of the links between them."""
+
+    hosts: Annotated[int, Field(ge=1, le=99)] | list[list[Annotated[int, Field(ge=1)]]] | None = None
+    plant: Literal["own", "host1"] = "own"
+    links: DeploymentLinks = DeploymentLinks()
+    lease_s: float = Field(default=10.0, gt=0, le=3600)  # Zenoh's link lease: a silent link is dropped after it
+    keep_alive: int = Field(default=4, ge=1, le=100)  # keep-alives sent per lease
+    agent_timeout_s: float = Field(default=10.0, gt=0, le=3600)  # an agent silent this long is declared dead
 
 
 class ThresholdModel(_Strict):
@@ -203,6 +225,7 @@ class ScenarioModel(_Strict):
     network: NetworkModel = NetworkModel()
     faults: list[FaultModel] = []
     detection: DetectionModel | None = None
+    deployment: DeploymentModel = DeploymentModel()
 
     @field_validator("name")
     @classmethod
@@ -581,11 +604,14 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
                                             record_every=max(1, int(round(0.01 / m.dt)))),
                         hint=f"dt = {m.dt:g} s for {m.duration:g} s")
         net = _network(m.network.model_dump_json(),
-                       tuple(f.model_dump_json() for f in m.faults if f.kind != "actuator"), a.tobytes(),
+                       tuple(f.model_dump_json() for f in m.faults if f.kind in MODEL_FAULTS), a.tobytes(),
                        n_robots, m.dt, steps, m.seed)
         act = faultspec.resolve_actuator([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
                                 steps=steps)
         det = faultspec.resolve_detection(m.detection) if m.detection is not None else None
+        for f in m.faults:
+            if f.kind in HOST_FAULTS:
+                faultspec.check_host_fault(f, duration=steps * m.dt)
     except (ScenarioError, ResourceError) as exc:
         fail(str(exc))
 

@@ -11,14 +11,20 @@ from threading import get_ident
 
 
 def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
-                   access_control: dict | None = None):
+                   access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None):
     """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides, and for
-    a secure run its TLS links (:func:`etswarm.credentials.tls`) and access control (:mod:`etswarm.acl`)."""
+    a secure run its TLS links (:func:`etswarm.credentials.tls`) and access control (:mod:`etswarm.acl`);
+    ``lease_s``/``keep_alive``: how long a silent link lives and how many keep-alives a lease holds
+    (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing)."""
     import json
 
     import zenoh
 
     conf = zenoh.Config.from_file(str(config_path)) if config_path else zenoh.Config()
+    if lease_s is not None:
+        conf.insert_json5("transport/link/tx/lease", json.dumps(int(round(lease_s * 1000))))
+    if keep_alive is not None:
+        conf.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
@@ -34,7 +40,7 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
 
 
 def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
-                 access_control: dict | None = None):
+                 access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None):
     """Open a Zenoh session (peer, loopback, multicast scouting off by the session file).
 
     Zenoh's receiving runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment sets it):
@@ -47,7 +53,7 @@ def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | 
     import zenoh
 
     return zenoh.open(session_config(config_path, listen=listen, connect=connect, tls=tls,
-                                     access_control=access_control))
+                                     access_control=access_control, lease_s=lease_s, keep_alive=keep_alive))
 
 
 RUNTIME = "(rx: (worker_threads: 1))"

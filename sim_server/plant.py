@@ -29,7 +29,7 @@ from etswarm import acl, keys, procargs, realtime, record, runfolder, scenario, 
 from etswarm.analysis import design
 from etswarm.errors import EtswarmError
 from etswarm.progress import Progress
-from sim_server import summary
+from sim_server import realfaults, summary
 from sim_server.intake import Intake
 from sim_server.lockstep import LockstepClock
 from sim_server.mirror import Mirror
@@ -64,6 +64,8 @@ def parse_args(argv=None):
     p.add_argument("--observe", default=None, metavar="ENDPOINT",
                    help="listen for observers here: they read the run's mirror (etswarm/<run>/mirror/**), which "
                         "never slows the run")
+    p.add_argument("--host-faults", default=None, metavar="JSON",
+                   help="real faults between hosts to apply at the run's steps (etswarm launch --hosts plans them)")
     p.add_argument("--parts-closed", default=None, metavar="PATH",
                    help="create this file once this process's part of the recording (--rerun-part) and its fresh "
                         "agents' parts are complete (the launcher then merges them while the run folder is written)")
@@ -81,6 +83,10 @@ def parse_args(argv=None):
         if not isinstance(cmds, dict) or not all(isinstance(k, str) and k.isdigit() and isinstance(v, list) and v
                                                  and all(isinstance(a, str) for a in v) for k, v in cmds.items()):
             p.error('--agent-commands: expected {"robot": ["argv", ...], ...}')
+    try:
+        args.host_faults = realfaults.parse(args.host_faults)
+    except ValueError as exc:
+        p.error(f"--host-faults: {exc}")
     return args
 
 
@@ -131,6 +137,8 @@ class Plant:
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
         if viz is not None:
             self.sup.on_event = viz.event
+        self.real = realfaults.RealFaults(getattr(args, "host_faults", None) or [], self.run,
+                                          on_event=viz.event if viz is not None else None)
 
     # ------------------------------------------------------------------ callbacks
     def on_alive(self, sample):
@@ -242,6 +250,8 @@ class Plant:
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
             if run.diverged_at is not None:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
+            if self.real.faults:  # what the kernel was told to do to the hosts' links, and when
+                extra["host_faults"] = self.real.applied
         series = {}
         if self.realtime:
             rt, series = self.clock.figures(self.intake)
@@ -284,7 +294,8 @@ def main(argv=None) -> int:
         return 2
     try:
         session = transport.open_session(args.zenoh_config, listen=listen, connect=args.connect, tls=tls,
-                                         access_control=rules)
+                                         access_control=rules, lease_s=scn.model.deployment.lease_s,
+                                         keep_alive=scn.model.deployment.keep_alive)
     except Exception as exc:
         taken = transport.port_taken(exc)
         print(f"sim_server: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
@@ -311,6 +322,7 @@ def main(argv=None) -> int:
     t_start = time.monotonic()
     try:
         plant.open(session)
+        plant.real.start()
         plant.execute()
     except RunAborted as exc:
         status, error, missing = EXIT_FAILED, str(exc), exc.missing
@@ -323,6 +335,7 @@ def main(argv=None) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         bar.close()
+        plant.real.stop()  # (a fault still on is healed first)
         res, extra, series = plant.close(complete=status == 0, wall_s=time.monotonic() - t_start, error=error,
                                          missing=missing)
         if args.parts_closed:  # this process's part and its fresh agents' are complete: they may be merged now
