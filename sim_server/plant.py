@@ -138,7 +138,8 @@ class Plant:
         if viz is not None:
             self.sup.on_event = viz.event
         self.real = realfaults.RealFaults(getattr(args, "host_faults", None) or [], self.run,
-                                          on_event=viz.event if viz is not None else None)
+                                          on_event=viz.event if viz is not None else None,
+                                          alive=lambda: set(self.sup.alive))
 
     # ------------------------------------------------------------------ callbacks
     def on_alive(self, sample):

@@ -41,9 +41,10 @@ def parse(text: str | None) -> list[dict]:
 class RealFaults:
     """Applies the planned faults of a run from a thread of its own, watching ``run.step``."""
 
-    def __init__(self, faults: list[dict], run, on_event=None):
+    def __init__(self, faults: list[dict], run, on_event=None, alive=None):
         self.faults = sorted(faults, key=lambda f: f["start_step"])
         self.run = run
+        self.alive = alive or (lambda: set())  # the robots whose agents the plant sees alive (liveliness)
         self.on_event = on_event or (lambda step, level, text: None)
         self.applied: list[dict] = []  # what happened: summary.json's hosts.faults
         self.thread = None
@@ -76,14 +77,21 @@ class RealFaults:
             if self.run.done.is_set() or self.stopped.is_set():
                 return
             k0, t0 = self.run.step, time.monotonic()
+            before = self.alive()
             errors = self._apply(f["down"])
             self.on_event(k0, "ERROR", f"real fault: {f['what']} (for {f['duration_s']:g} s of wall time)")
-            self.stopped.wait(max(0.0, f["duration_s"] - (time.monotonic() - t0)))
+            lost = set()  # agents whose liveliness the plant lost meanwhile (a lease that expired)
+            while time.monotonic() - t0 < f["duration_s"] and not self.stopped.wait(0.05):
+                lost |= before - self.alive()
             errors += self._apply(f["up"])
             k1 = self.run.step
+            if lost:
+                self.on_event(k1, "WARN", f"during {f['what']} the plant lost sight of the agents of robots "
+                                          f"{sorted(lost)} (their links' lease expired)")
             self.on_event(k1, "INFO", f"real fault over: {f['what']}")
             row = {"kind": f["kind"], "what": f["what"], "planned_step": f["start_step"], "applied_step": k0,
-                   "healed_step": k1, "wall_s": time.monotonic() - t0, "errors": errors}
+                   "healed_step": k1, "wall_s": time.monotonic() - t0, "liveliness_lost": sorted(lost),
+                   "errors": errors}
             self.applied.append(row)
             if errors:
                 logger.warning("real fault %s: %s", f["what"], "; ".join(errors))

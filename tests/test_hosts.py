@@ -119,6 +119,31 @@ def test_a_real_outage_shorter_than_the_lease_does_not_end_a_realtime_run(tmp_pa
 
 
 @needs_netns
+def test_a_real_partition_delivers_late_where_the_models_cuts(tmp_path, run_id):
+    """The same 1.5 s partition between two hosts, the kernel's and the model's: the model cuts what crosses
+    it, TCP holds it and delivers it late (stale, behind newer broadcasts) and loses nothing."""
+    runs = {}
+    for kind, groups in (("host_partition", "[[1], [2]]"), ("partition", "[[1, 2], [3, 4]]")):
+        cfg = tmp_path / f"{kind}.toml"
+        cfg.write_text(f'include = "{REALTIME}"\nname = "{kind}"\nduration = 4.0\n[deployment]\n'
+                       f'hosts = [[1, 2], [3, 4]]\n[[faults]]\nkind = "{kind}"\ngroups = {groups}\nstart = 1.5\n'
+                       'end = 3.0\n')
+        proc = _launch(tmp_path / kind, f"{run_id}-{kind[0]}", cfg, "--mode", "realtime")
+        assert proc.returncode == 0, proc.stderr
+        runs[kind], _ = e2e.load_run(tmp_path / kind)
+    real, model = runs["host_partition"], runs["partition"]
+    assert real["complete"] and model["complete"]
+    assert real["network"]["totals"]["cut"] == 0 and real["network"]["totals"]["lost"] == 0
+    assert model["network"]["totals"]["cut"] > 100
+    assert real["network"]["totals"]["stale"] > 50  # held back by TCP, superseded when they came
+    per = real["latency_ms"]["per_link"]
+    assert max(per["4->1"]["max"], per["2->3"]["max"]) > 500  # the links across the partition
+    (f,) = real["hosts"]["faults"]
+    assert f["kind"] == "host_partition" and f["errors"] == [] and f["liveliness_lost"] == []  # (under the lease)
+    e2e.assert_no_process_left(run_id)
+
+
+@needs_netns
 def test_a_killed_launcher_leaves_namespaces_that_cleanup_removes(tmp_path, run_id):
     cmd = e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--out", str(tmp_path / "run"), "--run", run_id,
                                  "--port", str(e2e.free_port()), "--quiet", "--no-plots", "--no-rerun", "--hosts", "2",
