@@ -40,6 +40,7 @@ logger = logging.getLogger("agent")
 HELLO_EVERY_S = 0.02
 EXIT_PLANT_GONE = 3
 STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
+VANISH_GRACE_S = 0.5  # a vanished plant's own stop message may come this much later [s]
 STATUS_EVERY_S = 0.5  # how often an agent tells the plant its rejection counts, when they changed [s]
 WAIT_REPORT_S = 1.0  # a wait for a neighbour's broadcast longer than this is in the agent's status [s]
 EARLY_KEPT = 256  # estimate-key messages kept from before init (hellos, a neighbour's first broadcast)
@@ -205,7 +206,12 @@ class Robot:
         self._end(EXIT_PLANT_GONE, f"the plant stopped the run: {reason}")
 
     def plant_vanished(self) -> None:
-        self._end(EXIT_PLANT_GONE, "the plant vanished (liveliness token gone)")
+        """The plant's liveliness token is gone. Its stop on the control key (an interrupted or failed run) may
+        still be on its way on another key: it gets :data:`VANISH_GRACE_S` to explain first."""
+        t = threading.Timer(VANISH_GRACE_S, self._end, args=(EXIT_PLANT_GONE, "the plant vanished (liveliness "
+                                                                              "token gone)"))
+        t.daemon = True
+        t.start()
 
     def _time(self, msg, t_recv):
         """Realtime: an estimate's send time, for latency and information age (lock held)."""
