@@ -20,7 +20,6 @@ agent process calls :func:`apply`.)
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 
