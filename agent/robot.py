@@ -310,14 +310,14 @@ class Robot:
         The report first: the plant's tick waits for it, while a broadcast is used only at the next step,
         whose tick carries the count a receiver waits for (SPEC §6)."""
         lo = self.local
+        meta = (lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0])
         if self.detect:  # with the detector's residual norms and alarm of this step, for the record
-            self.port.put_input(self.lay_report[kind].encode(
-                self.rid, step, self.seq_input, u, lo.xhat[0], lo.residual if kind == "input" else self.no_residual,
-                lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0], lo.alarm if kind == "input" else 0))
-        else:
+            ran = kind == "input"
             self.port.put_input(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0],
-                                                             lo.broadcasts, fired, lo.missed(), lo.dnorm[0],
-                                                             lo.thr[0]))
+                                                             lo.residual if ran else self.no_residual, *meta,
+                                                             lo.alarm if ran else 0))
+        else:
+            self.port.put_input(self.lay_report[kind].encode(self.rid, step, self.seq_input, u, lo.xhat[0], *meta))
         self.seq_input += 1
         if fired:
             k_next = step + 1 if kind == "input" else step

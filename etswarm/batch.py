@@ -114,9 +114,10 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
             netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
         # fault detection of step k, from what each agent holds now (etswarm.detection)
         h = k if keep_history else 0
+        if net_on and (det_on or noise_on):  # the agents that are gone at this step (they detect nothing, and
+            for i in range(n_agents):         # their robots move by the crash policy alone)
+                gone[i] = down[i, k]
         if det_on:
-            for i in range(n_agents):
-                gone[i] = net_on and down[i, k]
             residuals(xhat, ids, xm, held, in_ptr, gone, det_r, det_norms)
             detection.detect(t, det_norms, gone, det_params, det_above, det_below, det_flagged, det_alarm)
             res_hist[h] = det_norms
@@ -139,7 +140,7 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
                 if down[i, k]:
                     frozen[i] = xhat[i]
         advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
-        if det_on:  # (gone: as at the detection above)
+        if det_on:
             detection.accommodate(dt, ko, ids, det_r, det_alarm, gone, det_params, det_latched, det_bhat, u_app)
         if net_on:  # a crashed agent computes nothing; its robot follows the crash policy
             for i in range(n_agents):
@@ -150,8 +151,6 @@ def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
             for d in range(dims):
                 u_last[i, d] = u_app[i, d]
         if noise_on:
-            for i in range(n_agents):
-                gone[i] = net_on and down[i, k]
             noise.actuate(u_app, act[k], gone)
         actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
         diverged = False

@@ -49,13 +49,13 @@ def _load(args, **kw):
 
 
 def cmd_simulate(args) -> int:
-    from etswarm import batch, launch, procargs, runfolder
+    from etswarm import batch, launch, procargs, runfolder, scenario
     from etswarm.progress import Progress
 
     if args.seeds is not None:
         return _simulate_seeds(args)
     scn = _load(args)
-    real = sorted({f.kind for f in scn.model.faults if f.kind in ("host_down", "host_partition")})
+    real = sorted({f.kind for f in scn.model.faults if f.kind in scenario.HOST_FAULTS})
     if real:
         print(f"etswarm: {' and '.join(real)} faults happen to real links between hosts: the batch engine has none "
               "(etswarm launch --hosts K applies them)", file=sys.stderr)
@@ -250,7 +250,7 @@ def cmd_launch(args) -> int:
     credentials.cleanup()  # what killed launches left
     cred = None if args.insecure else _issue(scn)
     try:
-        status = _launch_attempts(args, scn, plan_kw, cred)
+        status = _launch_attempts(args, scn, plan_kw, cred, hosts_spec, real)
         if viewer is not None:
             _keep_serving(viewer)
         return status
@@ -314,19 +314,17 @@ def _observer_set(cred, where, plan) -> Path:
     return credentials.observer_session(where, plan.observe_endpoint, Path(where) / "observer.json5")
 
 
-def _hosts(args, scn, plan):
-    """``--hosts``: the run's hosts in network namespaces (etswarm.hosts), its processes placed on them and the
-    plant told the real faults; None without hosts."""
-    from etswarm import hosts, scenario
+def _hosts(spec, real, scn, plan):
+    """``--hosts``: the run's hosts (``spec``, as :func:`etswarm.hosts.plan_hosts` takes it) in network
+    namespaces, its processes placed on them and the plant told the real faults ``real``; None without hosts."""
+    from etswarm import hosts
 
-    dm = scn.model.deployment
-    spec = args.hosts if args.hosts is not None else dm.hosts
     if spec is None:
         return None
+    dm = scn.model.deployment
     dep = hosts.create(plan.run_id, scn.n_robots, spec, plant=dm.plant, rate=dm.links.rate, limit=dm.links.limit)
     plan.deployment = dep
     try:
-        real = [f for f in scn.model.faults if f.kind in scenario.HOST_FAULTS]
         if real:
             plan.plant_args = [*plan.plant_args, "--host-faults", json.dumps(dep.fault_commands(real, scn.dt))]
     except BaseException:
@@ -338,23 +336,24 @@ def _hosts(args, scn, plan):
 def _hosts_done(dep, plan) -> None:
     """After a run on hosts: what each host's link carried (the kernel's counters) into ``summary.json``'s
     ``hosts``, beside the model's message counts; then every namespace and link is removed."""
+    from etswarm import runfolder
+
     try:
         counters = dep.counters()
         path = Path(plan.out) / "summary.json"
         if path.exists():
             summary = json.loads(path.read_text())
-            summary["hosts"] = {"layout": dep.describe(), "links": counters,
-                                "model_messages": (summary.get("network") or {}).get("totals")
-                                or {"broadcasts": summary.get("broadcasts_total")},
-                                "faults": summary.pop("host_faults", [])}
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(summary, indent=2))
-            os.replace(tmp, path)
+            plant = summary.get("hosts") or {}  # the plant's part: the real faults it applied
+            runfolder.update_summary(plan.out, hosts={
+                "layout": dep.describe(), "links": counters,
+                "model_messages": (summary.get("network") or {}).get("totals")
+                or {"broadcasts": summary.get("broadcasts_total")},
+                "faults": plant.get("faults", [])})
     finally:
         dep.remove()
 
 
-def _launch_attempts(args, scn, plan_kw, cred) -> int:
+def _launch_attempts(args, scn, plan_kw, cred, hosts_spec=None, real=()) -> int:
     from etswarm import launch
 
     out, skip = args.out, set()
@@ -364,7 +363,7 @@ def _launch_attempts(args, scn, plan_kw, cred) -> int:
         dep = None
         try:
             plan = launch.make_plan(args.config, out=out, block=block, credentials=cred, **plan_kw)
-            dep = _hosts(args, scn, plan)
+            dep = _hosts(hosts_spec, real, scn, plan)
             print(f"etswarm: run {plan.run_id}: plant on {plan.scheme}/{plan.address('plant')}:{plan.port}, "
                   f"{plan.n_robots} agents" + (f" on {len(dep.hosts) - (dep.plant_host == 'p')} hosts (network "
                                                f"namespaces {dep.tag})" if dep else ""), file=sys.stderr)

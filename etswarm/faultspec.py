@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from etswarm.errors import ScenarioError
+from etswarm.network import schedule
 
 #: Layout of the detection parameter vector handed to the kernels (:attr:`Detection.params`).
 P_INITIAL, P_DECAY, P_FLOOR, P_PERSISTENCE, P_ACCOMMODATE, P_RATE = range(6)
@@ -60,14 +61,12 @@ def resolve_actuator(faults, *, n_robots: int, dims: int, dt: float, steps: int)
         if len(given) != 1:
             raise ScenarioError(f"{where}: give exactly one of bias = [..] (m/s), gain = g or stuck = true, got "
                                 f"{', '.join(given) or 'none'}")
-        if f.start >= duration:
-            raise ScenarioError(f"{where}: start = {f.start:g} s is after the run ends (duration {duration:g} s)")
+        schedule.during_run(f.start, f"actuator fault on robot {f.robot}: start", duration)
         if f.end is not None and not f.end > f.start:
             raise ScenarioError(f"{where}: end must come after start")
         if any(getattr(f, k) is not None for k in ("from_", "to", "groups", "at", "restart")):
             raise ScenarioError(f"{where}: from, to, groups, at and restart belong to cut, partition and crash")
-        k0 = int(round(f.start / dt))
-        k1 = steps + 1 if f.end is None else min(int(round(f.end / dt)), steps + 1)
+        k0, k1 = schedule.interval(f.start, f.end, dt, steps)
         bias = np.zeros(dims)
         gain = 1.0
         if f.bias is not None:
@@ -132,9 +131,7 @@ def check_host_fault(f, *, duration: float) -> None:
     inside the run; which hosts exist is known only at launch (etswarm.hosts). ScenarioError if not."""
     if f.start is None or f.end is None or not f.end > f.start:
         raise ScenarioError(f"faults: a {f.kind} needs start < end [s]")
-    if f.start >= duration:
-        raise ScenarioError(f"faults: a {f.kind}'s start = {f.start:g} s is after the run ends (duration "
-                            f"{duration:g} s)")
+    schedule.during_run(f.start, f"a {f.kind}'s start", duration)
     if f.kind == "host_down" and f.host is None:
         raise ScenarioError("faults: a host_down needs host (1..K, the hosts of etswarm launch --hosts K)")
     if f.kind == "host_partition":

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from etswarm.errors import EtswarmError
+from etswarm.network import schedule
 
 PREFIX = "etsw"
 STATE_DIR = Path(os.environ.get("ETSWARM_HOSTS_DIR", "/run/etswarm-hosts"))
@@ -166,7 +167,7 @@ class Deployment:
                                 down.append(route + ["add", "blackhole", f"{hb.address}/32"])
                                 up.append(route + ["del", "blackhole", f"{hb.address}/32"])
                 what = "hosts " + " | ".join(",".join(h.name for h in g) for g in groups) + " partitioned"
-            out.append({"kind": f.kind, "what": what, "start_step": int(round(f.start / dt)),
+            out.append({"kind": f.kind, "what": what, "start_step": schedule.step_of(f.start, dt),
                         "duration_s": float(f.end - f.start), "down": down, "up": up})
         return out
 
@@ -193,7 +194,6 @@ def plan_hosts(n_robots: int, hosts, plant: str = "own") -> tuple[dict, str]:
         if not 1 <= hosts <= n_robots:
             raise EtswarmError(f"--hosts {hosts}: between 1 and the number of robots ({n_robots})")
         groups = [list(range(h + 1, n_robots + 1, hosts)) for h in range(hosts)]
-        groups = [sorted(g) for g in groups]
     else:
         groups = [list(g) for g in hosts]
         flat = [r for g in groups for r in g]
@@ -272,6 +272,12 @@ def _netns() -> list[str]:
     return [ln.split()[0] for ln in _ip("ip", "netns", "list", check=False).stdout.splitlines() if ln.strip()]
 
 
+def _links() -> list[str]:
+    """The names of this machine's links (``ip -o link show``: ``N: name[@peer]: ...`` a line)."""
+    names = (re.match(r"\d+: ([^:@]+)", ln) for ln in _ip("ip", "-o", "link", "show", check=False).stdout.splitlines())
+    return [m.group(1) for m in names if m]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -302,9 +308,7 @@ def cleanup() -> list[str]:
         if name.startswith(PREFIX + "-") and name not in claimed:
             _ip("ip", "netns", "delete", name, check=False)
             removed.append(name)
-    for line in _ip("ip", "-o", "link", "show", check=False).stdout.splitlines():
-        m = re.match(r"\d+: ([^:@]+)", line)
-        name = m.group(1) if m else ""
+    for name in _links():
         if name.startswith(PREFIX) and name not in claimed:
             _ip("ip", "link", "delete", name, check=False)
             removed.append(name)
@@ -313,9 +317,4 @@ def cleanup() -> list[str]:
 
 def leftovers() -> list[str]:
     """Every namespace and link of this machine named with the project's prefix (for tests and ``cleanup``)."""
-    out = [n for n in _netns() if n.startswith(PREFIX + "-")]
-    for line in _ip("ip", "-o", "link", "show", check=False).stdout.splitlines():
-        m = re.match(r"\d+: ([^:@]+)", line)
-        if m and m.group(1).startswith(PREFIX):
-            out.append(m.group(1))
-    return out
+    return [n for n in _netns() if n.startswith(PREFIX + "-")] + [n for n in _links() if n.startswith(PREFIX)]

@@ -60,10 +60,12 @@ def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_d
     if det_on:
         detection.accommodate(dt, ko, ids, r, alarm, up, det_params, latched, bhat, u)
     # the plant's step with the applied input (its noise and its actuator's faults), then the measurement there
-    u_app = u.copy()
-    if noise_on:
-        noise.actuate(u_app, act[k:k + 1], up)
-    actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
+    u_app = u
+    if noise_on or act_robot.shape[0]:
+        u_app = u.copy()
+        if noise_on:
+            noise.actuate(u_app, act[k:k + 1], up)
+        actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
     for d in range(dims):
         x_next[0, d] = x_own[0, d] + dt * u_app[0, d]
     if noise_on:

@@ -251,8 +251,8 @@ class Plant:
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
             if run.diverged_at is not None:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
-            if self.real.faults:  # what the kernel was told to do to the hosts' links, and when
-                extra["host_faults"] = self.real.applied
+            if self.real.faults:  # what the kernel was told to do to the hosts' links, and when (the launcher
+                extra["hosts"] = {"faults": self.real.applied}  # adds the layout and the kernel's counters)
         series = {}
         if self.realtime:
             rt, series = self.clock.figures(self.intake)

@@ -62,8 +62,22 @@ class Network:
         return out
 
 
-def _steps(t, dt):
+def step_of(t: float, dt: float) -> int:
+    """The step a fault's time t [s] falls on."""
     return int(round(t / dt))
+
+
+def interval(start: float, end: float | None, dt: float, steps: int) -> tuple[int, int]:
+    """The steps ``k0 .. k1-1`` a fault from ``start`` to ``end`` [s] acts on (``end`` None or after the run:
+    to its end, ``k1 = K+1``)."""
+    k1 = steps + 1 if end is None else min(step_of(min(end, (steps + 1) * dt), dt), steps + 1)
+    return step_of(start, dt), k1
+
+
+def during_run(t: float, what: str, duration: float) -> None:
+    """ScenarioError unless a fault's time t [s] (``what``, as the error names it) lies inside the run."""
+    if t >= duration:
+        raise ScenarioError(f"faults: {what} = {t:g} s is after the run ends (duration {duration:g} s)")
 
 
 def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Network:
@@ -123,16 +137,12 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
     described = []
     duration = steps * dt
 
-    def during_run(t, what):
-        if t >= duration:
-            raise ScenarioError(f"faults: {what} = {t:g} s is after the run ends (duration {duration:g} s)")
-
     for f in faults:
         if f.kind in ("cut", "partition"):
             if f.start is None or f.end is None or not f.end > f.start:
                 raise ScenarioError(f"faults: a {f.kind} needs start < end [s]")
-            during_run(f.start, f"a {f.kind}'s start")
-            k0, k1 = _steps(f.start, dt), min(_steps(min(f.end, duration + dt), dt), steps + 1)
+            during_run(f.start, f"a {f.kind}'s start", duration)
+            k0, k1 = interval(f.start, f.end, dt, steps)
             if f.kind == "cut":
                 if f.from_ is None or f.to is None:
                     raise ScenarioError("faults: a cut needs from and to")
@@ -157,9 +167,8 @@ def resolve(net, faults, *, adjacency, dt: float, steps: int, seed: int) -> Netw
                 raise ScenarioError(f"faults: crash robot {f.robot}: robots are numbered 1..{n_robots}")
             if f.restart is not None and not f.restart > f.at:
                 raise ScenarioError(f"faults: crash of robot {f.robot}: restart must come after at")
-            during_run(f.at, f"crash of robot {f.robot}: at")
-            k0 = _steps(f.at, dt)
-            k1 = steps + 1 if f.restart is None else min(_steps(min(f.restart, duration + dt), dt), steps + 1)
+            during_run(f.at, f"crash of robot {f.robot}: at", duration)
+            k0, k1 = interval(f.at, f.restart, dt, steps)
             down[f.robot - 1, k0:k1] = True
             if k1 <= steps:
                 restart[f.robot - 1, k1] = True
