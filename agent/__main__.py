@@ -1,6 +1,6 @@
 """``python -m agent CONFIG --id I``: one robot as a Zenoh process (SPEC §6, lockstep mode)."""
 
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 
 def _main():

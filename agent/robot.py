@@ -1,4 +1,4 @@
-"""One robot: observer, controller and trigger from :mod:`etswarm.local`, talking over Zenoh.
+"""One robot: observer, controller and trigger from :mod:`etswarm.engine.local`, talking over Zenoh.
 
 It subscribes to its own state key, to the estimate keys of its in-neighbours
 only, and to the run's control key; it publishes its estimate when its trigger
@@ -11,7 +11,7 @@ announce), under one lock, so no thread hand-off sits in the loop. In the
 realtime mode it runs on each state as it arrives, with whatever estimates
 have arrived, and measures transport latency and information age.
 
-Every message is checked against the run (:mod:`etswarm.inbox`) before any
+Every message is checked against the run (:mod:`etswarm.wire.inbox`) before any
 of its values reaches the kernels; what fails is dropped, counted under
 ``rejected`` and reported to the plant while the run goes on. The handlers
 take payload bytes and publish through a *port* (:class:`ZenohPort` here, a
@@ -30,10 +30,13 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import acl, inbox, keys, layout, procargs, scenario, scheduling, stopping, transport, wire
-from etswarm.analysis import Design, design
+from etswarm.wire import acl, inbox, keys, layout, transport, schema as wire
+from etswarm.app import procargs
+from etswarm import scenario
+from etswarm.runtime import scheduling, stopping
+from etswarm.maths.analysis import Design, design
 from etswarm.errors import EtswarmError
-from etswarm.local import LocalAgent
+from etswarm.engine.local import LocalAgent
 
 logger = logging.getLogger("agent")
 
@@ -463,7 +466,7 @@ def realtime_priority() -> str:
 
 def _wait_for_line() -> str:
     """A standby agent's wait for its line on stdin ("go", or end of input), in short waits that let a stop
-    request through (:func:`etswarm.stopping.check`)."""
+    request through (:func:`etswarm.runtime.stopping.check`)."""
     import select
 
     while not select.select([sys.stdin], [], [], 0.2)[0]:

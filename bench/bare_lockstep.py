@@ -25,7 +25,8 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from etswarm import layout, procargs, transport  # noqa: E402
+from etswarm.wire import layout, transport  # noqa: E402
+from etswarm.app import procargs
 
 
 

@@ -14,8 +14,9 @@ import time
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
 from common import THESIS, ring_team_overrides  # noqa: E402
 
-from etswarm import batch, scenario  # noqa: E402
-from etswarm.analysis import design  # noqa: E402
+from etswarm.engine import batch  # noqa: E402
+from etswarm import scenario
+from etswarm.maths.analysis import design  # noqa: E402
 
 
 def main():

@@ -1,4 +1,4 @@
-"""Fault detection figures (etswarm.detection): how long each agent takes to isolate a faulty robot, per
+"""Fault detection figures (etswarm.maths.detection): how long each agent takes to isolate a faulty robot, per
 trigger kind, on the thesis ring and on a graph with fan-out, and the false alarms with measurement noise.
 
     python bench/detection.py [--seeds 5]
@@ -16,7 +16,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from common import ROOT  # noqa: E402
 
-from etswarm import batch, detection, scenario  # noqa: E402
+from etswarm.engine import batch  # noqa: E402
+from etswarm.maths import detection
+from etswarm import scenario
 
 FDI = ROOT / "config" / "fdi-bias.toml"
 FAN_OUT = 'graph={kind = "edges", edges = [[1, 2], [1, 3], [1, 4], [2, 1], [3, 2], [4, 3]]}'

@@ -1,4 +1,4 @@
-"""Runs across hosts (etswarm.hosts, network namespaces joined by a bridge) against loopback: lockstep ticks/s
+"""Runs across hosts (etswarm.app.hosts, network namespaces joined by a bridge) against loopback: lockstep ticks/s
 on loopback and on 1, 2 and 4 hosts, and realtime one-way latency per link.
 
     python bench/hosts.py [--repeat 3] [--duration 3]
@@ -25,7 +25,7 @@ REALTIME = ROOT / "config" / "thesis-realtime.toml"
 def run(config, duration, *extra):
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(config), "--out", str(out), "--quiet", "--no-plots",
+        cmd = [sys.executable, "-m", "etswarm.app.cli", "launch", str(config), "--out", str(out), "--quiet", "--no-plots",
                "--no-rerun", "--set", f"duration={duration}", *extra]
         subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
         return json.loads((out / "summary.json").read_text())

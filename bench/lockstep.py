@@ -24,7 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import ROOT, THESIS, ring_team_overrides  # noqa: E402
 
-from etswarm import launch  # noqa: E402
+from etswarm.app import launch  # noqa: E402
 
 
 def free_base(start, count):
@@ -38,7 +38,7 @@ def runtime(n, duration, extra=()):
     sets = [f"duration={duration}"] + (ring_team_overrides(n) if n != 4 else [])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out), "--quiet", "--no-plots",
+        cmd = [sys.executable, "-m", "etswarm.app.cli", "launch", str(THESIS), "--out", str(out), "--quiet", "--no-plots",
                "--port", str(free_base(9000, n + 1)), *[a for s in sets for a in ("--set", s)], *extra]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
@@ -65,7 +65,7 @@ def main():
     print(f"machine: {os.cpu_count()} cores; medians of {args.repeat} interleaved repeats; the runtime secure (TLS "
           "and access control, the default) unless said")
     t0 = time.perf_counter()
-    from etswarm import acl, credentials  # noqa: E402
+    from etswarm.wire import acl, credentials  # noqa: E402
 
     with tempfile.TemporaryDirectory() as tmp:
         t1 = time.perf_counter()
@@ -97,7 +97,7 @@ def main():
             with tempfile.TemporaryDirectory() as tmp:
                 out = Path(tmp) / "full"
                 t0 = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "etswarm.cli", "launch", str(THESIS), "--out", str(out),
+                subprocess.run([sys.executable, "-m", "etswarm.app.cli", "launch", str(THESIS), "--out", str(out),
                                 "--quiet", "--port", str(free_base(9000, 5)), *extra], check=True, capture_output=True,
                                cwd=ROOT)
                 wall = time.perf_counter() - t0

@@ -23,8 +23,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 import numpy as np  # noqa: E402
 from common import THESIS, ring_team_overrides  # noqa: E402
 
-from etswarm import batch, scenario, transport  # noqa: E402
-from etswarm.analysis import design  # noqa: E402
+from etswarm.engine import batch  # noqa: E402
+from etswarm import scenario
+from etswarm.wire import transport
+from etswarm.maths.analysis import design  # noqa: E402
 
 
 class Queue:

@@ -22,7 +22,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import ROOT, ring_team_overrides  # noqa: E402
 
-from etswarm import batch, launch, scenario  # noqa: E402
+from etswarm.engine import batch  # noqa: E402
+from etswarm.app import launch
+from etswarm import scenario
 
 REALTIME = ROOT / "config" / "thesis-realtime.toml"
 
@@ -38,7 +40,7 @@ def one(n, dt, duration, record=True):
     sets = [f"duration={duration}", f"dt={dt}"] + (ring_team_overrides(n) if n != 4 else [])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "etswarm.cli", "launch", str(REALTIME), "--mode", "realtime", "--out", str(out),
+        cmd = [sys.executable, "-m", "etswarm.app.cli", "launch", str(REALTIME), "--mode", "realtime", "--out", str(out),
                "--quiet", "--no-plots", *([] if record else ["--no-rerun"]), "--port", str(free_base(9000, n + 1)),
                *[a for s in sets for a in ("--set", s)]]
         subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)

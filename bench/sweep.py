@@ -20,7 +20,7 @@ from common import ROOT, THESIS  # noqa: E402
 
 
 def sweep(n_side, jobs, out):
-    cmd = [sys.executable, "-m", "etswarm.cli", "sweep", str(THESIS), "--param", f"trigger.sigma=0.1:0.9:{n_side}",
+    cmd = [sys.executable, "-m", "etswarm.app.cli", "sweep", str(THESIS), "--param", f"trigger.sigma=0.1:0.9:{n_side}",
            "--param", f"trigger.delta_bar=log:0.1:10:{n_side}", "--jobs", str(jobs), "--out", str(out), "--quiet"]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)

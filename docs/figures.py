@@ -12,7 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from etswarm import batch, scenario  # noqa: E402
+from etswarm.engine import batch  # noqa: E402
+from etswarm import scenario
 
 HERE = Path(__file__).resolve().parent
 THESIS = HERE.parent / "config" / "thesis.toml"

@@ -16,7 +16,7 @@ export PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}"
 PY="${PYTHON:-python3}"
 
 # the same plan (run id, ports, design quantities, commands) as `etswarm launch`
-plan="$("$PY" -m etswarm.cli launch "$@" --print-plan)" || exit $?
+plan="$("$PY" -m etswarm.app.cli launch "$@" --print-plan)" || exit $?
 eval "$plan"
 
 pids=()

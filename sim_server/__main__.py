@@ -1,6 +1,6 @@
 """``python -m sim_server CONFIG``: the plant server of a distributed run (SPEC §6)."""
 
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 
 def _main():

@@ -1,7 +1,7 @@
 """The plant's intake: every message on the agents' input keys, read, checked against the run and counted (SPEC §9).
 
 :meth:`Intake.read` takes a payload from robot ``who``'s input key and gives
-what it is: a tick's report (the values of :func:`etswarm.layout.input_layout`),
+what it is: a tick's report (the values of :func:`etswarm.wire.layout.input_layout`),
 an agent's status (its rejection counts while the run goes on), its final
 report (kept here, every field checked, for the summary), or nothing
 (rejected: counted under :attr:`Intake.rejected` with its reason, and logged).
@@ -20,8 +20,8 @@ from collections import Counter
 
 import numpy as np
 
-from etswarm import graph as graphs
-from etswarm import layout, wire
+from etswarm.maths import graph as graphs
+from etswarm.wire import layout, schema as wire
 from etswarm.network import accounting
 
 logger = logging.getLogger(__name__)
@@ -172,7 +172,7 @@ class Intake:
                 out[key] = value
             elif key in ("startup_s", "wait_s", "cpu_s"):
                 out[key] = _seconds(value, who, key)
-            elif key == "residual" and self.detect:  # the last step's residual norms and alarm (etswarm.detection)
+            elif key == "residual" and self.detect:  # the last step's residual norms and alarm (etswarm.maths.detection)
                 if value.__class__ is not list or len(value) != self.n or not all(
                         v.__class__ in (int, float) and math.isfinite(v) and v >= 0 for v in value):
                     raise wire.WireError("malformed", f"robot {who}'s final report: residual {value!r}")

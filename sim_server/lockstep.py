@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from etswarm import actuator, noise
+from etswarm.maths import actuator, noise
 from etswarm.network import links as netlinks
 
 PROGRESS_EVERY = 256  # ticks between progress-bar updates
@@ -34,7 +34,7 @@ class LockstepClock:
         self.resume = threading.Event()  # that agent's init report is in
 
     def on_report(self, kind: str, report) -> bool:
-        """A report (values of :func:`etswarm.layout.input_layout`) of ``kind`` init or input (lock held);
+        """A report (values of :func:`etswarm.wire.layout.input_layout`) of ``kind`` init or input (lock held);
         True if it was taken."""
         run = self.run
         sender, step = report[0], report[1]
@@ -75,7 +75,7 @@ class LockstepClock:
             if self.noise_on:  # the inputs as the robots apply them
                 u = u.copy() if u is rep.u else u
                 noise.actuate(u, self.act[run.step], gone)
-            if self.faults is not None:  # and what their actuators make of them (etswarm.actuator)
+            if self.faults is not None:  # and what their actuators make of them (etswarm.maths.actuator)
                 u = u.copy() if u is rep.u else u
                 actuator.apply(run.step, self.ids, u, *self.faults)
             run.x += self.scn.dt * u

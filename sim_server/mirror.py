@@ -20,7 +20,7 @@ import threading
 
 import numpy as np
 
-from etswarm import keys, layout, transport
+from etswarm.wire import keys, layout, transport
 
 logger = logging.getLogger(__name__)
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from etswarm import graph as graphs
-from etswarm import layout, wire
+from etswarm.maths import graph as graphs
+from etswarm.wire import layout, schema as wire
 
 
 class Outbox:

@@ -25,10 +25,15 @@ import sys
 import time
 from pathlib import Path
 
-from etswarm import acl, keys, procargs, realtime, record, runfolder, scenario, scheduling, stopping, transport
-from etswarm.analysis import design
+from etswarm.wire import acl, keys, transport
+from etswarm.app import procargs
+from etswarm.engine import realtime, record
+from etswarm.outputs import runfolder
+from etswarm import scenario
+from etswarm.runtime import scheduling, stopping
+from etswarm.maths.analysis import design
 from etswarm.errors import EtswarmError
-from etswarm.progress import Progress
+from etswarm.app.progress import Progress
 from sim_server import realfaults, summary
 from sim_server.intake import Intake
 from sim_server.lockstep import LockstepClock

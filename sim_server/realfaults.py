@@ -1,6 +1,6 @@
 """The plant's real faults between hosts: it runs the kernel commands the launcher planned, at the run's steps.
 
-A fault (:meth:`etswarm.hosts.Deployment.fault_commands`) starts when the run
+A fault (:meth:`etswarm.app.hosts.Deployment.fault_commands`) starts when the run
 reaches its start step and ends ``duration_s`` seconds of wall time later: in
 realtime mode that is the same as simulated time; in lockstep mode a real
 outage stops simulated time (the plant waits for the reports TCP holds back),

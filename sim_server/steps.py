@@ -4,7 +4,7 @@
 positions, how the run ends) under one lock; :class:`TickReports` holds what
 the agents reported for the current step; :class:`StepRecorder` records a
 step from the plant's positions and those reports into the run's
-:class:`etswarm.record.Recorder` (the batch engine's) and the live viewer.
+:class:`etswarm.engine.record.Recorder` (the batch engine's) and the live viewer.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from etswarm import layout, record
+from etswarm.wire import layout
+from etswarm.engine import record
 from etswarm.network import links as netlinks
 
 logger = logging.getLogger(__name__)
@@ -86,7 +87,7 @@ class RunState:
 class TickReports:
     """What the agents reported for the current step, row i for robot i+1.
 
-    A report is the values of :func:`etswarm.layout.input_layout`: sender, step, seq, the raw bytes of
+    A report is the values of :func:`etswarm.wire.layout.input_layout`: sender, step, seq, the raw bytes of
     ``u`` and ``xhat``, count, fired, missed, delta_norm, threshold.
     """
 
@@ -143,7 +144,7 @@ class TickReports:
 
 class StepRecorder:
     """Records step k (SPEC §3: after sub-step 1, before sub-step 4) from the plant's positions and the tick's
-    reports, into the run's :class:`etswarm.record.Recorder` and the live viewer.
+    reports, into the run's :class:`etswarm.engine.record.Recorder` and the live viewer.
 
     Steps are copied into a chunk the compiled recorder takes every :data:`REC_CHUNK` steps, at the last
     step and before a frame of the live recording.

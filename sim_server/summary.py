@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections import Counter
 
-from etswarm import graph as graphs
+from etswarm.maths import graph as graphs
 from etswarm.network import accounting
 
 

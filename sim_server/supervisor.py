@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The realtime clock (SPEC §6): the plant integrates on the wall clock at dt with the newest input of each agent.
 
-Step k is due at ``t0 + k·dt`` (:class:`etswarm.realtime.DeadlineClock`); the
+Step k is due at ``t0 + k·dt`` (:class:`etswarm.engine.realtime.DeadlineClock`); the
 main thread sleeps between steps, the callbacks only keep the newest report of
 each agent. A few times a second, off the step's critical path, the supervisor
 looks for silent agents and brings fresh ones in.
@@ -13,7 +13,9 @@ import time
 
 import numpy as np
 
-from etswarm import actuator, noise, realtime, stopping
+from etswarm.maths import actuator, noise
+from etswarm.engine import realtime
+from etswarm.runtime import stopping
 from etswarm.network import links as netlinks
 
 HOUSEKEEPING_S = 0.02  # supervision at most this often [s]
@@ -114,7 +116,7 @@ class RealtimeClock:
                     rep.silence(gone)
                 if self.noise_on:
                     noise.actuate(u, self.act[k - 1], gone)
-                if self.faults is not None:  # what the robots' actuators make of it (etswarm.actuator)
+                if self.faults is not None:  # what the robots' actuators make of it (etswarm.maths.actuator)
                     actuator.apply(k - 1, self.ids, u, *self.faults)
                 run.x += scn.dt * u
                 run.step = k

@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from etswarm import launch, transport, wire
+from etswarm.app import launch
+from etswarm.wire import transport, schema as wire
 
 ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "config" / "thesis.toml"
 SESSION = ROOT / "config" / "zenoh-session.json5"
-ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.app.cli"
 
 _ports = itertools.count(random.Random(os.getpid()).randrange(0, 40) * 300 + 12000, 100)
 

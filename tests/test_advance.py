@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from etswarm.controller import estimated_inputs
-from etswarm.observer import advance, observer_rate
+from etswarm.maths.controller import estimated_inputs
+from etswarm.maths.observer import advance, observer_rate
 
 
 def test_advance_equals_inputs_then_rate_then_euler():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from etswarm import analysis, graph
+from etswarm.maths import analysis, graph
 from etswarm.errors import AnalysisError
 
 from conftest import short_thesis
@@ -24,7 +24,7 @@ def test_minus_kc_star_spectrum(n_robots, dims, k1, k2):
 
 def test_kc_star_block_action_matches_2_48():
     """Block row i, robot j of K_c* x̃* is K_{c,j}^T (^i x̃ - ^j x̃), with K_{c,j}^T = k1 J1 + k2 J2,j† J2."""
-    from etswarm import tasks
+    from etswarm.maths import tasks
 
     n_robots, dims, k1, k2 = 4, 2, 0.8, 1.7
     rng = np.random.default_rng(3)
@@ -114,7 +114,7 @@ def test_a_small_design_needs_no_scipy():
 
     from conftest import ROOT
 
-    code = ("import sys; from etswarm import scenario, analysis; "
+    code = ("import sys; from etswarm import scenario; from etswarm.maths import analysis; "
             "d = analysis.design(scenario.load('config/thesis.toml')); "
             "print(d.lambda_M, any(m.startswith('scipy') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from etswarm import batch, scenario
-from etswarm.analysis import design
+from etswarm.engine import batch
+from etswarm import scenario
+from etswarm.maths.analysis import design
 
 import reference
 from conftest import short_thesis

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import THESIS
 
-ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.app.cli"
 
 
 def run(*args, timeout=120):
@@ -139,7 +139,7 @@ def test_analyze_reports_a_graph_that_is_not_strongly_connected():
 
 
 def test_headline_of_a_run_that_never_stepped():
-    from etswarm.runfolder import headline
+    from etswarm.outputs.runfolder import headline
 
     line = headline("runs/x", {"complete": False, "broadcasts_total": 0, "broadcast_ratio": None,
                                "final": {"estimation_error": [], "centroid_error": None, "formation_error": None}})

@@ -1,4 +1,4 @@
-"""Fault detection and isolation (etswarm.detection) and actuator faults (etswarm.actuator), in the batch engine.
+"""Fault detection and isolation (etswarm.maths.detection) and actuator faults (etswarm.maths.actuator), in the batch engine.
 
 The residual is checked against an independent NumPy evaluation of its definition, the detector against
 the scenarios it is meant for (every trigger kind, the thesis ring and a graph with fan-out), with noise,
@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 import e2e
-from etswarm import batch, detection, graph as graphs, scenario
+from etswarm.engine import batch
+from etswarm.maths import detection, graph as graphs
+from etswarm import scenario
 from etswarm.errors import ScenarioError
 
 BIAS = 'faults=[{kind = "actuator", robot = 3, start = 6.0, bias = [0.3, -0.2]}]'
@@ -198,7 +200,7 @@ def test_a_sweep_over_the_threshold_floor_trades_false_alarms_for_detection_dela
 def test_the_plant_checks_every_detection_field_of_a_report():
     """A report's residual and alarm are for the record only, but a wrong one is rejected and counted, never
     stored: an alarm that names no robot, a negative or non-finite residual, the wrong shape."""
-    from etswarm import layout, wire
+    from etswarm.wire import layout, schema as wire
     from sim_server.intake import Intake
 
     scn = _load("detection={}")

@@ -12,13 +12,17 @@ from importlib import metadata
 import numpy as np
 import pytest
 
-from etswarm import batch, ensemble, noise, realtime, runfolder, scenario, stats
-from etswarm.local import LocalAgent
+from etswarm.engine import batch, ensemble, realtime
+from etswarm.maths import noise, stats
+from etswarm.outputs import runfolder
+from etswarm.engine.summary import figures
+from etswarm import scenario
+from etswarm.engine.local import LocalAgent
 from etswarm.network import accounting
 
 from conftest import ROOT, THESIS, short_thesis
 
-ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.app.cli"
 NOISY = {"noise.position_std": 0.02, "noise.input_std": 0.05}
 
 
@@ -227,7 +231,7 @@ def test_an_interrupted_run_divides_by_the_steps_it_did():
     eng = batch.BatchEngine(scn)
     eng.advance(400)
     res = eng.result(complete=False)
-    f = runfolder.figures(res)
+    f = figures(res)
     assert res.steps_done == 400
     assert f["broadcast_ratio"] == pytest.approx(res.fired[:400].sum() / (4 * 400))
     assert f["broadcast_ratio"] > 1.5 * res.fired[:400].sum() / (4 * (scn.steps + 1))
@@ -255,7 +259,7 @@ def test_a_receiver_that_falls_behind_counts_what_it_never_used():
     """A realtime receiver may get more messages on a link than it holds slots for before its next tick: the
     oldest is stale, never lost from the books."""
     scn = short_thesis(0.1, set={"network.delay_steps": 2})
-    from etswarm.analysis import design
+    from etswarm.maths.analysis import design
 
     a = LocalAgent(scn, 1, design(scn))
     x = np.zeros((scn.n_robots, scn.dims))
@@ -294,7 +298,7 @@ def test_the_clock_thread_gets_a_realtime_priority_and_gives_it_back():
     import os
     import threading
 
-    from etswarm import scheduling
+    from etswarm.runtime import scheduling
 
     got = {}
 

@@ -15,8 +15,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from etswarm import batch, wire
-from etswarm.analysis import design
+from etswarm.engine import batch
+from etswarm.wire import schema as wire
+from etswarm.maths.analysis import design
 from agent import robot as robot_mod
 from sim_server import plant as plant_mod
 

@@ -13,7 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from etswarm import batch, keys, layout, scenario, transport, wire
+from etswarm.engine import batch
+from etswarm.wire import keys, layout, transport, schema as wire
+from etswarm import scenario
 
 import e2e
 
@@ -172,7 +174,7 @@ def test_launches_started_at_the_same_moment_all_complete(tmp_path):
 
 
 def test_a_port_taken_by_another_program_is_named_and_a_launch_moves_on(tmp_path, run_id, monkeypatch, capsys):
-    from etswarm import cli, launch
+    from etswarm.app import cli, launch
 
     base = e2e.free_port()
     saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}  # cli.main sets its own

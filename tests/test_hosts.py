@@ -1,4 +1,4 @@
-"""Real hosts on one machine (etswarm.hosts): runs across network namespaces joined by a bridge, real faults.
+"""Real hosts on one machine (etswarm.app.hosts): runs across network namespaces joined by a bridge, real faults.
 
 Every test here makes real namespaces, veth pairs and a bridge (root or CAP_NET_ADMIN; a machine that cannot
 is skipped with its reason) and leaves none behind, even when it fails or kills its launcher.
@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 import e2e
-from etswarm import batch, hosts, scenario
+from etswarm.engine import batch
+from etswarm.app import hosts
+from etswarm import scenario
 
 REALTIME = e2e.ROOT / "config" / "thesis-realtime.toml"
 FAN_OUT = 'graph={kind = "edges", edges = [[1, 2], [1, 3], [1, 4], [2, 1], [3, 2], [4, 3]]}'
@@ -169,7 +171,7 @@ def test_a_killed_launcher_leaves_namespaces_that_cleanup_removes(tmp_path, run_
 
 
 def test_without_root_hosts_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
-    from etswarm import cli
+    from etswarm.app import cli
 
     monkeypatch.setattr(hosts, "can_admin_network", lambda: False)
     status = cli.main(["launch", str(e2e.THESIS), "--hosts", "2", "--out", str(tmp_path / "run")])
@@ -179,7 +181,7 @@ def test_without_root_hosts_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys
 
 
 def test_host_faults_need_hosts_and_are_said_when_wrong(tmp_path, capsys):
-    from etswarm import cli
+    from etswarm.app import cli
 
     cfg = tmp_path / "f.toml"
     cfg.write_text(f'include = "{e2e.THESIS}"\n[[faults]]\nkind = "host_down"\nhost = 1\nstart = 1.0\nend = 2.0\n')

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from etswarm import tasks, trigger
-from etswarm.controller import estimated_inputs
-from etswarm.observer import observer_rate
+from etswarm.maths import tasks, trigger
+from etswarm.maths.controller import estimated_inputs
+from etswarm.maths.observer import observer_rate
 
 
 def _explicit_inputs(xh, s1d, s1dd, f, k1, k2, s1, s2):

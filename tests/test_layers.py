@@ -37,12 +37,14 @@ def _copy(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("module,line,contract", [
-    ("etswarm/observer.py", "import zenoh", "import no I/O"),  # a math module speaks Zenoh
-    ("etswarm/batch.py", "from etswarm import runfolder", "import no I/O"),  # an engine writes files
-    ("etswarm/scenario.py", "from viz import rerun_log", "never imports processes or viewer"),
-    ("agent/robot.py", "from etswarm import cli", "never import the command line"),
+    ("etswarm/maths/observer.py", "import zenoh", "import no I/O"),  # a math module speaks Zenoh
+    ("etswarm/engine/batch.py", "from etswarm.outputs import runfolder", "import no I/O"),  # an engine writes files
+    ("etswarm/scenario/__init__.py", "from viz import rerun_log", "never imports processes or viewer"),
+    ("agent/robot.py", "from etswarm.app import cli", "never import the command line"),
     ("sim_server/steps.py", "from agent import robot", "never import each other"),
-    ("etswarm/controller.py", "from etswarm import batch", "Library layers"),  # a layer reaching up
+    ("etswarm/maths/controller.py", "from etswarm.engine import batch", "library's layers"),  # a layer reaching up
+    ("etswarm/network/links.py", "from etswarm import scenario", "library's layers"),  # the link model reads configs
+    ("etswarm/outputs/plots.py", "from etswarm.app import cli", "library's layers"),  # a figure runs a command
 ])
 def test_a_planted_violation_breaks_its_contract(tmp_path, module, line, contract):
     tree = _copy(tmp_path)
@@ -57,7 +59,9 @@ def test_a_planted_violation_breaks_its_contract(tmp_path, module, line, contrac
 def private_uses(path: Path, source: str | None = None) -> list[str]:
     """``from m import _x`` and ``m._x`` where m is another project module: what this module may not use."""
     tree = ast.parse(source if source is not None else path.read_text())
-    own = ".".join(path.with_suffix("").parts[-2:]) if path.name != "__init__.py" else path.parent.name
+    parts = path.with_suffix("").parts
+    top = max(i for i, p in enumerate(parts) if p in PACKAGES)  # (innermost: the checkout may be named etswarm)
+    own = ".".join(parts[top:-1] if path.name == "__init__.py" else parts[top:])
     project_alias = {}  # local name -> project module it names
     found = []
     for node in ast.walk(tree):
@@ -89,15 +93,15 @@ def test_no_module_uses_another_modules_private_names():
 
 
 def test_the_private_name_check_sees_both_forms(tmp_path):
-    src = "from etswarm.batch import _step_range\nfrom etswarm import sweep\nsweep._structure(1)\nx._ok = 1\n"
-    assert private_uses(tmp_path / "etswarm" / "cli.py", src) == ["from etswarm.batch import _step_range",
+    src = "from etswarm.engine.batch import _step_range\nfrom etswarm import sweep\nsweep._structure(1)\nx._ok = 1\n"
+    assert private_uses(tmp_path / "etswarm" / "cli.py", src) == ["from etswarm.engine.batch import _step_range",
                                                                   "sweep._structure"]
 
 
 def test_importing_the_library_loads_no_transport_or_viewer():
     """At run time too (STYLE.md): the engines and the command line load neither Zenoh, msgpack nor rerun."""
     code = ("import sys\n"
-            "import etswarm.scenario, etswarm.analysis, etswarm.batch, etswarm.runfolder, etswarm.cli, etswarm.sweep\n"
+            "import etswarm.scenario, etswarm.maths.analysis, etswarm.engine.batch, etswarm.outputs.runfolder, etswarm.app.cli, etswarm.engine.sweep\n"
             "print(','.join(sorted(m for m in ('zenoh', 'msgpack', 'rerun') if m in sys.modules)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == ""

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from etswarm import batch
+from etswarm.engine import batch
 from etswarm.network import accounting
-from etswarm import graph as graphs
-from etswarm.analysis import design
-from etswarm.local import LocalAgent
+from etswarm.maths import graph as graphs
+from etswarm.maths.analysis import design
+from etswarm.engine.local import LocalAgent
 
 from conftest import short_thesis
 

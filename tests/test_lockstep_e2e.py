@@ -15,7 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from etswarm import batch, runfolder, scenario
+from etswarm.engine import batch
+from etswarm.engine.summary import summarize
+from etswarm import scenario
 
 import e2e
 
@@ -104,7 +106,7 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
     """Garbage on a neighbour's key: dropped, counted in summary.json, and the run still equals batch."""
     import msgpack
 
-    from etswarm import keys, layout, transport, wire
+    from etswarm.wire import keys, layout, transport, schema as wire
 
     obs = e2e.Observer(e2e.free_port(1))
     proc = None
@@ -321,7 +323,7 @@ def test_launch_config_errors_are_one_line_before_any_process_starts(tmp_path):
 
 def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
     """Agent 3 cannot open its Zenoh session (a bad endpoint): the launch stops instead of waiting for it."""
-    from etswarm import launch
+    from etswarm.app import launch
 
     plan = launch.make_plan(e2e.THESIS, overrides=["duration=5.0"], out=str(tmp_path / "run"), run_id=run_id,
                             port=e2e.free_port(), plant_args=["--quiet", "--no-plots"])
@@ -396,6 +398,6 @@ def test_fault_detection_and_accommodation_in_agents_equal_the_batch_engine(tmp_
     np.testing.assert_allclose(ts["residual"], res.residual, atol=1e-12, rtol=0)  # NaN where agent 2 is gone
     assert np.isnan(ts["residual"][2500, 1]).all() and not np.isnan(ts["residual"][3500, 1]).any()
     assert (ts["alarm"][-1] != 0).any()  # (the detector did isolate)
-    batch_summary = runfolder.summarize(res)
+    batch_summary = summarize(res)
     assert summary["detection"] == json.loads(json.dumps(batch_summary["detection"]))
     e2e.assert_no_process_left(run_id)

@@ -7,14 +7,16 @@ import sys
 import numpy as np
 import pytest
 
-from etswarm import batch, runfolder, scenario
-from etswarm.analysis import design
+from etswarm.engine import batch
+from etswarm.outputs import runfolder
+from etswarm import scenario
+from etswarm.maths.analysis import design
 from etswarm.errors import ScenarioError
 
 import reference
 from conftest import ROOT, THESIS
 
-ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.app.cli"
 
 
 def _run(*sets, trigger=None):

@@ -1,6 +1,6 @@
 """The plant's parts without Zenoh: its clocks, intake, outbox and supervisor behind a fake port of a few lines.
 
-The agents here are :class:`etswarm.local.LocalAgent` s in this process, reading the plant's messages with the
+The agents here are :class:`etswarm.engine.local.LocalAgent` s in this process, reading the plant's messages with the
 runtime's layouts and answering with its reports, so a lockstep run through the real plant objects must equal
 the batch engine bit for bit.
 """
@@ -11,9 +11,11 @@ import time
 import numpy as np
 import pytest
 
-from etswarm import batch, graph as graphs, layout, realtime, wire
-from etswarm.analysis import design
-from etswarm.local import LocalAgent
+from etswarm.engine import batch, realtime
+from etswarm.maths import graph as graphs
+from etswarm.wire import layout, schema as wire
+from etswarm.maths.analysis import design
+from etswarm.engine.local import LocalAgent
 from sim_server import plant as plant_mod
 
 from conftest import THESIS, short_thesis

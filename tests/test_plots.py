@@ -1,9 +1,10 @@
-"""A run folder's figures drawn by two processes: the writer and a plot helper (etswarm.runfolder.PlotHelper)."""
+"""A run folder's figures drawn by two processes: the writer and a plot helper (etswarm.outputs.runfolder.PlotHelper)."""
 
 import pytest
 
-from etswarm import batch, plots, runfolder
-from etswarm.analysis import design
+from etswarm.engine import batch
+from etswarm.outputs import plots, runfolder
+from etswarm.maths.analysis import design
 
 from conftest import short_thesis
 
@@ -168,7 +169,7 @@ def test_compare_shades_every_fault_and_labels_runs_by_their_config(tmp_path):
                                                  str(tmp_path / name), "--quiet", "--no-plots", "--no-rerun"],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
-    from etswarm import compare
+    from etswarm.outputs import compare
 
     loaded = [(tmp_path / n, *runfolder.load(tmp_path / n)) for n in ("base", "cut")]
     labels = compare.labels([(d, s) for d, s, _ in loaded])

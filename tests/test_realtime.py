@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from etswarm import realtime
-from etswarm.analysis import design
-from etswarm.local import LocalAgent
+from etswarm.engine import realtime
+from etswarm.maths.analysis import design
+from etswarm.engine.local import LocalAgent
 
 from conftest import short_thesis
 

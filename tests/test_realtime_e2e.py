@@ -14,7 +14,8 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from etswarm import batch, realtime, scenario
+from etswarm.engine import batch, realtime
+from etswarm import scenario
 
 import e2e
 from test_rerun import _check as check_recording

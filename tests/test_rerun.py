@@ -164,7 +164,7 @@ def test_no_rerun_means_no_recording(tmp_path):
 def test_connect_tells_rerun_urls_from_zenoh_endpoints():
     import argparse
 
-    from etswarm import procargs
+    from etswarm.app import procargs
 
     p = argparse.ArgumentParser()
     p.add_argument("--listen", action="append", default=[])
@@ -191,7 +191,7 @@ FAULTS = ["duration=1.5", "network.loss=0.3", "network.delay_steps=5", "network.
 
 def _default_every():
     """The default frame period of the thesis's 1 ms steps [steps]."""
-    from etswarm import procargs
+    from etswarm.app import procargs
 
     every = round(procargs.VIEWER_FRAME_S / 0.001)
     assert 1000 % every == 0 and 100 % every == 0  # (the counts below assume frames on those steps)

@@ -12,7 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from etswarm import acl, batch, credentials, keys, layout, scenario, wire
+from etswarm.wire import acl, credentials, keys, layout, schema as wire
+from etswarm.engine import batch
+from etswarm import scenario
 
 import e2e
 

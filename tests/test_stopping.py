@@ -7,7 +7,7 @@ from conftest import ROOT
 
 PROBE = r"""
 import os, signal, sys, threading
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 stopping.install(sigterm_exit=143 if sys.argv[1] == "agent" else None)
 os.kill(os.getpid(), getattr(signal, sys.argv[2]))
@@ -41,7 +41,7 @@ def test_a_signal_is_raised_by_check_not_where_it_lands():
 
 ENTRY = r"""
 import atexit, os, sys, threading, time
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 out = sys.argv[1]
 
@@ -80,6 +80,6 @@ def test_a_process_entry_exits_with_its_status_once_its_work_is_out(tmp_path):
 
 def test_an_exit_that_is_not_exit_now_keeps_its_status(tmp_path):
     """With the fast exit armed, a plain sys.exit (argparse's error, say) still leaves with its own status."""
-    code = "from etswarm import stopping\nstopping.arm_fast_exit()\nimport sys\nsys.exit(2)\n"
+    code = "from etswarm.runtime import stopping\nstopping.arm_fast_exit()\nimport sys\nsys.exit(2)\n"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=30)
     assert out.returncode == 2, out.stderr

@@ -7,18 +7,21 @@ import sys
 
 import pytest
 
-from etswarm import batch, runfolder, scenario, sweep
+from etswarm.engine import batch, sweep
+from etswarm.outputs import runfolder
+from etswarm.engine.summary import summarize
+from etswarm import scenario
 from etswarm.errors import ScenarioError
 
 from conftest import THESIS
 
-ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.cli"
+ETSWARM = shutil.which("etswarm") or f"{sys.executable} -m etswarm.app.cli"
 
 
 def _summary_of(values: dict, *sets, trigger=None):
     scn = scenario.load(THESIS, overrides=[*sets, *[f"{k}={sweep.toml_value(v)}" for k, v in values.items()]],
                         trigger=trigger)
-    return runfolder.summarize(batch.simulate(scn))
+    return summarize(batch.simulate(scn))
 
 
 def _assert_row_is_summary(row, s):

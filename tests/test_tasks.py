@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from etswarm import tasks, trajectory
+from etswarm.maths import tasks, trajectory
 
 
 @pytest.mark.parametrize("n_robots", [2, 3, 4, 7])

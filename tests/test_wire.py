@@ -4,10 +4,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from etswarm import wire
-from etswarm import layout as layouts, transport
-from etswarm.inbox import EstimateInbox
-from etswarm.wire import WireError
+from etswarm.wire import schema as wire
+from etswarm.wire import layout as layouts, transport
+from etswarm.wire.inbox import EstimateInbox
+from etswarm.wire.schema import WireError
 
 
 def _estimate(sender=1, seq=0, xhat=None, **kw):

@@ -11,7 +11,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from etswarm import stopping
+from etswarm.runtime import stopping
 
 
 def merge(argv) -> int:
@@ -34,7 +34,9 @@ def merge(argv) -> int:
 
 
 def record(argv) -> int:
-    from etswarm import procargs, runfolder, scenario
+    from etswarm.app import procargs
+    from etswarm.outputs import runfolder
+    from etswarm import scenario
     from etswarm.errors import EtswarmError
 
     p = argparse.ArgumentParser(prog="python -m viz record")
@@ -64,7 +66,7 @@ def record(argv) -> int:
 def spawn(argv) -> int:
     import rerun as rr
 
-    from etswarm import procargs
+    from etswarm.app import procargs
     from viz import rerun_log
 
     rr.spawn(connect=False, hide_welcome_screen=True)

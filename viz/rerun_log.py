@@ -132,7 +132,7 @@ def open_stream(run_id: str, *, n_robots: int, dims: int = 2, save: str | None =
     Sinks: a file (``save``), a viewer (``connect`` URL, or one ``spawn`` starts on loopback), or a gRPC
     server for web viewers (``serve``). A viewer that is not there is reported once; the run goes on.
     """
-    from etswarm import procargs
+    from etswarm.app import procargs
 
     try:
         import rerun as rr
@@ -171,7 +171,7 @@ def open_stream(run_id: str, *, n_robots: int, dims: int = 2, save: str | None =
 def process_logger(args, run_id: str, scn):
     """The :class:`RunLogger` of a run process (plant or agent) from its command line: a live viewer if
     asked, its part file if given; None if neither."""
-    from etswarm import procargs
+    from etswarm.app import procargs
 
     live = bool(args.rerun_connect or args.spawn or args.serve)
     save = args.rerun_part or (args.save if live else None)
@@ -213,7 +213,7 @@ class RunLogger:
     ticks never wait for rerun)."""
 
     def __init__(self, rec, scn, *, every: int, background: bool = False):
-        from etswarm import graph as graphs
+        from etswarm.maths import graph as graphs
 
         self.rec = rec
         self.scn = scn
@@ -248,7 +248,7 @@ class RunLogger:
 
     def _send_queued(self):
         """The sender thread: it logs what the caller queued, at a lower priority than the caller."""
-        from etswarm import scheduling
+        from etswarm.runtime import scheduling
 
         scheduling.background_thread()
         while True:
@@ -335,7 +335,7 @@ class RunLogger:
             rec.log("detection/threshold", rr.SeriesLines(colors=(0, 0, 0, 255), names="threshold [m]"),
                     static=True)
 
-    # --- fault detection (etswarm.detection)
+    # --- fault detection (etswarm.maths.detection)
     def detection_frame(self, k, residual, alarm_rows, k0):
         """At step k: each agent's residual norms ``residual`` (N, N) [m] and the threshold, and a text log
         entry wherever an agent's alarm (``alarm_rows`` (R, N), steps ``k0 .. k0 + R - 1``) was raised, moved to
@@ -344,7 +344,7 @@ class RunLogger:
                                                                                            dtype=np.int64), int(k0))
 
     def _detection_frame(self, k, residual, alarm_rows, k0):
-        from etswarm import detection
+        from etswarm.maths import detection
 
         for i in range(self.n):
             if np.isfinite(residual[i]).all():

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from etswarm import graph as graphs
+from etswarm.maths import graph as graphs
 from etswarm.network import links as netlinks
 from etswarm.network.accounting import CUT, DELIVERED, DROPPED, LOST, N_COUNTERS, STALE
 

@@ -1,6 +1,6 @@
 """The scenario's link model and fault schedule, resolved into arrays (SPEC §7); numpy only.
 
-Per link j -> i (robots 1..N in files; links ordered as :func:`etswarm.graph.links`):
+Per link j -> i (robots 1..N in files; links ordered as :func:`etswarm.maths.graph.links`):
 a fixed delay, a jitter drawn uniformly from 0..jitter_steps, an independent
 loss probability, optionally Gilbert-Elliott bursty loss. Random draws for link
 j -> i come from ``numpy.random.default_rng([seed, j, i])``: one loss draw, then
@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from etswarm import graph as graphs
+from etswarm.maths import graph as graphs
 from etswarm.errors import ScenarioError
 
 

@@ -1,0 +1,1 @@
+"""The commands and the launcher: argument parsing, launches (plans, ports, viewers, supervision), hosts."""

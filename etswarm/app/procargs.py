@@ -1,0 +1,158 @@
+"""Command-line arguments shared by the command line and the processes of a run (argparse only, no I/O)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_PORT = 7447
+EXIT_PORT_TAKEN = 98  # a run process whose listen port was taken (the launcher takes the next block)
+EXIT_USAGE = 2
+VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where a local rerun viewer listens
+DEFAULT_SESSION = Path(__file__).resolve().parents[1] / "config" / "zenoh-session.json5"  # package data
+
+
+def child_env(base=None) -> dict:
+    """The environment for a process this one starts (plant, agent, plot helper): a copy of ``base`` (default:
+    this process's). The child finds the code where this one did, in the installed package."""
+    import os
+
+    return dict(os.environ if base is None else base)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2: ``PROG: error: MESSAGE (see PROG --help)``."""
+
+    def error(self, message):
+        prog = self.prog.split()
+        head = "etswarm" if prog[0] == "etswarm" else prog[-1]
+        self.exit(EXIT_USAGE, f"{head}: error: {message} (see {self.prog} --help)\n")
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite duration > 0 [s]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a duration > 0 s")
+    return v
+
+
+def port_number(text: str) -> int:
+    """An argparse type: a TCP port to listen on (1024..65535; the run takes a block from it)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1024 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{v}: a port must be between 1024 and 65535")
+    return v
+
+
+FIGURE_FORMATS = ("png", "pdf", "svg")  # what --format may ask for (PNG is always written)
+
+
+def figure_formats(text: str) -> list[str]:
+    """An argparse type: ``png,pdf,svg`` -> the formats every figure is written in, PNG first."""
+    asked = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in asked if f not in FIGURE_FORMATS]
+    if bad or not asked:
+        raise argparse.ArgumentTypeError(f"{text!r}: figure formats are a comma list of {', '.join(FIGURE_FORMATS)}")
+    return ["png"] + [f for f in dict.fromkeys(asked) if f != "png"]
+
+
+def add_format(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--format", type=figure_formats, default=["png"], metavar="png,pdf,svg",
+                   help="write every figure in these formats too (PNG always; e.g. png,pdf for print)")
+
+
+def add_scenario(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("--trigger", choices=["always", "periodic", "estimation_error", "lyapunov"])
+    p.add_argument("--tasks", choices=["both", "centroid", "formation"])
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+
+def add_transport(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
+    p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
+    p.add_argument("--no-realtime-priority", action="store_true",
+                   help="realtime mode: leave the scheduling as it is (by default the clock and the transport's "
+                        "threads run at a realtime priority where the OS permits)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
+    g = p.add_argument_group("security (one of them)")
+    g.add_argument("--credentials", default=None, metavar="DIR",
+                   help="the run's identities (etswarm credentials): TLS links with mutual authentication and access "
+                        "control derived from the graph")
+    g.add_argument("--insecure", action="store_true", help="plain TCP links, no identities, no access control")
+    add_viewer(p, zenoh=True)  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
+
+
+def security(args, role: str) -> tuple[str, dict | None]:
+    """``(scheme, tls)`` of a run process from its command line: ``("tls", its TLS settings)`` with
+    ``--credentials``, ``("tcp", None)`` with ``--insecure``; EtswarmError if it is neither (or both)."""
+    from etswarm.wire import credentials
+    from etswarm.errors import EtswarmError
+
+    if args.insecure and args.credentials:
+        raise EtswarmError("give --credentials DIR or --insecure, not both")
+    if args.insecure:
+        return "tcp", None
+    if not args.credentials:
+        raise EtswarmError("give --credentials DIR (etswarm credentials CONFIG --out DIR issues them) or --insecure")
+    try:
+        return "tls", credentials.tls(args.credentials, role)
+    except ValueError as exc:
+        raise EtswarmError(str(exc)) from None
+
+
+class ConnectAction(argparse.Action):
+    """``--connect [URL]``: rerun's viewer URL, or (where the process also speaks Zenoh) a Zenoh endpoint.
+
+    With no value, or a value that starts with ``rerun`` or ``http``, it is
+    rerun's ``--connect``; anything else (``tcp/127.0.0.1:7447``) is appended
+    to the Zenoh ``--connect`` endpoints.
+    """
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        if value is None or str(value).startswith(("rerun", "http")):
+            namespace.rerun_connect = value or "default"
+        elif getattr(namespace, "zenoh_endpoints_allowed", False):
+            namespace.connect = list(getattr(namespace, "connect", None) or []) + [value]
+        else:
+            parser.error(f"--connect {value}: not a rerun URL (rerun+http://...)")
+
+
+def add_viewer(p: argparse.ArgumentParser, *, zenoh: bool = False) -> None:
+    """rerun's own flags (as ``rr.script_add_args``: --connect, --save, --serve, --headless) plus --spawn,
+    --rerun-every and --no-rerun. With ``zenoh``, ``--connect ENDPOINT`` also keeps meaning a Zenoh endpoint."""
+    g = p.add_argument_group("rerun viewer")
+    g.add_argument("--connect", nargs="?", action=ConnectAction, dest="connect", default=[], metavar="URL",
+                   help="stream to a running rerun viewer (default rerun+http://127.0.0.1:9876/proxy)"
+                   + ("; a Zenoh endpoint (tcp/HOST:PORT) is a Zenoh peer to connect to" if zenoh else ""))
+    g.add_argument("--save", metavar="PATH", help="save the recording to PATH (default: RUN/recording.rrd)")
+    g.add_argument("--serve", action="store_true", help="serve the recording to web viewers (gRPC)")
+    g.add_argument("--headless", action="store_true", help="do not open a viewer (with --serve)")
+    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
+    g.add_argument("--rerun-every", type=int, default=None, metavar="K",
+                   help="log every K-th step (default: about 100 Hz of simulated time)")
+    g.add_argument("--no-rerun", action="store_true", help="no recording at all (not even RUN/recording.rrd)")
+    p.set_defaults(rerun_connect=None, zenoh_endpoints_allowed=zenoh)
+
+
+VIEWER_FRAME_S = 0.02  # default frame period of a recording [s of simulated time]: 50 frames a simulated second
+
+
+def rerun_every(args, dt: float) -> int:
+    """The recording's frame period [steps]: ``--rerun-every``, or about :data:`VIEWER_FRAME_S`."""
+    k = getattr(args, "rerun_every", None)
+    if k is not None and k < 1:
+        from etswarm.errors import EtswarmError
+
+        raise EtswarmError(f"--rerun-every must be >= 1, got {k}")
+    return k or max(1, int(round(VIEWER_FRAME_S / dt)))

@@ -1,0 +1,112 @@
+"""Distributed observer (thesis §2.2.4 and §2.2.8, (2.28), (2.57)), for a batch of agents.
+
+    ^i x̂' = k_o ( Σ_{j ∈ N_i} (^j x̂_held - ^i x̂) + Π_i (x - ^i x̂) ) + ^i û
+
+with the consensus term summed as differences (SPEC §2; listing 3.2), the
+held values being the last broadcasts of each in-neighbour that reached i,
+and ``Π_i x`` agent i's own measured position only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from etswarm.maths.controller import input_component, task_means
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rate(ko, c, u):
+    """``^i x̂'`` (2.57) of one component from ``c = Σ_j (^j x̂_held - ^i x̂) [+ (x_i - ^i x̂_i)]`` and ``u``."""
+    return ko * c + u
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def euler(xh, dt, r):
+    """Forward Euler of one estimate component (SPEC §3 sub-step 4)."""
+    return xh + dt * r
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def bracket(xhat, m, i, j, d, x_own, held, e0, e1):
+    """Component (j, d) of the bracket of (2.57) for agent m (robot i): ``Σ_{l ∈ N_i} (^l x̂_j,held - ^i x̂_j)
+    + [j = i] (x_i - ^i x̂_i)``. It is also agent i's residual of robot j, ``^i r_j`` (:mod:`etswarm.maths.detection`)."""
+    xh = xhat[m, j, d]
+    c = 0.0
+    for e in range(e0, e1):
+        c += held[e, j, d] - xh
+    if j == i:
+        c += x_own[m, d] - xh
+    return c
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
+    """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
+    return rate(ko, bracket(xhat, m, i, j, d, x_own, held, e0, e1), u)
+
+
+@njit(cache=True, error_model="numpy")
+def residuals(xhat, ids, x_own, held, in_ptr, skip, r, norms):
+    """Each agent's residual of every robot, the bracket of (2.57) block by block (:func:`bracket`): ``r``
+    (M, N, n) [m] and its norms ``norms`` (M, N) [m]; an agent with ``skip[m]`` (gone) gets NaN norms."""
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
+        if skip[m]:
+            for j in range(n_robots):
+                norms[m, j] = np.nan
+            continue
+        for j in range(n_robots):
+            s = 0.0
+            for d in range(dims):
+                c = bracket(xhat, m, ids[m], j, d, x_own, held, in_ptr[m], in_ptr[m + 1])
+                r[m, j, d] = c
+                s += c * c
+            norms[m, j] = np.sqrt(s)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
+    """Observer derivative (2.57) of each agent.
+
+    Parameters
+    ----------
+    xhat : (M, N, n) agents' estimates [m].
+    ids : (M,) int64, 0-based robot of each agent (``Π_i`` picks robot ``ids[m]``).
+    x_own : (M, n) each agent's measured own position [m].
+    held : (E, N, n) values held on the agents' in-links [m]; agent m's links are
+        rows ``in_ptr[m]:in_ptr[m+1]`` ordered by sender.
+    in_ptr : (M+1,) int64.
+    uhat : (M, N, n) estimated inputs ``^i û`` (2.31) [m/s].
+    ko : observer gain k_o > 0 [1/s].
+    out : (M, N, n) written with ``^i x̂'`` [m/s].
+    """
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
+        for j in range(n_robots):
+            for d in range(dims):
+                out[m, j, d] = rate_component(xhat, m, ids[m], j, d, x_own, held, in_ptr[m], in_ptr[m + 1],
+                                              uhat[m, j, d], ko)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out):
+    """Sub-steps 3-4 of SPEC §3 for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
+
+    ``xhat`` is advanced in place; ``u_out[m]`` receives agent m's applied
+    input ``u_i(t, ^i x̂)`` [m/s]. The same numbers as :func:`estimated_inputs`
+    followed by :func:`observer_rate` and ``xhat += dt * rate``, in one pass.
+    """
+    n_agents, n_robots, dims = xhat.shape
+    for m in range(n_agents):
+        i = ids[m]
+        e0 = in_ptr[m]
+        e1 = in_ptr[m + 1]
+        for d in range(dims):
+            mean_x, mean_f = task_means(xhat, m, offsets, d)
+            for j in range(n_robots):
+                u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x, mean_f, offsets[j, d], xhat[m, j, d])
+                r = rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko)
+                if j == i:
+                    u_out[m, d] = u
+                xhat[m, j, d] = euler(xhat[m, j, d], dt, r)

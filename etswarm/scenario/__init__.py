@@ -1,0 +1,625 @@
+"""Scenario files: TOML -> validated, frozen :class:`Scenario` (SPEC §5, §9).
+
+One loader, one place for defaults. Robots are numbered 1..N in files; the
+arrays of a :class:`Scenario` are 0-based.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import logging
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from etswarm.scenario import faultspec
+from etswarm.maths import graph as graphs
+from etswarm import resources
+from etswarm.errors import ScenarioError
+from etswarm.resources import ResourceError
+from etswarm.maths.trajectory import PATHS
+
+logger = logging.getLogger(__name__)
+
+TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
+NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run folders, so no path in it
+MAX_COORD_M = 1e9  # positions, offsets and path ends beyond this [m] are a mistake, not a scenario
+DIVERGENCE_FACTOR = 1e3  # a run whose robots go this many times beyond the scenario's scale has diverged
+TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
+MODEL_FAULTS = ("cut", "partition", "crash")  # the link model's (etswarm.network)
+HOST_FAULTS = ("host_down", "host_partition")  # the kernel's, between real hosts (etswarm.app.hosts)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False, frozen=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
+
+
+class RandomModel(_Strict):
+    """Random initial conditions, drawn from the run's seed (:mod:`etswarm.maths.noise`) [m]."""
+
+    random: Literal["uniform", "normal"]
+    count: int | None = Field(default=None, ge=2, le=100_000)  # robots (initial positions only)
+    low: float | list[float] = 0.0
+    high: float | list[float] = 1.0
+    mean: float | list[float] | Literal["true"] = 0.0  # "true": around the robots' initial positions
+    std: float = Field(default=1.0, ge=0)
+
+
+class RobotsModel(_Strict):
+    initial_positions: Annotated[list[list[float]], Field(min_length=2)] | RandomModel
+    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] | RandomModel = "zeros"
+
+
+class NoiseModel(_Strict):
+    """Noise on what each robot measures of its own position and on the inputs it applies (SPEC §2)."""
+
+    position_std: float = Field(default=0.0, ge=0, le=1e6)  # [m]
+    input_std: float = Field(default=0.0, ge=0, le=1e6)  # [m/s]
+
+
+class GraphModel(_Strict):
+    kind: Literal["ring", "adjacency", "edges", "complete"] = "ring"
+    adjacency: list[list[int]] | None = None
+    edges: list[list[int]] | None = None
+
+
+class PathModel(_Strict):
+    kind: Literal["cubic"] = "cubic"
+    start: list[float]
+    goal: list[float]
+    duration: float = Field(gt=0)
+
+
+class FormationModel(_Strict):
+    offsets: list[list[float]]
+
+
+class TasksModel(_Strict):
+    centroid: bool = True
+    formation: bool = True
+    centroid_path: PathModel
+    formation_shape: FormationModel
+
+
+class GainsModel(_Strict):
+    observer: float = Field(gt=0)
+    centroid: float = Field(default=1.0, gt=0)
+    formation: float = Field(default=1.0, gt=0)
+
+
+class TriggerModel(_Strict):
+    kind: Literal["always", "periodic", "estimation_error", "lyapunov"] = "estimation_error"
+    sigma: float = 0.5
+    delta_bar: float = Field(default=1.0, gt=0)
+    epsilon: float = Field(default=0.3, gt=0)
+    period: int = Field(default=10, ge=1)
+    mu: Literal["theory"] | float = "theory"
+    d: float | None = Field(default=None, gt=0)
+    omega0: float = Field(default=1e-4, gt=0)
+    omega_rate: float = Field(default=0.5, gt=0)
+
+    @field_validator("sigma")
+    @classmethod
+    def _sigma_open_unit(cls, v: float) -> float:
+        if not 0.0 < v < 1.0:
+            raise ValueError(f"sigma must be in (0, 1), got {v}")
+        return v
+
+    @field_validator("mu")
+    @classmethod
+    def _mu_nonnegative(cls, v):
+        if v != "theory" and not (v >= 0 and math.isfinite(v)):
+            raise ValueError(f"mu must be 'theory' or a number >= 0, got {v}")
+        return v
+
+
+class BurstModel(_Strict):
+    """Gilbert-Elliott bursty loss: probabilities per broadcast."""
+
+    enter_bad: float = Field(ge=0, le=1)
+    leave_bad: float = Field(ge=0, le=1)
+    loss_in_bad: float = Field(ge=0, le=1)
+
+
+class LinkParams(_Strict):
+    delay_steps: int | None = Field(default=None, ge=0)
+    delay_ms: float | None = Field(default=None, ge=0)
+    jitter_steps: int = Field(default=0, ge=0)
+    loss: float = Field(default=0.0, ge=0, le=1)
+    burst: BurstModel | None = None
+
+
+class LinkOverride(LinkParams):
+    from_: int = Field(alias="from", ge=1)
+    to: int = Field(ge=1)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
+    jitter_steps: int | None = Field(default=None, ge=0)
+    loss: float | None = Field(default=None, ge=0, le=1)
+
+
+class NetworkModel(LinkParams):
+    links: list[LinkOverride] = []
+
+
+class FaultModel(_Strict):
+    kind: Literal["cut", "partition", "crash", "actuator", "host_down", "host_partition"]
+    from_: int | None = Field(default=None, alias="from", ge=1)
+    to: int | None = Field(default=None, ge=1)
+    groups: list[list[int]] | None = None
+    robot: int | None = Field(default=None, ge=1)
+    start: float | None = Field(default=None, ge=0)
+    end: float | None = Field(default=None, ge=0)
+    at: float | None = Field(default=None, ge=0)
+    restart: float | None = Field(default=None, ge=0)
+    policy: Literal["hold", "last"] = "hold"
+    host: int | None = Field(default=None, ge=1)  # host_down: the host (etswarm.app.hosts), 1..K
+    # an actuator fault (etswarm.maths.actuator): one of these
+    bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = None  # added to the applied input [m/s]
+    gain: float | None = Field(default=None, ge=0, le=1e3)  # the applied input scaled (loss of effectiveness)
+    stuck: bool | None = None  # the robot stops moving
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants")
+
+
+class DeploymentLinks(_Strict):
+    """``[deployment.links]``: every host's uplink (``tc`` token bucket)."""
+
+    rate: str | None = Field(default=None, pattern=r"^[0-9]+(\.[0-9]+)?(bit|kbit|mbit|gbit|bps|kbps|mbps)$")
+    limit: str | None = Field(default=None, pattern=r"^[0-9]+(b|kb|mb)$")  # the queue [bytes]
+
+
+class DeploymentModel(_Strict):
+    """``[deployment]``: the run's processes on hosts (``etswarm launch --hosts``; etswarm.app.hosts), and the
+    timing of the links between them."""
+
+    hosts: Annotated[int, Field(ge=1, le=99)] | list[list[Annotated[int, Field(ge=1)]]] | None = None
+    plant: Literal["own", "host1"] = "own"
+    links: DeploymentLinks = DeploymentLinks()
+    lease_s: float = Field(default=10.0, gt=0, le=3600)  # Zenoh's link lease: a silent link is dropped after it
+    keep_alive: int = Field(default=4, ge=1, le=100)  # keep-alives sent per lease
+    agent_timeout_s: float = Field(default=10.0, gt=0, le=3600)  # an agent silent this long is declared dead
+
+
+class ThresholdModel(_Strict):
+    """An adaptive detection threshold ``floor + (initial - floor) e^{-decay t}`` [m]."""
+
+    initial: float = Field(gt=0, le=1e6)  # [m]
+    decay: float = Field(ge=0, le=1e6)  # [1/s]
+    floor: float = Field(gt=0, le=1e6)  # [m]
+
+
+class DetectionModel(_Strict):
+    """Fault detection and isolation in every agent (etswarm.maths.detection)."""
+
+    # on ‖ⁱr_k‖ [m]: a constant, or decaying from the initial estimation error's scale to a floor above the
+    # residual's fault-free level (noise and the trigger's threshold included)
+    threshold: Annotated[float, Field(gt=0, le=1e6)] | ThresholdModel = ThresholdModel(initial=1.5, decay=1.0,
+                                                                                       floor=0.025)
+    persistence: int = Field(default=20, ge=1, le=10**7)  # consecutive steps above (or below, to clear)
+    accommodate: bool = False  # a robot that isolates itself cancels its estimated bias
+    accommodation_rate: float = Field(default=2.0, gt=0, le=1e6)  # how fast the bias estimate follows [1/s]
+
+
+class ScenarioModel(_Strict):
+    name: str = "scenario"
+    dims: int = Field(default=2, ge=1, le=3)
+    dt: float
+    duration: float
+    seed: int = Field(default=0, ge=0, lt=2**63)
+    tolerance: float = Field(default=1e-2, gt=0)
+    robots: RobotsModel
+    graph: GraphModel = GraphModel()
+    tasks: TasksModel
+    gains: GainsModel
+    trigger: TriggerModel = TriggerModel()
+    noise: NoiseModel = NoiseModel()
+    network: NetworkModel = NetworkModel()
+    faults: list[FaultModel] = []
+    detection: DetectionModel | None = None
+    deployment: DeploymentModel = DeploymentModel()
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if not NAME.fullmatch(v) or v in (".", ".."):
+            raise ValueError(f"name must be a plain name of 1-64 letters, digits, '.', '-' or '_' "
+                             f"(it names run folders), got {v!r}")
+        return v
+
+    @field_validator("dt")
+    @classmethod
+    def _dt_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"dt must be > 0 s, got {v}")
+        return v
+
+    @field_validator("duration")
+    @classmethod
+    def _duration_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"duration must be > 0 s, got {v}")
+        return v
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario: plain numbers and 0-based arrays.
+
+    Attributes carry units: positions [m], times [s].
+    """
+
+    model: ScenarioModel
+    name: str
+    dims: int
+    dt: float
+    duration: float
+    steps: int  # K; samples are k = 0..K
+    seed: int
+    tolerance: float
+    x0: np.ndarray  # (N, n) [m]
+    xhat0: np.ndarray  # (N, N, n) [m], agent i's initial estimate of every robot
+    adjacency: np.ndarray  # (N, N), a_ij = 1: j sends to i
+    s1: int
+    s2: int
+    offsets: np.ndarray  # (N, n) [m], formation vertices relative to the centroid
+    path_kind: str
+    path_start: np.ndarray
+    path_goal: np.ndarray
+    path_duration: float
+    ko: float
+    k1: float
+    k2: float
+    trigger: TriggerModel
+    network: object = None  # etswarm.network.schedule.Network: the link model and the fault schedule
+    actuator: object = None  # etswarm.scenario.faultspec.Faults: the actuator faults (none: an empty table)
+    detection: object = None  # etswarm.scenario.faultspec.Detection, or None: no fault detection
+    position_std: float = 0.0  # measurement noise on each robot's own position [m]
+    input_std: float = 0.0  # actuator noise [m/s]
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_robots(self) -> int:
+        return self.x0.shape[0]
+
+    @property
+    def divergence_bound_m(self) -> float:
+        """Positions beyond this [m] mean the run diverged: :data:`DIVERGENCE_FACTOR` times the scenario's own
+        scale (its positions, offsets and path ends, at least 1 m)."""
+        scale = max(1.0, float(np.abs(self.x0).max()), float(np.abs(self.offsets).max()),
+                    float(np.abs(self.path_start).max()), float(np.abs(self.path_goal).max()))
+        return DIVERGENCE_FACTOR * scale
+
+    @property
+    def tasks_name(self) -> str:
+        return {(1, 1): "both", (1, 0): "centroid", (0, 1): "formation", (0, 0): "none"}[(self.s1, self.s2)]
+
+    def times(self) -> np.ndarray:
+        """Sample times ``t_k = k dt``, k = 0..K [s]."""
+        return np.arange(self.steps + 1) * self.dt
+
+    def desired_centroid(self, t_s: np.ndarray):
+        """``(σ1d, σ1d')`` at times ``t_s``: arrays ``(len(t), n)``."""
+        return PATHS[self.path_kind](t_s, self.path_start, self.path_goal, self.path_duration)
+
+    def to_dict(self) -> dict:
+        """The resolved config as plain TOML-able data."""
+        return self.model.model_dump(mode="json", exclude_none=True, by_alias=True)
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value read as TOML (``0.2``, ``true``, ``[[1, 2]]``); else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(data: dict, assignment: str) -> None:
+    """Apply one ``KEY=VALUE`` (dotted key) to the raw config dict in place."""
+    if "=" not in assignment:
+        raise ScenarioError(f"--set expects KEY=VALUE, got {assignment!r}")
+    key, value = assignment.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ScenarioError(f"--set: bad key {key!r}")
+    node = data
+    for p in parts[:-1]:
+        child = node.get(p)
+        if child is None:
+            child = node[p] = {}
+        elif not isinstance(child, dict):
+            raise ScenarioError(f"--set {key}: {p!r} is not a table")
+        node = child
+    node[parts[-1]] = parse_value(value.strip())
+
+
+def copy_tree(v):
+    """A deep copy of parsed TOML (dicts, lists, scalars): faster than ``copy.deepcopy``, which a sweep's
+    thousands of points would feel."""
+    if isinstance(v, dict):
+        return {k: copy_tree(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [copy_tree(x) for x in v]
+    return v  # str, int, float, bool, datetime: immutable
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy_tree(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy_tree(v)
+    return out
+
+
+def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
+    """Read a scenario TOML, resolving ``include = "other.toml"`` (relative to the file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"config file not found: {path}")
+    if path.resolve() in _seen:
+        raise ScenarioError(f"{path}: include cycle")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    inc = data.pop("include", None)
+    if inc is not None:
+        if not isinstance(inc, str):
+            raise ScenarioError(f"{path}: include must be a file name")
+        base = read_toml(path.parent / inc, _seen + (path.resolve(),))
+        data = _merge(base, data)
+    return data
+
+
+def _format_validation(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and (
+        p.startswith(("literal[", "function-")) or "[" in p or re.fullmatch(r"[A-Z]\w*Model", p))))
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        return f"unknown key {loc!r}"
+    if err["type"] == "missing":
+        return f"missing key {loc!r}"
+    got = err.get("input")
+    if err["type"] not in ("value_error",) and not isinstance(got, dict | list):
+        msg = f"{msg} (got {got!r})"
+    return f"{loc}: {msg}"
+
+
+def load(path: str | Path | None = None, *, data: dict | None = None, overrides=(), trigger: str | None = None,
+         tasks: str | None = None, check_graph: bool = True) -> Scenario:
+    """Load and validate a scenario.
+
+    Parameters
+    ----------
+    path : scenario TOML file (or ``data``, an already-read dict).
+    overrides : ``KEY=VALUE`` strings, applied in order after the file.
+    trigger : shortcut for ``trigger.kind``.
+    tasks : ``both | centroid | formation``, shortcut for ``tasks.centroid/formation``.
+    check_graph : reject graphs that are not strongly connected (``analyze`` reports instead).
+
+    Raises
+    ------
+    ScenarioError with a one-line message naming the offending key.
+    """
+    source = str(path) if path is not None else "<data>"
+    raw = read_toml(path) if path is not None else copy_tree(data or {})
+    for o in overrides:
+        apply_override(raw, o)
+    if trigger is not None:
+        if trigger not in TRIGGER_KINDS:
+            raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)}, got {trigger!r}")
+        t = raw.setdefault("trigger", {})
+        if not isinstance(t, dict):
+            raise ScenarioError(f"trigger must be a table, got {t!r} (from --set trigger=...?)")
+        t["kind"] = trigger
+    if tasks is not None:
+        if tasks not in TASK_CHOICES:
+            raise ScenarioError(f"--tasks must be one of {', '.join(TASK_CHOICES)}, got {tasks!r}")
+        c, f = TASK_CHOICES[tasks]
+        t = raw.setdefault("tasks", {})
+        if not isinstance(t, dict):
+            raise ScenarioError(f"tasks must be a table, got {t!r} (from --set tasks=...?)")
+        t["centroid"], t["formation"] = bool(c), bool(f)
+    try:
+        model = ScenarioModel.model_validate(raw)
+    except ValidationError as exc:
+        raise ScenarioError(f"{source}: {_format_validation(exc)}") from None
+    return _resolve(model, source, check_graph)
+
+
+def _array(value, shape, what, *, bound: float = MAX_COORD_M) -> np.ndarray:
+    """``value`` as a float array of ``shape`` whose values are finite and at most ``bound`` in size."""
+    arr = rectangular(value, what)
+    if arr.shape != shape:
+        raise ScenarioError(f"{what}: expected shape {list(shape)}, got {list(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"{what}: values must be finite")
+    if arr.size and np.abs(arr).max() > bound:
+        raise ScenarioError(f"{what}: values must be at most {bound:g} m in size, got {np.abs(arr).max():g}")
+    return arr
+
+
+def _random(spec, seed, shape, what) -> np.ndarray:
+    """Random initial conditions of ``what`` (``robots.initial_positions``: the team's, from one stream;
+    ``robots.initial_estimates``: agent i's from its own) (:func:`etswarm.maths.noise.draw_initial`), their
+    bounds checked."""
+    from etswarm.maths import noise  # (numba with it: a scenario without random draws loads without it)
+
+    for name in ("low", "high", "mean"):
+        v = getattr(spec, name)
+        if isinstance(v, list) and len(v) != shape[-1]:
+            raise ScenarioError(f"{what}.{name}: expected {shape[-1]} values (one per dimension), got {len(v)}")
+    if spec.random == "uniform" and np.any(np.asarray(spec.low, float) > np.asarray(spec.high, float)):
+        raise ScenarioError(f"{what}: low must not exceed high")
+    team = what.endswith("positions")
+    return noise.draw_initial(spec, seed, noise.INITIAL_POSITIONS if team else noise.INITIAL_ESTIMATES, shape,
+                              0 if team else shape[0])
+
+
+def rectangular(value, what) -> np.ndarray:
+    """``value`` (nested lists of numbers) as a float array; a ragged list or a non-number is a
+    :class:`ScenarioError` naming ``what``."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (ValueError, TypeError):
+        raise ScenarioError(f"{what}: not a rectangular array of numbers (rows of different lengths?)") from None
+
+
+def _network_active(m) -> bool:
+    net = m.network
+    return bool(m.faults or net.links or net.loss or net.burst or net.delay_steps or net.delay_ms or net.jitter_steps)
+
+
+def _max_delay(m) -> int:
+    """The longest delay + jitter any link of the model may have [steps], for the memory estimate."""
+    def steps_of(p):
+        d = p.delay_steps if p.delay_steps is not None else (p.delay_ms or 0.0) / 1000.0 / m.dt
+        return min(float(d or 0), 2.0**62)
+
+    base = steps_of(m.network) + m.network.jitter_steps
+    per_link = [steps_of(o) + (o.jitter_steps if o.jitter_steps is not None else m.network.jitter_steps)
+                for o in m.network.links]
+    return int(min(max([base, *per_link]), 2.0**62))
+
+
+@functools.lru_cache(maxsize=64)
+def _network(net_json: str, faults_json: tuple, adjacency_bytes: bytes, n_robots: int, dt: float, steps: int,
+             seed: int):
+    """The resolved link model and fault schedule, once per distinct input: a sweep's points mostly share
+    one (a Network is immutable: its arrays are only read)."""
+    from etswarm.network import schedule
+
+    adjacency = np.frombuffer(adjacency_bytes).reshape(n_robots, n_robots)
+    return schedule.resolve(NetworkModel.model_validate_json(net_json),
+                            [FaultModel.model_validate_json(f) for f in faults_json], adjacency=adjacency, dt=dt,
+                            steps=steps, seed=seed)
+
+
+@functools.lru_cache(maxsize=64)
+def _unreachable(adjacency_bytes: bytes, n_robots: int, dtype: str):
+    """:func:`etswarm.maths.graph.unreachable_pair`, once per graph (a sweep validates many points of one graph)."""
+    a = np.frombuffer(adjacency_bytes, dtype=dtype).reshape(n_robots, n_robots)
+    return graphs.unreachable_pair(a)
+
+
+def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenario:
+    def fail(msg):
+        raise ScenarioError(f"{source}: {msg}")
+
+    steps = int(round(m.duration / m.dt)) if m.duration / m.dt < 2**62 else 2**62
+    if steps < 1:
+        fail(f"duration {m.duration} s is shorter than one step dt = {m.dt} s")
+    pos = m.robots.initial_positions
+    n_robots, n = (pos.count or 0, m.dims) if isinstance(pos, RandomModel) else (len(pos), m.dims)
+    if n_robots < 2:
+        fail("robots.initial_positions: random positions need count, the number of robots (at least 2)")
+    try:  # before the first array of the team's size: N x N estimates, the graph
+        resources.check(f"a team of N = {n_robots}", 4 * n_robots * n_robots * n * 8 + n_robots * n_robots * 8)
+    except ResourceError as exc:
+        fail(str(exc))
+    try:
+        if isinstance(pos, RandomModel):
+            pos = _random(pos, m.seed, (n_robots, n), "robots.initial_positions")
+        x0 = _array(pos, (n_robots, n), f"robots.initial_positions (N = {n_robots} robots, dims = {n})")
+        est = m.robots.initial_estimates
+        if isinstance(est, RandomModel):
+            if est.count is not None:
+                raise ScenarioError("robots.initial_estimates: count belongs to initial_positions")
+            centre = x0 if est.mean == "true" else 0.0
+            draw = est.model_copy(update={"mean": 0.0}) if est.mean == "true" else est
+            xhat0 = _array(centre + _random(draw, m.seed, (n_robots, n_robots, n), "robots.initial_estimates"),
+                           (n_robots, n_robots, n),
+                           "robots.initial_estimates")
+        elif est == "zeros":
+            xhat0 = np.zeros((n_robots, n_robots, n))
+        elif est == "true":
+            xhat0 = np.broadcast_to(x0, (n_robots, n_robots, n)).copy()
+        else:
+            arr = rectangular(est, "robots.initial_estimates")
+            if arr.ndim == 2:
+                arr = np.broadcast_to(_array(arr, (n_robots, n), "robots.initial_estimates"), (n_robots, n_robots, n))
+            xhat0 = _array(arr, (n_robots, n_robots, n), "robots.initial_estimates").copy()
+        offsets = _array(m.tasks.formation_shape.offsets, (n_robots, n),
+                         f"tasks.formation_shape.offsets (N = {n_robots} robots, dims = {n})")
+        p = m.tasks.centroid_path
+        start = _array(p.start, (n,), "tasks.centroid_path.start")
+        goal = _array(p.goal, (n,), "tasks.centroid_path.goal")
+    except ScenarioError as exc:
+        fail(str(exc))
+
+    g = m.graph
+    if g.kind == "ring":
+        a = graphs.ring(n_robots)
+    elif g.kind == "complete":
+        a = np.ones((n_robots, n_robots)) - np.eye(n_robots)
+    elif g.kind == "adjacency":
+        if g.adjacency is None:
+            fail("graph.kind = 'adjacency' needs graph.adjacency")
+        try:
+            a = rectangular(g.adjacency, "graph.adjacency")
+        except ScenarioError as exc:
+            fail(str(exc))
+        if a.shape != (n_robots, n_robots):
+            fail(f"graph.adjacency: expected shape {[n_robots, n_robots]}, got {list(a.shape)}")
+        if not np.all((a == 0) | (a == 1)):
+            fail("graph.adjacency: entries must be 0 or 1")
+        if np.any(np.diag(a) != 0):
+            fail("graph.adjacency: the diagonal must be 0 (a_ii = 0)")
+    else:
+        if g.edges is None:
+            fail("graph.kind = 'edges' needs graph.edges")
+        for e in g.edges:
+            if len(e) != 2 or not all(1 <= v <= n_robots for v in e):
+                fail(f"graph.edges: {e} is not [sender, receiver] with robots 1..{n_robots}")
+            if e[0] == e[1]:
+                fail(f"graph.edges: self-loop {e}")
+        a = graphs.from_edges(n_robots, g.edges)
+    bad = _unreachable(a.tobytes(), a.shape[0], a.dtype.str)
+    if check_graph and bad is not None:
+        fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}")
+
+    try:
+        resources.check(f"a run of {steps} steps of {n_robots} robots",
+                        resources.run_bytes(n_robots=n_robots, dims=n, steps=steps, n_links=int((a != 0).sum()),
+                                            network=_network_active(m), max_delay=min(_max_delay(m), steps),
+                                            record_every=max(1, int(round(0.01 / m.dt)))),
+                        hint=f"dt = {m.dt:g} s for {m.duration:g} s")
+        net = _network(m.network.model_dump_json(),
+                       tuple(f.model_dump_json() for f in m.faults if f.kind in MODEL_FAULTS), a.tobytes(),
+                       n_robots, m.dt, steps, m.seed)
+        act = faultspec.resolve_actuator([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
+                                steps=steps)
+        det = faultspec.resolve_detection(m.detection) if m.detection is not None else None
+        for f in m.faults:
+            if f.kind in HOST_FAULTS:
+                faultspec.check_host_fault(f, duration=steps * m.dt)
+    except (ScenarioError, ResourceError) as exc:
+        fail(str(exc))
+
+    return Scenario(
+        model=m, name=m.name, dims=n, dt=m.dt, duration=m.duration, steps=steps, seed=m.seed,
+        tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
+        s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
+        path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
+        trigger=m.trigger, network=net, actuator=act, detection=det, source=source,
+        position_std=m.noise.position_std, input_std=m.noise.input_std,
+    )
