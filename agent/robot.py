@@ -494,7 +494,6 @@ def main(argv=None) -> int:
             if args.lambda_m is not None:
                 dsg = Design(lambda_M=args.lambda_m, mu=dsg.mu, mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
         robot = Robot(args, scn, dsg)
-        robot.local.warm_up()
         from viz import rerun_log
 
         if args.standby:  # ready: sleep until the plant needs this agent (its robot's crash)
@@ -523,7 +522,12 @@ def main(argv=None) -> int:
         return procargs.EXIT_PORT_TAKEN if taken else 2
     try:
         robot.open(session)
+        # loading (on a fresh install: compiling) the kernels takes a while; the plant sees that this agent is
+        # on its way meanwhile, and waits for it rather than taking it for missing
+        starting = session.liveliness().declare_token(keys.starting(robot.run, robot.rid))
+        robot.local.warm_up()
         robot.startup()
+        starting.undeclare()
         if robot.realtime and not args.no_realtime_priority:
             got = realtime_priority()
             if got.startswith("no realtime"):

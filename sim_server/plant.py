@@ -46,6 +46,7 @@ from sim_server.wallclock import Aborted, RealtimeClock
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
+STARTING_WAIT_S = 600.0  # how long agents that are still loading (compiling) their kernels are waited for [s]
 EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN  # another process took the listen port: the launcher takes another
 
 
@@ -139,6 +140,7 @@ class Plant:
         else:
             self.clock = LockstepClock(*parts, bar=bar)
         self.t0 = time.monotonic()
+        self.starting: set = set()  # agents whose start-up token is there: on their way (etswarm.wire.keys.starting)
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
         if viz is not None:
             self.sup.on_event = viz.event
@@ -154,6 +156,15 @@ class Plant:
         if who.isdigit():
             with self.run.lock:
                 self.sup.on_alive(int(who), sample.kind == zenoh.SampleKind.PUT)
+
+    def on_starting(self, sample):
+        """An agent's start-up token: it is loading (or compiling) its kernels, on its way to join."""
+        import zenoh
+
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if who.isdigit():
+            with self.run.lock:
+                (self.starting.add if sample.kind == zenoh.SampleKind.PUT else self.starting.discard)(int(who))
 
     def on_input(self, who: int, payload: bytes) -> None:
         """A message on robot ``who``'s input key."""
@@ -181,21 +192,30 @@ class Plant:
                                             lambda s, i=i: self.on_input(i, s.payload.to_bytes()))
                         for i in range(1, self.scn.n_robots + 1)]
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_alive(run), self.on_alive, history=True)
+        self.sub_starting = session.liveliness().declare_subscriber(keys.all_starting(run), self.on_starting,
+                                                                    history=True)
         self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
 
     def start(self):
-        """Wait for every agent's token and for each state publisher to reach its agent, then send init."""
+        """Wait for every agent's token and for each state publisher to reach its agent, then send init. An
+        agent that is still starting (its start-up token is there: it loads or compiles its kernels) is waited
+        for up to :data:`STARTING_WAIT_S`; one that never showed up, up to ``--startup-timeout``."""
         run, sup = self.run, self.sup
-        deadline = time.monotonic() + self.args.startup_timeout
+        t0 = time.monotonic()
         while True:
             with run.lock:
                 ready = sup.all_present()
             if ready and all(self.port.reaches(i) for i in range(self.scn.n_robots)):
                 break
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now - t0 > self.args.startup_timeout:
                 with run.lock:
                     missing = sup.never_joined()
-                raise RunAborted(f"start-up timed out: agents {missing} never joined", missing)
+                    on_the_way = sorted(set(missing) & self.starting)
+                if not on_the_way or now - t0 > STARTING_WAIT_S:
+                    why = (f"agents {on_the_way} were still starting (loading their kernels) after {now - t0:.0f} s"
+                           if on_the_way else f"agents {missing} never joined")
+                    raise RunAborted(f"start-up timed out: {why}", missing)
             time.sleep(0.01)
             stopping.check()
         run.startup_s = time.monotonic() - self.t0
@@ -221,9 +241,31 @@ class Plant:
         if run.error:
             raise RunAborted(run.error, run.missing)
 
+    def warm_up(self) -> None:
+        """Load (on a fresh install: compile) every kernel the plant runs, before the run starts: compiled at its
+        first tick, it would stall the run (and the wait would be blamed on the agents)."""
+        import numpy as np
+
+        from etswarm.maths import actuator, noise
+        from etswarm.network import links as netlinks
+
+        scn = self.scn
+        n, dims = scn.n_robots, scn.dims
+        self.recorder.warm_up()
+        if self.viz is not None:
+            self.viz.warm_up()
+        gone, u = np.zeros(n, dtype=np.bool_), np.zeros((n, dims))
+        netlinks.apply_crash_policy(u, gone, np.zeros(n, dtype=np.bool_), np.zeros((n, dims)))
+        netlinks.silence(gone, np.zeros(n, dtype=np.bool_), np.zeros(n), np.zeros(n))
+        if scn.position_std or scn.input_std:
+            noise.actuate(u, np.zeros((n, dims)), gone)
+        if scn.actuator is not None and scn.actuator.any:
+            actuator.apply(0, np.arange(n, dtype=np.int64), u, *scn.actuator.arrays())
+
     def execute(self):
         """Start the run and drive it to its end (RunAborted if it fails)."""
         self.sup.prepare_standbys()
+        self.warm_up()  # (while the agents load theirs)
         logger.info("run %s waiting for %d agents", self.run_id, self.scn.n_robots)
         self.start()
         if self.realtime:

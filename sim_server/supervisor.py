@@ -194,7 +194,8 @@ class Supervisor:
         for i in range(self.n):
             cmd = self.commands.get(str(i + 1))
             if cmd is not None and self.presence.restart_at[i].any():
-                proc = self.popen([*cmd, "--standby"], stdin=subprocess.PIPE, start_new_session=True)
+                with stopping.held_stops():  # (a stop while it starts waits for its handler)
+                    proc = self.popen([*cmd, "--standby"], stdin=subprocess.PIPE, start_new_session=True)
                 self.sleeping[i + 1] = proc
                 self.children.append(proc)
 
@@ -213,7 +214,8 @@ class Supervisor:
         else:
             proc = None
         if proc is None:  # none sleeping (or it died): a fresh process, which takes longer
-            proc = self.popen(cmd, start_new_session=True)
+            with stopping.held_stops():
+                proc = self.popen(cmd, start_new_session=True)
             self.children.append(proc)
         self.standby[robot] = proc
         self.standby_t[robot] = time.monotonic()

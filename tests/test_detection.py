@@ -13,7 +13,7 @@ import pytest
 
 import e2e
 from etswarm.engine import batch
-from etswarm.maths import detection, graph as graphs
+from etswarm.maths import detection, graph as graphs, noise
 from etswarm import scenario
 from etswarm.errors import ScenarioError
 
@@ -49,7 +49,7 @@ def test_the_residual_is_its_definition(sets):
     scn = _load("duration=0.5", "detection={}", 'faults=[{kind = "actuator", robot = 3, start = 0.3, bias = [0.3, -0.2]}]',
                 *sets)
     eng = batch.BatchEngine(scn)
-    _, meas, _ = eng.noise
+    _, meas, _ = noise.arrays(scn)  # (what the engine adds to each measured own position)
     worst = 0.0
     while not eng.done:
         k = eng.k

@@ -46,12 +46,13 @@ def test_observer_rate_by_hand():
     np.testing.assert_allclose(out[0, :, 0], expected)
 
 
-def _eval(kind, k, t, xhat, last, x_own, params, ids=None, n_robots=2):
+def _eval(kind, k, t, xhat, last, x_own, params, ids=None):
     m = xhat.shape[0]
     fired = np.zeros(m, dtype=np.bool_)
     dn, thr = np.zeros(m), np.zeros(m)
     ids = np.arange(m) if ids is None else ids
-    trigger.evaluate(trigger.KIND_CODES[kind], k, t, xhat, last, ids, x_own, n_robots, params, fired, dn, thr)
+    trigger.evaluate(trigger.builtin(kind), 1, k, t, xhat, last, ids, x_own, params, np.zeros((m, 0)), fired, dn,
+                     thr)
     return fired, dn, thr
 
 
@@ -59,7 +60,7 @@ def _params(**kw):
     p = np.zeros(trigger.N_PARAMS)
     p[trigger.P_SIGMA], p[trigger.P_DELTA_BAR], p[trigger.P_EPSILON] = 0.5, 1.0, 0.3
     p[trigger.P_LAMBDA_M], p[trigger.P_PERIOD], p[trigger.P_MU] = -0.8, 10, 0.01
-    p[trigger.P_OMEGA0], p[trigger.P_OMEGA_RATE] = 1e-4, 0.5
+    p[trigger.P_OMEGA0], p[trigger.P_OMEGA_RATE], p[trigger.P_N_ROBOTS] = 1e-4, 0.5, 2
     for k, v in kw.items():
         p[getattr(trigger, "P_" + k.upper())] = v
     return p

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from etswarm.engine import batch
+from etswarm.runtime import stopping
 from etswarm.engine.summary import summarize
 from etswarm import scenario
 
@@ -267,25 +268,27 @@ def test_launch_swarm_script_runs_and_stops_on_sigterm(tmp_path, run_id):
 
 @pytest.mark.parametrize("who", ["sim_server", "agent"])
 def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, run_id, who):
-    """SIGINT (Ctrl-C) or SIGTERM (the launcher) at any moment of a process's start-up: importing, loading
-    the scenario and kernels, or waiting for the others. Exit 130 or 143, two lines at most, no traceback."""
+    """SIGINT (Ctrl-C) or SIGTERM (the launcher) at any moment of a process's start-up: the interpreter's own,
+    importing, loading the scenario and kernels, or waiting for the others. Exit 130 or 143, two lines at most,
+    no traceback."""
     cmd = [sys.executable, "-m", who, str(e2e.THESIS), "--run", run_id, "--listen",
            f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun", "--insecure"]
-    for delay in (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
+    for delay in (0.02, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
         for sig in (signal.SIGINT, signal.SIGTERM):
             # (a fresh run folder each time: a folder with a result in it is refused)
             own = ["--out", str(tmp_path / f"run-{delay}-{sig}"), "--quiet", "--no-plots"] if who == "sim_server" \
                 else ["--id", "1"]
-            proc = subprocess.Popen(cmd + own, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    cwd=e2e.ROOT)
+            with stopping.held_stops():  # as the launcher and the plant start them
+                proc = subprocess.Popen(cmd + own, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        cwd=e2e.ROOT)
             try:
                 time.sleep(delay)
                 proc.send_signal(sig)
                 out, err = proc.communicate(timeout=20)  # a lost stop request would wait for peers much longer
             finally:
                 e2e.terminate(proc, signal.SIGKILL)
-            # (a SIGTERM before the process installs its handler ends it the default way: -15)
-            assert proc.returncode in (130, 143, -signal.SIGTERM), (delay, sig, err)
+            # (held until its handler is in, a stop is never taken the default way, however loaded the machine)
+            assert proc.returncode in (130, 143), (delay, sig, err)
             assert "Traceback" not in err + out, (delay, sig, err)
             assert len([ln for ln in err.splitlines() if ln.strip()]) <= 2, (delay, sig, err)
 

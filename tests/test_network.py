@@ -168,3 +168,35 @@ def test_compare_prints_a_table_and_draws_overlays(tmp_path):
     assert lossy["folder"] == str(tmp_path / "lossy") and float(lossy["final_est"]) == max(s["final"]["estimation_error"])
     for name in ("estimation_errors.png", "centroid_errors.png", "formation_errors.png"):
         assert mpimg.imread(tmp_path / "cmp" / name)[..., :3].std() > 0.02
+
+
+@pytest.mark.parametrize("config", ["thesis", "faults-cut", "faults-crash", "faults-loss", "faults-burst",
+                                    "faults-delay", "faults-partition"])
+def test_the_viewers_replay_counts_what_the_engine_counted(config):
+    """The network view (etswarm.network.replay) replays a run's broadcasts through the link model: its counts
+    are the engine's accounting, link by link; a perfect network, replayed without the kernel, gives the
+    kernel's own events."""
+    from etswarm.network import links as netlinks, replay
+    from etswarm.network.accounting import COUNTER_NAMES
+
+    scn = scenario.load(ROOT / "config" / f"{config}.toml", overrides=["duration=8.0"])
+    res = batch.simulate(scn)
+    rep = replay.Replay(scn)
+    events = np.concatenate([rep.advance(res.fired[k:k + 250]) for k in range(0, len(res.fired), 250)])
+    for e, (j, i) in enumerate(rep.links):
+        got = {c: int(rep.counters[e, n]) for n, c in enumerate(COUNTER_NAMES)}
+        want = {c: _links(res)[f"{j + 1}->{i + 1}"][c] for c in COUNTER_NAMES}
+        assert got == want, (e, got, want)
+    if not rep.net_on:  # the kernel's path for a perfect network gives the same events, in the same order
+        ls = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, rep.links)
+        t, n, dims = rep.topo, scn.n_robots, scn.dims
+        out = np.empty((len(res.fired) * len(rep.links) * 3, 4), dtype=np.int64)
+        got = netlinks.replay_steps(0, np.ascontiguousarray(res.fired), np.zeros(n, dtype=np.int64), False, t.in_ptr,
+                                    t.out_ptr, t.out_links, t.link_src, np.zeros((n, n, dims)), np.zeros((n, dims)),
+                                    ls.delay, ls.jitter, ls.loss, ls.burst, ls.has_burst, ls.ge_bad, ls.blocked, ls.uni,
+                                    ls.link_dst, ls.down, ls.restart, np.zeros((len(rep.links), n, dims)),
+                                    np.full(len(rep.links), -1, dtype=np.int64), ls.pend_val, ls.pend_stamp,
+                                    ls.pend_usable, ls.counters, ls.delay_sum, ls.delay_max,
+                                    np.zeros(len(rep.links), dtype=np.int64), out)
+        assert got == len(events) > 0
+        np.testing.assert_array_equal(out[:got], events)

@@ -134,9 +134,14 @@ def test_a_realtime_run_records_the_same_rerun_entities_as_lockstep(tmp_path, ru
     proc = _launch(REALTIME, tmp_path / "run", run_id, "--set", "duration=1.5", "--set", "dt=0.005",
                    "--rerun-every", 10, rerun=True)
     assert proc.returncode == 0, proc.stderr
-    summary, _ = e2e.load_run(tmp_path / "run")
+    summary, ts = e2e.load_run(tmp_path / "run")
     assert summary["mode"] == "realtime" and summary["steps"] == 300
-    check_recording(tmp_path / "run" / "recording.rrd", 300, 10, summary["broadcasts"], run_id)
+    # one log entry per broadcast the plant recorded: on the wall clock an agent that falls behind can send
+    # two broadcasts within one recorded step, which the record (a flag per robot and step) holds once
+    recorded = ts["fired"].sum(axis=0).tolist()
+    assert all(0 <= b - r <= max(2, 0.05 * b) for b, r in zip(summary["broadcasts"], recorded)), \
+        (summary["broadcasts"], recorded)
+    check_recording(tmp_path / "run" / "recording.rrd", 300, 10, recorded, run_id)
     e2e.assert_no_process_left(run_id)
 
 
@@ -146,7 +151,7 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 5.0\n'
                    "[network]\nloss = 0.3\ndelay_ms = 20\n"
                    '[[faults]]\nkind = "cut"\nfrom = 1\nto = 2\nstart = 0.2\nend = 0.6\n'
-                   '[[faults]]\nkind = "partition"\ngroups = [[1, 2], [3, 4]]\nstart = 3.0\nend = 3.4\n'
+                   '[[faults]]\nkind = "partition"\ngroups = [[1, 2], [3, 4]]\nstart = 3.0\nend = 4.0\n'
                    '[[faults]]\nkind = "crash"\nrobot = 3\nat = 1.0\nrestart = 1.5\npolicy = "hold"\n')
     proc = _launch(cfg, tmp_path / "run", run_id)
     assert proc.returncode == 0, proc.stderr
@@ -161,15 +166,26 @@ def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
     for j in range(1, 5):
         assert net["links"][f"{j}->{j % 4 + 1}"]["sent"] == summary["broadcasts"][j - 1]
     assert 0.2 < tot["lost"] / max(tot["sent"] - tot["cut"] - tot["dropped"], 1) < 0.4
-    assert net["links"]["1->2"]["cut"] > 0
-    # the partition cuts the two links between the groups (2 -> 3 and 4 -> 1), and no other link after 0.6 s
-    assert net["links"]["2->3"]["cut"] > 0 and net["links"]["4->1"]["cut"] > 0 and net["links"]["3->4"]["cut"] == 0
+    # the cut (1 -> 2, 0.2-0.6 s) and the partition (2 -> 3 and 4 -> 1, 3-4 s) cut what their senders broadcast
+    # inside them, and nothing else. (A loaded machine can stall a realtime agent through a whole interval: then
+    # it broadcast nothing there, and nothing is cut.)
+    dt = summary["dt"]
+    fired = ts["fired"]
+
+    def sent_inside(robot, t0, t1, edge=0):  # broadcasts of ``robot`` in [t0, t1), ``edge`` steps in or out
+        return int(fired[round(t0 / dt) + edge:round(t1 / dt) - edge, robot - 1].sum())
+
+    for link, robot, (t0, t1) in (("1->2", 1, (0.2, 0.6)), ("2->3", 2, (3.0, 4.0)), ("4->1", 4, (3.0, 4.0))):
+        cut = net["links"][link]["cut"]
+        assert cut > 0 or sent_inside(robot, t0, t1, edge=2) == 0, (link, net["links"][link])
+        assert cut == 0 or sent_inside(robot, t0, t1, edge=-2) > 0, (link, net["links"][link])
+    assert sent_inside(1, 0.2, 0.6) + sent_inside(2, 3.0, 4.0) + sent_inside(4, 3.0, 4.0) > 0
+    assert net["links"]["3->4"]["cut"] == 0
     # a 20 ms delay (10 steps of 2 ms) on the wall clock: nothing is used sooner, so the information is older
     for name, link in net["links"].items():
         assert link["mean_delay_steps"] >= 10 and link["delivered"] > 0, name
     assert summary["information_age_ms"]["median"] >= 20.0
     crash = next(f for f in net["faults"] if f["kind"] == "crash")
-    dt = summary["dt"]
     k_crash, k_back = round(1.0 / dt), round(1.5 / dt)
     assert k_crash <= crash["crash_detected_step"] < k_back
     # time does not stop in the realtime mode; the fresh agent was started ahead (asleep, imports done) and is

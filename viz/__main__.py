@@ -1,8 +1,8 @@
 """``python -m viz merge|record|spawn``: the recording processes of a run (rerun is only imported here).
 
 - ``merge OUT RUN_ID N DIMS PART...``: merge the per-process parts of a launched run into one recording;
-- ``record RUN_DIR [--save PATH] [--connect URL] [--spawn] [--serve] [--headless] [--rerun-every K] [--until S]``:
-  a batch run's recording, made from its run folder;
+- ``record RUN_DIR [--save PATH] [--connect URL] [--spawn] [--serve] [--headless] [--rerun-every K] [--until S]
+  [--wait]``: a batch run's recording, made from its run folder (with ``--wait``, once told the folder is written);
 - ``spawn``: start a rerun viewer on this machine; exit 0 once it accepts connections.
 """
 
@@ -44,7 +44,17 @@ def record(argv) -> int:
     procargs.add_viewer(p)
     p.add_argument("--until", type=float, default=None, metavar="SECONDS",
                    help="record the run up to this simulated time only (a viewer then opens at that moment)")
+    p.add_argument("--wait", action="store_true",
+                   help="import everything, then wait for 'go' on stdin before reading the run folder (the run is "
+                        "still being written); end of input: leave without a recording")
     args = p.parse_args(argv)
+    if args.wait:
+        import rerun  # noqa: F401 (the imports overlap the run)
+
+        from viz import rerun_log  # noqa: F401
+
+        if sys.stdin.readline().strip() != "go":
+            return 0
     try:
         _, ts = runfolder.load(args.run_dir)
         scn = scenario.load(Path(args.run_dir) / "config.toml")

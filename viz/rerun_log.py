@@ -285,6 +285,15 @@ class RunLogger:
         self.kinds[entity] = kind
         self.frames.setdefault(entity, []).append((int(k), value))
 
+    def warm_up(self):
+        """Load (or compile) the network view's kernel now, on a scratch replay: a link model's replay compiled
+        at the first frame would stall a run that logs as it goes."""
+        net = self.scn.network
+        if self.ok and net is not None and net.active:
+            from etswarm.network import replay as rp
+
+            rp.Replay(self.scn).advance(np.zeros((1, self.n), dtype=np.bool_))
+
     # --- static
     def static(self):
         self._run(self._static)
@@ -394,10 +403,7 @@ class RunLogger:
         if xhat is not None:
             for i in range(self.n):
                 self._buf(f"world/estimates/{i + 1}", "points", k, self._p(xhat[i]))
-        k0 = k - len(fired_since) + 1
-        for r, i in zip(*np.nonzero(fired_since)):
-            self._broadcast(i + 1, k0 + r, 0.0 if dn_since is None else dn_since[r, i],
-                            0.0 if thr_since is None else thr_since[r, i])
+        self._broadcasts(k - len(fired_since) + 1, fired_since, dn_since, thr_since)
         while self.next_event < len(self.schedule) and self.schedule[self.next_event][0] <= k:
             ks, level, text = self.schedule[self.next_event]
             self._buf("log/events", "text", ks, (text, level))
@@ -471,11 +477,20 @@ class RunLogger:
             rec.log("world/desired/formation", L([np.vstack([poly, poly[:1]])]))
 
     # --- the agents' frames and what a process sees happen
-    def _broadcast(self, robot, k, delta_norm, threshold):
-        """Robot ``robot`` (1..N) broadcast at step k (its ‖δ‖ and threshold [m]): a DEBUG entry of its log."""
-        text = (f"robot {robot} broadcasts at step {int(k)} (t = {k * self.scn.dt:.3f} s): ‖δ‖ = {delta_norm:.3g} m, "
-                f"threshold {threshold:.3g} m")
-        self._buf(f"log/broadcasts/{robot}", "text", int(k), (text, "DEBUG"))
+    def _broadcasts(self, k0, fired, dn, thr):
+        """Each broadcast of steps ``k0 ..`` (rows of ``fired``, with their ‖δ‖ and thresholds [m]): a DEBUG entry
+        of its robot's log."""
+        rows, robots = np.nonzero(fired)
+        if not len(rows):
+            return
+        dt = self.scn.dt
+        dns = (np.zeros(len(rows)) if dn is None else dn[rows, robots]).tolist()
+        thrs = (np.zeros(len(rows)) if thr is None else thr[rows, robots]).tolist()
+        for r, i, d, h in zip((rows + k0).tolist(), (robots + 1).tolist(), dns, thrs):
+            entity = f"log/broadcasts/{i}"
+            text = f"robot {i} broadcasts at step {r} (t = {r * dt:.3f} s): ‖δ‖ = {d:.3g} m, threshold {h:.3g} m"
+            self.frames.setdefault(entity, []).append((r, (text, "DEBUG")))
+            self.kinds[entity] = "text"
 
     def event(self, k, level, text):
         """Something the process saw happen at step k (``level``: DEBUG, INFO, WARN, ERROR)."""

@@ -20,13 +20,13 @@ into an :class:`etswarm.engine.record.Recorder`.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import numpy as np
 from numba import njit
 
 from etswarm.maths import actuator, detection
-from etswarm.scenario import faultspec
 from etswarm.maths import graph as graphs
 from etswarm.maths import noise
 from etswarm.network import accounting, links as netlinks
@@ -40,129 +40,153 @@ logger = logging.getLogger(__name__)
 
 #: Target wall time of one chunk of steps between progress updates [s].
 CHUNK_WALL_S = 0.2
+#: A first chunk slower than this is compiling, not loading, its kernel [s] (loading takes about a second).
+SLOW_START_S = 2.5
 
 __all__ = ["BatchEngine", "RunResult", "simulate"]
 
 
 @njit(cache=True, error_model="numpy")
-def _step_range(k_begin, k_end, n_steps, dt, kind, params, ko, k1, k2, s1, s2,
-                s1d, s1d_dot, offsets, ids, in_ptr, link_src, out_ptr, out_links, xhat0, bound,
-                noise_on, meas, act, x_meas,
-                x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr,
-                counts, last_time, x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist,
-                rec_every, xhat_rec, keep_history, agg, agg_sq, missed_hist,
-                net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni,
-                link_dst, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max, u_last,
-                act_robot, act_start, act_end, act_gain, act_bias,
-                det_on, det_params, det_r, det_norms, det_above, det_below, det_flagged, det_alarm, det_latched,
-                det_bhat, res_hist, alarm_hist):
+def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_dot, offsets, ids,
+                topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det):
     """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
 
-    Arguments: the scenario and graph, the noise (:func:`etswarm.maths.noise.arrays`:
-    with ``noise_on`` each agent works from its measured own position and each
-    robot applies its input with actuator noise), the engine's state, the
-    recorder's arrays (:meth:`etswarm.engine.record.Recorder.kernel_args`), then the
-    link state (:class:`etswarm.network.links.LinkState`), the actuator faults
-    (:meth:`etswarm.scenario.faultspec.Faults.arrays`), then the detectors (:mod:`etswarm.maths.detection`: with
-    ``det_on`` each agent's residuals, alarm and accommodation after sub-step 2, recorded into
-    ``res_hist`` (rows like the error records) and ``alarm_hist`` (K+1 rows)). With ``net_on`` every broadcast goes
-    through the link model and the fault schedule (SPEC §7); without, the
-    network is perfect. Without history (sweeps) the metrics are only
-    aggregated (:func:`aggregate_step`, the same numbers) and row 0 of the
-    error records holds the last step of the range.
+    Every part a run may lack is an argument that is None then, so that its code is pruned before numba
+    types it and a run compiles only what it uses:
 
-    Returns the step it stopped before: ``k_end``, or with history, the first
-    step whose positions are not finite or beyond ``bound`` [m] (the run
-    diverged; the steps before it are recorded).
+    - ``trig``, ``check_every``, ``tparams``, ``tstate``: the trigger (:func:`etswarm.maths.trigger.evaluate`);
+    - ``gains`` (k_o, k1, k2, s1, s2), the desired centroid ``s1d``/``s1d_dot`` (K+1, n), ``offsets``, ``ids``,
+      ``topo`` (in_ptr, link_src, out_ptr, out_links), ``xhat0``, ``bound`` [m];
+    - ``st``: the engine's state (x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr, u_last, x_meas,
+      frozen, gone, counters);
+    - ``rec``: the records every run keeps (counts, last_time, est_err, cen_err, form_err, agg, agg_sq);
+    - ``hist``: the per-step history (x_hist, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec,
+      missed_hist), or None; ``lean``: None, or without history the squared maxima ``agg_sq``: then only the
+      aggregates are kept, and row 0 of the error records holds the last step of the range (sweeps;
+      :func:`aggregate_step`, the same numbers). (Two arguments: numba prunes a branch on an argument that
+      is None, never on one that is not);
+    - ``net``: the link model and the fault schedule (:meth:`etswarm.network.links.LinkState.kernel_args`), or
+      None: a perfect network (SPEC §7);
+    - ``noise_k``: (measurement, actuation) noise (:func:`etswarm.maths.noise.arrays`), or None: each agent
+      works from its true own position and each robot applies its input exactly;
+    - ``act``: the actuator faults (:meth:`etswarm.scenario.faultspec.Faults.arrays`), or None;
+    - ``det``: the detectors (:mod:`etswarm.maths.detection`: params, r, norms, above, below, flagged, alarm,
+      latched, bhat, then the records res_hist (rows like the error records) and alarm_hist (K+1 rows)), or
+      None.
+
+    Returns the step it stopped before: ``k_end``, or with history, the first step whose positions are not
+    finite or beyond ``bound`` [m] (the run diverged; the steps before it are recorded).
     """
-    lean = not keep_history and rec_every == 0
+    ko, k1, k2, s1, s2 = gains
+    in_ptr, link_src, out_ptr, out_links = topo
+    x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr, u_last, x_meas, frozen, gone, counters = st
+    counts, last_time, est_err, cen_err, form_err, agg = rec
+    if hist is not None:
+        x_hist, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, missed_hist = hist
+    if net is not None:
+        (delay, jitter, loss, burst, has_burst, ge_bad, blocked, down, restart, hold_last, uni, link_dst, pend_val,
+         pend_stamp, pend_usable, delay_sum, delay_max) = net
+    if noise_k is not None:
+        meas, actn = noise_k
+    if det is not None:
+        det_params, det_r, det_norms, det_above, det_below, det_flagged, det_alarm, det_latched, det_bhat, \
+            res_hist, alarm_hist = det
     n_agents, n_robots, dims = xhat.shape
-    frozen = np.empty_like(xhat)  # the estimates of crashed agents, which do not move
-    gone = np.zeros(n_agents, dtype=np.bool_)
     for k in range(k_begin, k_end):
         t = k * dt
         xm = x  # what each agent measures of its own position
-        if noise_on:
+        if noise_k is not None:
             noise.measure(x, meas[k], x_meas)
             xm = x_meas
-        if net_on:
+        if net is not None:
             for i in range(n_agents):
                 if down[i, k] and (k == 0 or not down[i, k - 1]):  # a crash: what was in flight to i is gone
                     netlinks.drop_in_flight(in_ptr[i], in_ptr[i + 1], pend_stamp, counters)
                 if restart[i, k]:  # a fresh process: initial estimate, initial held values, fresh link state
-                    xhat[i] = xhat0[i]
-                    last[i] = xhat0[i]
+                    copy_rows(xhat0, i, xhat, i)
+                    copy_rows(xhat0, i, last, i)
                     netlinks.reset_links(in_ptr[i], in_ptr[i + 1], link_src, xhat0, held, held_stamp, ge_bad)
-                    if det_on:
+                    if det is not None:
                         detection.reset(i, det_above, det_below, det_flagged, det_alarm, det_latched, det_bhat)
         # 1. trigger
-        triggers.evaluate(kind, k, t, xhat, last, ids, xm, n_robots, params, fired, dnorm, thr)
-        if net_on:
+        triggers.evaluate(trig, check_every, k, t, xhat, last, ids, xm, tparams, tstate, fired, dnorm, thr)
+        if net is not None:
             netlinks.silence(down[:, k], fired, dnorm, thr)
         for i in range(n_agents):
             if fired[i]:
                 b = counts[i]
                 counts[i] += 1
-                for j in range(n_robots):
-                    for d in range(dims):
-                        last[i, j, d] = xhat[i, j, d]
+                copy_rows(xhat, i, last, i)
                 for q in range(out_ptr[i], out_ptr[i + 1]):
-                    netlinks.send(out_links[q], k, b, xhat[i], net_on, delay, jitter, loss, burst, has_burst, ge_bad,
-                                 blocked, uni, link_dst, down, restart, held, held_stamp, pend_val, pend_stamp,
-                                 pend_usable, counters, delay_sum, delay_max)
+                    if net is None:
+                        netlinks.hold(out_links[q], k, xhat[i], held, held_stamp, counters)
+                    else:
+                        netlinks.send(out_links[q], k, b, xhat[i], True, delay, jitter, loss, burst, has_burst,
+                                      ge_bad, blocked, uni, link_dst, down, restart, held, held_stamp, pend_val,
+                                      pend_stamp, pend_usable, counters, delay_sum, delay_max)
         # 2. delivery
-        if net_on:
+        if net is not None:
             netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
+            for i in range(n_agents):  # the agents that are gone at this step (they detect nothing, and their
+                gone[i] = down[i, k]    # robots move by the crash policy alone)
         # fault detection of step k, from what each agent holds now (etswarm.maths.detection)
-        h = k if keep_history else 0
-        if net_on and (det_on or noise_on):  # the agents that are gone at this step (they detect nothing, and
-            for i in range(n_agents):         # their robots move by the crash policy alone)
-                gone[i] = down[i, k]
-        if det_on:
+        h = k if hist is not None else 0
+        if det is not None:
             residuals(xhat, ids, xm, held, in_ptr, gone, det_r, det_norms)
             detection.detect(t, det_norms, gone, det_params, det_above, det_below, det_flagged, det_alarm)
-            res_hist[h] = det_norms
-            alarm_hist[k] = det_alarm
+            for i in range(n_agents):
+                alarm_hist[k, i] = det_alarm[i]
+                for j in range(n_robots):
+                    res_hist[h, i, j] = det_norms[i, j]
         # metrics of step k
-        if net_on:  # messages that did not get through so far (lost, cut, or to a crashed agent)
-            missed_hist[h] = netlinks.missed(counters)
-        if lean:
-            aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, agg_sq, agg)
+        if lean is not None:
+            aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, lean, agg)
             if k == k_end - 1 or k == n_steps:
-                finish_aggregates(k, x, xhat, s1d, offsets, agg_sq, agg, est_err, cen_err, form_err)
-        else:
+                finish_aggregates(k, x, xhat, s1d, offsets, lean, agg, est_err, cen_err, form_err)
+        if hist is not None:
+            if net is not None:  # messages that did not get through so far (lost, cut, or to a crashed agent)
+                missed_hist[h] = netlinks.missed(counters)
             record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err,
                         form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
         if k == n_steps:
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates, then the plant
-        if net_on:
+        if net is not None:
             for i in range(n_agents):
                 if down[i, k]:
-                    frozen[i] = xhat[i]
+                    copy_rows(xhat, i, frozen, i)
         advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
-        if det_on:
+        if det is not None:
             detection.accommodate(dt, ko, ids, det_r, det_alarm, gone, det_params, det_latched, det_bhat, u_app)
-        if net_on:  # a crashed agent computes nothing; its robot follows the crash policy
+        if net is not None:  # a crashed agent computes nothing; its robot follows the crash policy
             for i in range(n_agents):
                 if down[i, k]:
-                    xhat[i] = frozen[i]
+                    copy_rows(frozen, i, xhat, i)
             netlinks.apply_crash_policy(u_app, down[:, k], hold_last, u_last)
-        for i in range(n_agents):
-            for d in range(dims):
-                u_last[i, d] = u_app[i, d]
-        if noise_on:
-            noise.actuate(u_app, act[k], gone)
-        actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
-        diverged = False
+            for i in range(n_agents):
+                for d in range(dims):
+                    u_last[i, d] = u_app[i, d]
+        if noise_k is not None:
+            noise.actuate(u_app, actn[k], gone)
+        if act is not None:
+            actuator.apply(k, ids, u_app, act[0], act[1], act[2], act[3], act[4])
+        out_of_bound = False
         for i in range(n_agents):
             for d in range(dims):
                 x[i, d] += dt * u_app[i, d]
                 if not abs(x[i, d]) <= bound:  # (NaN too)
-                    diverged = True
-        if diverged and not lean:
+                    out_of_bound = True
+        if out_of_bound and hist is not None:
             return k + 1
     return k_end
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def copy_rows(src, i, dst, j):
+    """``dst[j] = src[i]`` for (M, N, n) arrays, written out (numba's array assignment compiles slowly)."""
+    for r in range(src.shape[1]):
+        for d in range(src.shape[2]):
+            dst[j, r, d] = src[i, r, d]
 
 
 class BatchEngine:
@@ -176,25 +200,31 @@ class BatchEngine:
         self.topo = graphs.topology(scn.adjacency)
         self.links = self.topo.links
         self.net = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, self.links)
-        self.kind = triggers.KIND_CODES[scn.trigger.kind]
-        self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu)
+        self.trig = triggers.builtin(scn.trigger.kind)
+        self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu,
+                                          n_robots=scn.n_robots)
+        self.check_every = 1
+        self.tstate = np.zeros((scn.n_robots, 0))
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
-        self.noise = noise.arrays(scn)  # (on, measurement, actuation)
-        self.actuator = (scn.actuator or faultspec.none(scn.dims)).arrays()
+        on, meas, act = noise.arrays(scn)
+        self.noise = (meas, act) if on else None
+        self.actuator = scn.actuator.arrays() if scn.actuator is not None and scn.actuator.any else None
         self.det = scn.detection
         self.det_state = detection.State(scn.n_robots, scn.n_robots, scn.dims)
-        self.det_params = self.det.params if self.det is not None else np.zeros(6)
-        self.x_meas = np.zeros((scn.n_robots, scn.dims))
         # state
+        n, dims = scn.n_robots, scn.dims
         self.x = scn.x0.copy()
         self.xhat = scn.xhat0.copy()
         self.last = scn.xhat0.copy()
         self.held = np.ascontiguousarray(scn.xhat0[self.topo.link_src])
         self.held_stamp = np.full(len(self.links), -1, dtype=np.int64)
-        self.u_app = np.zeros((scn.n_robots, scn.dims))
-        self.fired = np.zeros(scn.n_robots, dtype=np.bool_)
-        self.dnorm = np.zeros(scn.n_robots)
-        self.thr = np.zeros(scn.n_robots)
+        self.u_app = np.zeros((n, dims))
+        self.fired = np.zeros(n, dtype=np.bool_)
+        self.dnorm = np.zeros(n)
+        self.thr = np.zeros(n)
+        self.state = (self.x, self.xhat, self.last, self.held, self.held_stamp, self.u_app, self.fired, self.dnorm,
+                      self.thr, self.net.u_last, np.zeros((n, dims)), np.empty_like(self.xhat),
+                      np.zeros(n, dtype=np.bool_), self.net.counters)
         self.k = 0
         self.wall_time_s = 0.0
         self.diverged_at: int | None = None  # the first step whose state left the scenario's bound
@@ -215,13 +245,16 @@ class BatchEngine:
         k_end = min(self.k + n, self.n_steps + 1)
         t0 = time.perf_counter()
         scn, topo, rec = self.scn, self.topo, self.rec
-        k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, self.kind, self.params, scn.ko, scn.k1, scn.k2,
-                    float(scn.s1), float(scn.s2), rec.s1d, rec.s1d_dot, scn.offsets, self.ids, topo.in_ptr,
-                    topo.link_src, topo.out_ptr, topo.out_links, scn.xhat0, scn.divergence_bound_m,
-                    *self.noise, self.x_meas,
-                    self.x, self.xhat, self.last, self.held, self.held_stamp, self.u_app, self.fired, self.dnorm,
-                    self.thr, *rec.kernel_args(), *self.net, *self.actuator, self.det is not None, self.det_params,
-                    *self.det_state.arrays(), rec.res_hist, rec.alarm_hist)
+        det = None
+        if self.det is not None:
+            det = (self.det.params, *self.det_state.arrays(), rec.res_hist, rec.alarm_hist)
+        k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, self.trig, self.check_every, self.params,
+                             self.tstate, (scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2)), rec.s1d,
+                             rec.s1d_dot, scn.offsets, self.ids,
+                             (topo.in_ptr, topo.link_src, topo.out_ptr, topo.out_links), scn.xhat0,
+                             scn.divergence_bound_m, self.state, rec.kernel_records(), rec.kernel_history(),
+                             None if rec.keep_history else rec.agg_sq,
+                             self.net.kernel_args(), self.noise, self.actuator, det)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_stop - self.k
         self.k = k_stop
@@ -231,20 +264,37 @@ class BatchEngine:
             logger.info("the run diverged at step %d (t = %g s): stopped", k_stop, k_stop * scn.dt)
         return ran
 
-    def run(self, progress=None) -> RunResult:
+    def run(self, progress=None, *, on_slow_start=None) -> RunResult:
         """Run to the end. ``progress(k_done, n_total)`` is called between chunks.
+
+        The first chunk loads the compiled kernel (numba's cache) or, on a fresh install, compiles it:
+        ``on_slow_start()`` is called (from another thread) if that takes longer than :data:`SLOW_START_S`,
+        and ``progress`` hears of the steps only once it is done (``progress.restart()`` is called first, if it
+        has one), so no rate is shown that counts the compiling.
 
         A ``KeyboardInterrupt`` between chunks ends the run early; the result
         is then marked incomplete and holds the steps done so far.
         """
         chunk = 256
         complete = True
+        timer = None
+        if on_slow_start is not None and not self.done:
+            timer = threading.Timer(SLOW_START_S, on_slow_start)
+            timer.daemon = True
+            timer.start()
+        first = True
         try:
             while not self.done:
                 t0 = time.perf_counter()
                 self.advance(chunk)
                 spent = time.perf_counter() - t0
-                if spent < CHUNK_WALL_S / 2:
+                if first:
+                    first = False
+                    if timer is not None:
+                        timer.cancel()
+                    if hasattr(progress, "restart"):
+                        progress.restart()
+                elif spent < CHUNK_WALL_S / 2:
                     chunk = min(chunk * 2, 1 << 20)
                 elif spent > CHUNK_WALL_S * 2 and chunk > 16:
                     chunk //= 2
@@ -253,6 +303,9 @@ class BatchEngine:
         except KeyboardInterrupt:
             complete = False
             logger.info("interrupted at step %d of %d", self.k, self.n_steps)
+        finally:
+            if timer is not None:
+                timer.cancel()
         return self.result(complete=complete)
 
     def result(self, *, complete: bool = True) -> RunResult:

@@ -78,11 +78,13 @@ class Ensemble:
 
 
 def run(config, seeds, *, overrides=(), trigger=None, tasks=None, jobs: int = 1, progress=None) -> Ensemble:
-    """Run the scenario once per seed (each run the batch engine's, as ``etswarm simulate --set seed=S``).
+    """Run the scenario ``config`` (a file or bundled name, a dict or a Scenario) once per seed (each run the batch
+    engine's, as ``etswarm simulate --set seed=S``).
 
     A Ctrl-C stops the ensemble: the seeds done so far come back, ``complete`` False."""
-    scns = [scenario.load(config, overrides=[*overrides, f"seed={int(s)}"], trigger=trigger, tasks=tasks)
-            for s in seeds]
+    raw, name = scenario.raw_of(config)
+    scns = [scenario.load(data=raw, source=name, overrides=[*overrides, f"seed={int(s)}"], trigger=trigger,
+                          tasks=tasks) for s in seeds]
     dsg = design(scns[0])  # (the seed changes no design quantity)
     jobs_list = [(s, dsg) for s in scns]
     results = []

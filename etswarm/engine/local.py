@@ -13,7 +13,6 @@ import numpy as np
 from numba import njit
 
 from etswarm.maths import actuator, detection
-from etswarm.scenario import faultspec
 from etswarm.maths import graph as graphs
 from etswarm.maths import noise
 from etswarm.network import accounting, links as netlinks
@@ -23,59 +22,65 @@ from etswarm.maths.observer import advance, residuals
 
 
 @njit(cache=True, error_model="numpy")
-def _detect(t, ids, xm, held, in_ptr, xhat, det_params, r, norms, above, below, flagged, alarm):
-    """The detector's step (:mod:`etswarm.maths.detection`) of one agent, after sub-step 2."""
-    up = np.zeros(1, dtype=np.bool_)
+def _detect(t, ids, xm, held, in_ptr, xhat, up, det):
+    """The detector's step (:mod:`etswarm.maths.detection`) of the agents, after sub-step 2; ``det`` is
+    (params, r, norms, above, below, flagged, alarm, latched, bhat)."""
+    det_params, r, norms, above, below, flagged, alarm, latched, bhat = det
     residuals(xhat, ids, xm, held, in_ptr, up, r, norms)
     detection.detect(t, norms, up, det_params, above, below, flagged, alarm)
 
 
 @njit(cache=True, error_model="numpy")
-def _tick(k, deliver, dt, kind, params, n_robots, ko, k1, k2, s1, s2, s1d, s1d_dot, offsets, ids, in_ptr,
-          noise_on, meas, act, x_meas,
-          xhat, last, held, x_own, u, x_next, fired, dnorm, thr,
-          held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max,
-          det_on, det_params, r, norms, above, below, flagged, alarm, latched, bhat,
-          act_robot, act_start, act_end, act_gain, act_bias):
+def _tick(k, deliver, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_dot, offsets, ids, in_ptr, st,
+          links, noise_k, det, act):
     """Sub-step 2 (if ``deliver``), the detector, sub-steps 3-4 of step k, then sub-step 1 of step k+1, for
-    one agent (M = 1).
+    the M agents of a process.
 
-    ``x_own`` is the true position the plant sent; with ``noise_on`` the agent
-    works from its measurement ``x_own + meas[k]``. ``x_next = x_own + dt (u +
-    act[k])``, with the robot's actuator faults, is the plant's own Euler step
-    (the same bits), so the trigger of k+1 sees the position the agent will
-    measure (it stands in for that measurement; nothing else of the agent sees
+    ``st`` is (xhat, last, held, x_own, u, u_app, x_next, x_meas, fired, dnorm, thr, up); ``links`` the link
+    model's in-flight state of the agents' in-links (held_stamp, pend_val, pend_stamp, pend_usable, counters,
+    delay_sum, delay_max). As in the batch engine, a part the run lacks is None and compiled out: ``noise_k``
+    (measurement and actuation noise, (K+1, M, n) each), ``det`` (the detectors, see :func:`_detect`), ``act``
+    (the actuator faults of the agents' robots). ``x_own`` is the true position the plant sent; with noise
+    the agents work from their measurements ``x_own + meas[k]``. ``x_next = x_own + dt (u + act[k])``, with
+    the robots' actuator faults, is the plant's own Euler step (the same bits), so the trigger of k+1 sees
+    the position each agent will measure (it stands in for that measurement; nothing else of the agent sees
     the faults).
     """
+    ko, k1, k2, s1, s2 = gains
+    xhat, last, held, x_own, u, u_app, x_next, x_meas, fired, dnorm, thr, up = st
+    held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max = links
     if deliver:
         netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
-    _, nr, dims = xhat.shape
+    n_agents, nr, dims = xhat.shape
     xm = x_own
-    if noise_on:
-        noise.measure(x_own, meas[k:k + 1], x_meas)
+    if noise_k is not None:
+        noise.measure(x_own, noise_k[0][k], x_meas)
         xm = x_meas
-    up = np.zeros(1, dtype=np.bool_)
-    if det_on:
-        _detect(k * dt, ids, xm, held, in_ptr, xhat, det_params, r, norms, above, below, flagged, alarm)
+    if det is not None:
+        _detect(k * dt, ids, xm, held, in_ptr, xhat, up, det)
     advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u)
-    if det_on:
-        detection.accommodate(dt, ko, ids, r, alarm, up, det_params, latched, bhat, u)
+    if det is not None:
+        detection.accommodate(dt, ko, ids, det[1], det[6], up, det[0], det[7], det[8], u)
     # the plant's step with the applied input (its noise and its actuator's faults), then the measurement there
-    u_app = u
-    if noise_on or act_robot.shape[0]:
-        u_app = u.copy()
-        if noise_on:
-            noise.actuate(u_app, act[k:k + 1], up)
-        actuator.apply(k, ids, u_app, act_robot, act_start, act_end, act_gain, act_bias)
-    for d in range(dims):
-        x_next[0, d] = x_own[0, d] + dt * u_app[0, d]
-    if noise_on:
-        noise.measure(x_next, meas[k + 1:k + 2], x_next)
-    triggers.evaluate(kind, k + 1, (k + 1) * dt, xhat, last, ids, x_next, n_robots, params, fired, dnorm, thr)
-    if fired[0]:
-        for j in range(nr):
-            for d in range(dims):
-                last[0, j, d] = xhat[0, j, d]
+    for m in range(n_agents):
+        for d in range(dims):
+            u_app[m, d] = u[m, d]
+    if noise_k is not None:
+        noise.actuate(u_app, noise_k[1][k], up)
+    if act is not None:
+        actuator.apply(k, ids, u_app, act[0], act[1], act[2], act[3], act[4])
+    for m in range(n_agents):
+        for d in range(dims):
+            x_next[m, d] = x_own[m, d] + dt * u_app[m, d]
+    if noise_k is not None:
+        noise.measure(x_next, noise_k[0][k + 1], x_next)
+    triggers.evaluate(trig, check_every, k + 1, (k + 1) * dt, xhat, last, ids, x_next, tparams, tstate, fired, dnorm,
+                      thr)
+    for m in range(n_agents):
+        if fired[m]:
+            for j in range(nr):
+                for d in range(dims):
+                    last[m, j, d] = xhat[m, j, d]
 
 
 class LocalAgent:
@@ -93,8 +98,10 @@ class LocalAgent:
         deg = len(self.in_neighbours)
         self.slot = {int(j): s for s, j in enumerate(self.in_neighbours)}
         self.s1d, self.s1d_dot = (np.ascontiguousarray(a) for a in scn.desired_centroid(scn.times()))
-        self.kind = triggers.KIND_CODES[scn.trigger.kind]
-        self.params = triggers.parameters(scn.trigger, lambda_m=dsg.lambda_M, mu=dsg.mu)
+        self.trig = triggers.builtin(scn.trigger.kind)
+        self.params = triggers.parameters(scn.trigger, lambda_m=dsg.lambda_M, mu=dsg.mu, n_robots=scn.n_robots)
+        self.check_every = 1
+        self.tstate = np.zeros((1, 0))
         self.ids = np.array([robot], dtype=np.int64)
         self.in_ptr = np.array([0, deg], dtype=np.int64)
         self.xhat = np.ascontiguousarray(scn.xhat0[robot:robot + 1]).copy()  # (1, N, n)
@@ -104,23 +111,29 @@ class LocalAgent:
         self.x_meas = np.zeros((1, dims))
         self.noise_on = bool(scn.position_std or scn.input_std)
         k1 = scn.steps + 1
-        self.meas = noise.robot_series(scn.seed, noise.MEASUREMENT, scn.position_std, robot + 1, scn.steps, dims) \
-            if scn.position_std else np.zeros((k1 if self.noise_on else 1, dims))
-        self.act = noise.robot_series(scn.seed, noise.ACTUATION, scn.input_std, robot + 1, scn.steps, dims) \
-            if scn.input_std else np.zeros((k1 if self.noise_on else 1, dims))
-
+        self.meas = self.act = None  # (K+1, 1, n) each, with noise
+        if self.noise_on:
+            self.meas = np.ascontiguousarray((noise.robot_series(scn.seed, noise.MEASUREMENT, scn.position_std,
+                                                                 robot + 1, scn.steps, dims)
+                                              if scn.position_std else np.zeros((k1, dims)))[:, None, :])
+            self.act = np.ascontiguousarray((noise.robot_series(scn.seed, noise.ACTUATION, scn.input_std, robot + 1,
+                                                                scn.steps, dims)
+                                             if scn.input_std else np.zeros((k1, dims)))[:, None, :])
         self.fired = np.zeros(1, dtype=np.bool_)
         self.dnorm = np.zeros(1)
         self.thr = np.zeros(1)
         self.u = np.zeros((1, dims))
+        self.u_app = np.zeros((1, dims))
         self.x_next = np.zeros((1, dims))
+        self.up = np.zeros(1, dtype=np.bool_)  # (an agent process's agents are never gone while it runs)
         self.broadcasts = 0
         self.det_on = scn.detection is not None
         self.det_params = scn.detection.params if self.det_on else np.zeros(6)
         self.det = detection.State(1, scn.n_robots, dims)
-        faults = scn.actuator if scn.actuator is not None else faultspec.none(dims)
-        mine = faults.robot == robot  # only its own robot's faults: what the plant will do to its input
-        self.act_faults = tuple(np.ascontiguousarray(a[mine]) for a in faults.arrays())
+        mine = scn.actuator.robot == robot if scn.actuator is not None else np.zeros(0, dtype=bool)
+        # only its own robot's faults: what the plant will do to its input
+        self.act_faults = tuple(np.ascontiguousarray(a[mine]) for a in scn.actuator.arrays()) \
+            if mine.any() else None
         self._init_links(scn, robot)
         self._bind()
 
@@ -134,12 +147,15 @@ class LocalAgent:
                            ls.pend_usable, ls.counters, ls.delay_sum, ls.delay_max)
         self._deliver_args = (self.held, self.held_stamp, ls.pend_val, ls.pend_stamp, ls.pend_usable, ls.counters,
                               ls.delay_sum, ls.delay_max)
-        self._tick_args = (scn.dt, self.kind, self.params, scn.n_robots, scn.ko, scn.k1, scn.k2, float(scn.s1),
-                           float(scn.s2), self.s1d, self.s1d_dot, scn.offsets, self.ids, self.in_ptr,
-                           self.noise_on, self.meas, self.act, self.x_meas, self.xhat,
-                           self.last, self.held, self.x_own, self.u, self.x_next, self.fired, self.dnorm, self.thr,
-                           *self._deliver_args[1:], self.det_on, self.det_params, *self.det.arrays(),
-                           *self.act_faults)
+        self._tick_args = (scn.dt, self.trig, self.check_every, self.params, self.tstate,
+                           (scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2)), self.s1d, self.s1d_dot,
+                           scn.offsets, self.ids, self.in_ptr,
+                           (self.xhat, self.last, self.held, self.x_own, self.u, self.u_app, self.x_next,
+                            self.x_meas, self.fired, self.dnorm, self.thr, self.up),
+                           self._deliver_args[1:],
+                           (self.meas, self.act) if self.noise_on else None,
+                           (self.det_params, *self.det.arrays()) if self.det_on else None,
+                           self.act_faults)
 
     def _init_links(self, scn, robot):
         """The link model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
@@ -207,7 +223,7 @@ class LocalAgent:
         """What the agent measures of its own position at step k [m] (1, n): the true one, plus noise if any."""
         if not self.noise_on:
             return self.x_own
-        noise.measure(self.x_own, self.meas[k:k + 1], self.x_meas)
+        noise.measure(self.x_own, self.meas[k], self.x_meas)
         return self.x_meas
 
     def _check_step(self, k: int, last: int) -> None:
@@ -218,8 +234,8 @@ class LocalAgent:
         """Sub-step 1 at step k with measured own position ``x_own`` [m]; True if it broadcasts ``self.xhat[0]``."""
         self._check_step(k, self.scn.steps)
         self._set_own(x_own)
-        triggers.evaluate(self.kind, k, k * self.scn.dt, self.xhat, self.last, self.ids, self._measured(k),
-                          self.scn.n_robots, self.params, self.fired, self.dnorm, self.thr)
+        triggers.evaluate(self.trig, self.check_every, k, k * self.scn.dt, self.xhat, self.last, self.ids,
+                          self._measured(k), self.params, self.tstate, self.fired, self.dnorm, self.thr)
         if self.fired[0]:
             self.last[:] = self.xhat
             self.broadcasts += 1
@@ -241,8 +257,8 @@ class LocalAgent:
                 scn.k1, scn.k2, float(scn.s1), float(scn.s2), scn.ko, scn.dt, self.u)
         if self.det_on:
             st = self.det
-            detection.accommodate(scn.dt, scn.ko, self.ids, st.r, st.alarm, np.zeros(1, dtype=np.bool_),
-                                  self.det_params, st.latched, st.bhat, self.u)
+            detection.accommodate(scn.dt, scn.ko, self.ids, st.r, st.alarm, self.up, self.det_params, st.latched,
+                                  st.bhat, self.u)
         return self.u[0].copy()
 
     def detect(self, k: int, x_own=None) -> None:
@@ -255,8 +271,8 @@ class LocalAgent:
         if x_own is not None:
             self._set_own(x_own)
         st = self.det
-        _detect(k * self.scn.dt, self.ids, self._measured(k), self.held, self.in_ptr, self.xhat, self.det_params,
-                st.r, st.norms, st.above, st.below, st.flagged, st.alarm)
+        _detect(k * self.scn.dt, self.ids, self._measured(k), self.held, self.in_ptr, self.xhat, self.up,
+                (self.det_params, *st.arrays()))
 
     @property
     def residual(self) -> np.ndarray:

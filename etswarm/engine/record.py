@@ -93,11 +93,16 @@ class Recorder:
         self.alarm_hist = np.zeros((n_steps + 1 if self.detect else 1, n_robots), dtype=np.int64)
         self.steps_done = 0
 
-    def kernel_args(self) -> tuple:
-        """The arrays the batch engine's loop records into, in its argument order."""
-        return (self.counts, self.last_time, self.x_hist, self.est_err, self.cen_err, self.form_err,
-                self.fired_hist, self.last_hist, self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec,
-                self.keep_history, self.agg, self.agg_sq, self.missed_hist)
+    def kernel_records(self) -> tuple:
+        """The records the batch engine's loop keeps in every run, in its argument order."""
+        return self.counts, self.last_time, self.est_err, self.cen_err, self.form_err, self.agg
+
+    def kernel_history(self) -> tuple | None:
+        """The per-step history the batch engine's loop writes, in its argument order; None without history."""
+        if not self.keep_history:
+            return None
+        return (self.x_hist, self.fired_hist, self.last_hist, self.dn_hist, self.thr_hist, self.rec_every,
+                self.xhat_rec, self.missed_hist)
 
     def recorded_to(self, k_end: int) -> None:
         """Steps ``0 .. k_end-1`` are recorded (the batch engine's loop wrote them)."""
@@ -112,6 +117,17 @@ class Recorder:
                      self.scn.offsets, self.x_hist, self.est_err, self.cen_err, self.form_err, self.fired_hist,
                      self.last_hist, self.dn_hist, self.thr_hist, self.rec_every, self.xhat_rec, self.agg)
         self.steps_done = k0 + count
+
+    def warm_up(self) -> None:
+        """Load (on a fresh install: compile) the recorder's kernel now, on scratch arrays: a plant that compiled
+        it at its first tick would stall the run while the agents wait."""
+        n, dims = self.scn.n_robots, self.scn.dims
+        one = lambda a: np.zeros((1, *a.shape[1:]), dtype=a.dtype)  # noqa: E731
+        record_steps(0, 1, self.scn.dt, np.zeros((1, n, dims)), np.zeros((1, n, n, dims)),
+                     np.zeros((1, n), dtype=np.bool_), np.zeros((1, n)), np.zeros((1, n)), self.last_time.copy(),
+                     self.s1d, self.scn.offsets, one(self.x_hist), one(self.est_err), one(self.cen_err),
+                     one(self.form_err), one(self.fired_hist), one(self.last_hist), one(self.dn_hist),
+                     one(self.thr_hist), self.rec_every, np.zeros((1, n, n, dims)), self.agg.copy())
 
     def set_counts(self, counts) -> None:
         """Broadcasts per robot so far (a distributed run: as the agents report them)."""

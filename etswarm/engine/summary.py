@@ -5,6 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
+TRIGGER_WORDS = {"always": "continuous communication", "periodic": "periodic broadcasts",
+                 "estimation_error": "estimation-error trigger (2.69)", "lyapunov": "Lyapunov trigger (2.86)"}
+TASK_WORDS = {"both": "centroid and formation", "centroid": "centroid only", "formation": "formation only",
+              "none": "no task"}
+
+
+def describe(trigger: str, tasks: str) -> str:
+    """A run's trigger and tasks in words (``estimation-error trigger (2.69), centroid and formation``)."""
+    return f"{TRIGGER_WORDS.get(trigger, f'trigger {trigger}')}, {TASK_WORDS.get(tasks, f'tasks {tasks}')}"
+
+
 TIMESERIES_KEYS = ("t", "x", "estimation_error", "centroid_error", "formation_error", "fired", "last_update")
 
 

@@ -96,13 +96,14 @@ class Point:
 
 def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=None, overrides=(),
                  seeds=None) -> list[Point]:
-    """Validate every grid point and compute its design quantities. A point that fails validation is kept,
+    """Validate every grid point of the scenario ``config`` (a file or bundled name, a dict or a Scenario:
+    :func:`etswarm.scenario.raw_of`) and compute its design quantities. A point that fails validation is kept,
     marked with its reason (``Point.error``): it becomes a row that says so. ``seeds``: each point once per
     seed (its ``seed`` overridden), in order.
 
     Raises :class:`etswarm.errors.ScenarioError` when no point of the grid is valid (one line, the first
     point's reason)."""
-    raw = scenario.read_toml(config)
+    raw, name = scenario.raw_of(config)
     keys_ = [k for k, _ in params]
     count = math.prod(len(vals) for _, vals in params) * (len(seeds) if seeds else 1)
     resources.check(f"a sweep of {count} points", count * resources.SWEEP_POINT_BYTES,
@@ -121,7 +122,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
                 sets.append(f"seed={int(seed)}")
             at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             try:
-                scn = _with_source(scenario.load(data=raw, overrides=sets, trigger=trigger, tasks=tasks), str(config))
+                scn = scenario.load(data=raw, source=name, overrides=sets, trigger=trigger, tasks=tasks)
                 t = scn.trigger
                 lyap = t.kind == "lyapunov"
                 dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,
@@ -129,7 +130,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
                 if dkey not in designs:
                     designs[dkey] = design(scn)
             except ScenarioError as exc:
-                reason = str(exc).removeprefix("<data>: ").removeprefix(f"{config}: ")
+                reason = str(exc).removeprefix(f"{name}: ")
                 points.append(Point(len(points), values, None, None, error=reason, seed=seed))
                 continue
             typed = {k: _resolved(scn.model, k, v) for k, v in values.items()}  # (a seed swept as 0.0 is 0)
@@ -149,12 +150,6 @@ def _resolved(model, key: str, fallback):
         if node is None:
             return fallback
     return node if isinstance(node, int | float | str | bool) else fallback
-
-
-def _with_source(scn, source):
-    import dataclasses
-
-    return dataclasses.replace(scn, source=source)
 
 
 def _structure(scn):

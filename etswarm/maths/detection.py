@@ -127,12 +127,14 @@ class State:
 @njit(cache=True, error_model="numpy")
 def reset(m, above, below, flagged, alarm, latched, bhat):
     """Agent m starts afresh (a new process after a crash)."""
-    above[m] = 0
-    below[m] = 0
-    flagged[m] = False
+    for j in range(above.shape[1]):  # (written out: numba's array assignment compiles slowly)
+        above[m, j] = 0
+        below[m, j] = 0
+        flagged[m, j] = False
     alarm[m] = 0
     latched[m] = False
-    bhat[m] = 0.0
+    for d in range(bhat.shape[1]):
+        bhat[m, d] = 0.0
 
 
 # ----------------------------------------------------------------------------- what a run's record says

@@ -55,7 +55,7 @@ def formation_error_sq(x, offsets):
     return f2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets,
                 x_hist, est_err, cen_err, form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg):
     """Record step k (after sub-step 1, before sub-step 4) into history row ``h``, and update ``agg``.
@@ -113,7 +113,7 @@ def record_steps(k0, count, dt, xs, xhats, fireds, dnorms, thrs, last_time, s1d,
                     agg)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, agg_sq, agg):
     """The aggregates of :func:`record_step` without its history rows, for sweeps (one square root per step).
 
@@ -141,7 +141,7 @@ def aggregate_step(k, t, x, xhat, fired, last_time, s1d, offsets, agg_sq, agg):
         agg_sq[n_robots + AGG_MAX_FORMATION] = f2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def finish_aggregates(k, x, xhat, s1d, offsets, agg_sq, agg, est_err, cen_err, form_err):
     """After :func:`aggregate_step` runs: the maxima as roots, and step k's errors in row 0."""
     n_robots = x.shape[0]

@@ -89,7 +89,7 @@ def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
                                               uhat[m, j, d], ko)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out):
     """Sub-steps 3-4 of SPEC §3 for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
 

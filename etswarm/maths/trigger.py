@@ -1,4 +1,4 @@
-"""Event-triggering conditions (thesis §2.2.8-§2.2.9, SPEC §4), for a batch of agents.
+"""Event-triggering conditions (thesis §2.2.8-§2.2.9, SPEC §4): one interface for every trigger, built in or not.
 
 | kind               | agent i broadcasts at t_k when                                  |
 |--------------------|-----------------------------------------------------------------|
@@ -9,6 +9,22 @@
 
 with ``δ_i = ^i x̂_last_broadcast - ^i x̂(t_k)``. The two event conditions
 never fire with ``δ_i = 0``.
+
+**The interface.** A trigger is a numba-compiled function of :data:`SIGNATURE`::
+
+    fire, level = trigger(k, t, xhat, last, x_own, i, params, state)
+
+given the step ``k`` and its time ``t`` [s], the agent's estimate ``xhat``
+(N, n) [m] and its last broadcast ``last`` (N, n) [m], its measured own
+position ``x_own`` (n,) [m], its own robot ``i`` (0-based), the trigger's
+parameters ``params`` (P,) and a small state of its own ``state`` (S,), which
+it may overwrite with its next state. It returns whether the agent
+broadcasts, and the threshold it compared with, in the units of ``‖δ‖`` [m]
+(for the records; 0 where there is none). The engines call it through a
+function pointer (:class:`Compiled`), so a kernel is compiled once for every
+trigger and a trigger once for every kernel. The built-in kinds below are
+such functions; :mod:`etswarm.engine.triggers` finds the one a scenario
+names, a user's plug-in included.
 """
 
 from __future__ import annotations
@@ -16,18 +32,23 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 ALWAYS, PERIODIC, ESTIMATION_ERROR, LYAPUNOV = 0, 1, 2, 3
 KIND_CODES = {"always": ALWAYS, "periodic": PERIODIC, "estimation_error": ESTIMATION_ERROR, "lyapunov": LYAPUNOV}
 
-# Layout of the parameter vector handed to :func:`evaluate`.
-P_SIGMA, P_DELTA_BAR, P_EPSILON, P_LAMBDA_M, P_PERIOD, P_MU, P_OMEGA0, P_OMEGA_RATE = range(8)
-N_PARAMS = 8
+# Layout of the built-in kinds' parameter vector (and of the sweeps' kernel, :mod:`etswarm.engine.points`).
+P_SIGMA, P_DELTA_BAR, P_EPSILON, P_LAMBDA_M, P_PERIOD, P_MU, P_OMEGA0, P_OMEGA_RATE, P_N_ROBOTS = range(9)
+N_PARAMS = 9
+
+#: The type of every trigger: ``(k, t, xhat, last, x_own, i, params, state) -> (fire, level)``.
+SIGNATURE = types.Tuple((types.boolean, types.float64))(
+    types.int64, types.float64, types.float64[:, ::1], types.float64[:, ::1], types.float64[::1], types.int64,
+    types.float64[::1], types.float64[::1])
 
 
-def parameters(trigger, *, lambda_m: float, mu: float | None) -> np.ndarray:
-    """Pack a validated trigger table plus design quantities into the kernel's vector."""
+def parameters(trigger, *, lambda_m: float, mu: float | None, n_robots: int = 0) -> np.ndarray:
+    """Pack a validated trigger table plus design quantities into the built-in kinds' vector."""
     p = np.zeros(N_PARAMS)
     p[P_SIGMA] = trigger.sigma
     p[P_DELTA_BAR] = trigger.delta_bar
@@ -37,6 +58,7 @@ def parameters(trigger, *, lambda_m: float, mu: float | None) -> np.ndarray:
     p[P_MU] = 0.0 if mu is None else mu
     p[P_OMEGA0] = trigger.omega0
     p[P_OMEGA_RATE] = trigger.omega_rate
+    p[P_N_ROBOTS] = n_robots
     return p
 
 
@@ -69,33 +91,102 @@ def decide(kind, k, s, e2, thr_t, period, mu):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def evaluate(kind, k, t, xhat, last, ids, x_own, n_robots, params, fired, delta_norm, threshold):
-    """Evaluate each agent's condition at step k, time t [s].
+def delta_sq(xhat, last):
+    """``‖δ‖² = ‖last − xhat‖²`` of one agent [m²]."""
+    s = 0.0
+    for j in range(xhat.shape[0]):
+        for d in range(xhat.shape[1]):
+            diff = last[j, d] - xhat[j, d]
+            s += diff * diff
+    return s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def own_error_sq(xhat, x_own, i):
+    """``‖x_i − ^i x̂_i‖²``: the agent's error on its own position, which it can measure (2.84) [m²]."""
+    e2 = 0.0
+    for d in range(x_own.shape[0]):
+        e = x_own[d] - xhat[i, d]
+        e2 += e * e
+    return e2
+
+
+# ----------------------------------------------------------------------------- the built-in kinds
+
+
+@njit(cache=True, error_model="numpy")
+def always(k, t, xhat, last, x_own, i, params, state):
+    """Every step: the continuous-communication baseline."""
+    return True, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def periodic(k, t, xhat, last, x_own, i, params, state):
+    """At k = 0, period, 2 period, ... (time-triggered baseline)."""
+    return decide(PERIODIC, k, 0.0, 0.0, 0.0, params[P_PERIOD], 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def estimation_error(k, t, xhat, last, x_own, i, params, state):
+    """``‖δ_i‖ ≥ σ δ̄ / N² e^{(λ_M + ε) t_k}`` (2.69)."""
+    thr_t = time_threshold(ESTIMATION_ERROR, params[P_SIGMA], params[P_DELTA_BAR], params[P_LAMBDA_M],
+                           params[P_EPSILON], 0.0, 0.0, t, params[P_N_ROBOTS])
+    return decide(ESTIMATION_ERROR, k, delta_sq(xhat, last), 0.0, thr_t, 1.0, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def lyapunov(k, t, xhat, last, x_own, i, params, state):
+    """``‖δ_i‖² ≥ max(μ ‖x_i − ^i x̂_i‖², ω0 e^{−λ_ω t_k})`` (2.86), (2.87)."""
+    thr_t = time_threshold(LYAPUNOV, 0.0, 0.0, 0.0, 0.0, params[P_OMEGA0], params[P_OMEGA_RATE], t, 1.0)
+    return decide(LYAPUNOV, k, delta_sq(xhat, last), own_error_sq(xhat, x_own, i), thr_t, 1.0, params[P_MU])
+
+
+BUILTIN = {"always": always, "periodic": periodic, "estimation_error": estimation_error, "lyapunov": lyapunov}
+
+
+class Compiled(types.WrapperAddressProtocol):
+    """A trigger compiled for :data:`SIGNATURE`, handed to a kernel as a function pointer: the kernel's
+    compiled code does not depend on which trigger it calls (one cached kernel for them all)."""
+
+    def __init__(self, dispatcher, name: str = ""):
+        self.dispatcher, self.name = dispatcher, name or getattr(dispatcher, "__name__", "trigger")
+        dispatcher.compile(SIGNATURE.args)
+        cres = dispatcher.get_compile_result(SIGNATURE)
+        self.address = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+
+    def __wrapper_address__(self):
+        return self.address
+
+    def signature(self):
+        return SIGNATURE
+
+    def __call__(self, *args):
+        return self.dispatcher(*args)
+
+
+def builtin(kind: str) -> Compiled:
+    """The built-in trigger ``kind`` as a :class:`Compiled` function pointer."""
+    return Compiled(BUILTIN[kind], kind)
+
+
+@njit(cache=True, error_model="numpy")
+def evaluate(trig, check_every, k, t, xhat, last, ids, x_own, params, state, fired, delta_norm, threshold):
+    """Evaluate each agent's trigger at step k, time t [s].
 
     Parameters
     ----------
-    kind : trigger code (``KIND_CODES``).
+    trig : the trigger (:class:`Compiled`); check_every : its condition is checked only at steps that are
+        multiples of this (1: every step; the periodic event-triggered variant otherwise).
     xhat, last : (M, N, n) current estimates and last broadcasts [m].
     ids : (M,) 0-based robots; x_own : (M, n) measured own positions [m].
-    n_robots : N. params : packed vector (:func:`parameters`).
+    params : (P,) the trigger's parameters; state : (M, S) each agent's trigger state, updated.
     fired : (M,) bool, written. delta_norm : (M,) ``||δ_i||`` [m], written.
-    threshold : (M,) written, in the units of ``||δ_i||`` [m] (for the Lyapunov
-        condition the square root of its right-hand side); 0 for always/periodic.
+    threshold : (M,) written, the trigger's level in the units of ``||δ_i||`` [m].
     """
-    n_agents, nr, dims = xhat.shape
-    thr_t = time_threshold(kind, params[P_SIGMA], params[P_DELTA_BAR], params[P_LAMBDA_M], params[P_EPSILON],
-                           params[P_OMEGA0], params[P_OMEGA_RATE], t, n_robots)
-    for m in range(n_agents):
-        s = 0.0
-        for j in range(nr):
-            for d in range(dims):
-                diff = last[m, j, d] - xhat[m, j, d]
-                s += diff * diff
-        delta_norm[m] = math.sqrt(s)
-        e2 = 0.0
-        if kind == LYAPUNOV:
-            i = ids[m]
-            for d in range(dims):
-                e = x_own[m, d] - xhat[m, i, d]
-                e2 += e * e
-        fired[m], threshold[m] = decide(kind, k, s, e2, thr_t, params[P_PERIOD], params[P_MU])
+    checked = check_every <= 1 or k % check_every == 0
+    for m in range(xhat.shape[0]):
+        delta_norm[m] = math.sqrt(delta_sq(xhat[m], last[m]))
+        if checked:
+            fired[m], threshold[m] = trig(k, t, xhat[m], last[m], x_own[m], ids[m], params, state[m])
+        else:
+            fired[m], threshold[m] = False, 0.0

@@ -46,6 +46,14 @@ class LinkState(NamedTuple):
     delay_max: np.ndarray  # (E,) int64
     u_last: np.ndarray  # (N, n) the input each robot applied last [m/s] (crash policy "last")
 
+    def kernel_args(self) -> tuple | None:
+        """What the batch engine's kernel takes of the link model (its ``net``), None for a perfect network."""
+        if not self.on:
+            return None
+        return (self.delay, self.jitter, self.loss, self.burst, self.has_burst, self.ge_bad, self.blocked, self.down,
+                self.restart, self.hold_last, self.uni, self.link_dst, self.pend_val, self.pend_stamp,
+                self.pend_usable, self.delay_sum, self.delay_max)
+
 
 def link_state(net: Network | None, n_steps: int, n_robots: int, dims: int, links: np.ndarray, *,
                rows: np.ndarray | None = None) -> LinkState:
@@ -91,6 +99,20 @@ def link_state(net: Network | None, n_steps: int, n_robots: int, dims: int, link
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def hold(e, k, value, held, held_stamp, counters):
+    """A broadcast stamped ``k`` on link ``e`` of a perfect network: sent, delivered and held by the receiver
+    at once (usable in this same step). ``value`` (N, n) is the sender's estimate [m]."""
+    if not 0 <= e < counters.shape[0]:
+        return  # (numba does not check bounds: an index from a message is checked before use, and here again)
+    counters[e, SENT] += 1
+    counters[e, DELIVERED] += 1
+    held_stamp[e] = k
+    for j in range(value.shape[0]):
+        for d in range(value.shape[1]):
+            held[e, j, d] = value[j, d]
+
+
+@njit(cache=True, error_model="numpy")
 def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked, uni, link_dst, down,
          restart, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """One broadcast (index ``b`` of its sender) stamped ``k`` onto link ``e``, through the link model.
@@ -106,12 +128,7 @@ def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, 
     if not 0 <= e < counters.shape[0]:
         return  # (numba does not check bounds: an index from a message is checked before use, and here again)
     if not net_on:
-        counters[e, SENT] += 1
-        counters[e, DELIVERED] += 1
-        held_stamp[e] = k
-        for j in range(n_robots):
-            for d in range(dims):
-                held[e, j, d] = value[j, d]
+        hold(e, k, value, held, held_stamp, counters)
         return
     counters[e, SENT] += 1
     if not (0 <= k < blocked.shape[1] and 0 <= b < uni.shape[1]):
@@ -161,7 +178,7 @@ def send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, 
             pend_val[e, free, j, d] = value[j, d]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max):
     """Sub-step 2 with a network model: of the messages usable at step k on a link, the newest stamp is held
     (if newer than what is held); the others are stale.
@@ -218,7 +235,9 @@ def reset_links(e0, e1, link_src, initial, held, held_stamp, ge_bad):
     """Links ``e0 .. e1-1`` of a fresh agent (a restart): it holds every sender's initial estimate
     (``initial[link_src[e]]``), has heard no stamp, and its Gilbert-Elliott states start good."""
     for e in range(e0, e1):
-        held[e] = initial[link_src[e]]
+        for j in range(held.shape[1]):
+            for d in range(held.shape[2]):
+                held[e, j, d] = initial[link_src[e], j, d]
         held_stamp[e] = -1
         ge_bad[e] = False
 
@@ -250,3 +269,72 @@ def silence(gone, fired, delta_norm, threshold):
             fired[i] = False
             delta_norm[i] = 0.0
             threshold[i] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def replay_steps(k0, fired, counts, net_on, in_ptr, out_ptr, out_links, link_src, initial, value, delay, jitter, loss,
+            burst, has_burst, ge_bad, blocked, uni, link_dst, down, restart, held, held_stamp, pend_val, pend_stamp,
+            pend_usable, counters, delay_sum, delay_max, before, events):
+    """Steps ``k0 .. k0 + len(fired) - 1`` of the link model from the ``fired`` rows; writes event rows into
+    ``events`` and returns how many (-1 if it is too small)."""
+    n = 0
+    n_robots = fired.shape[1]
+    n_links = counters.shape[0]
+    cap = events.shape[0]
+    for r in range(fired.shape[0]):
+        k = k0 + r
+        if net_on:
+            for i in range(n_robots):
+                if down[i, k] and (k == 0 or not down[i, k - 1]):  # a crash: what was in flight to i is gone
+                    for e in range(in_ptr[i], in_ptr[i + 1]):
+                        before[e] = counters[e, DROPPED]
+                    drop_in_flight(in_ptr[i], in_ptr[i + 1], pend_stamp, counters)
+                    for e in range(in_ptr[i], in_ptr[i + 1]):
+                        for _ in range(counters[e, DROPPED] - before[e]):
+                            if n == cap:
+                                return -1
+                            events[n, 0], events[n, 1], events[n, 2], events[n, 3] = e, -1, DROPPED, k
+                            n += 1
+                if restart[i, k]:
+                    reset_links(in_ptr[i], in_ptr[i + 1], link_src, initial, held, held_stamp, ge_bad)
+        for i in range(n_robots):
+            if fired[r, i] and not (net_on and down[i, k]):
+                b = counts[i]
+                counts[i] += 1
+                for q in range(out_ptr[i], out_ptr[i + 1]):
+                    e = out_links[q]
+                    c0, l0, d0, s0 = counters[e, CUT], counters[e, LOST], counters[e, DROPPED], counters[e, DELIVERED]
+                    send(e, k, b, value, net_on, delay, jitter, loss, burst, has_burst, ge_bad, blocked,
+                                  uni, link_dst, down, restart, held, held_stamp, pend_val, pend_stamp, pend_usable,
+                                  counters, delay_sum, delay_max)
+                    fate = -1
+                    if counters[e, CUT] > c0:
+                        fate = CUT
+                    elif counters[e, LOST] > l0:
+                        fate = LOST
+                    elif counters[e, DROPPED] > d0:
+                        fate = DROPPED
+                    elif counters[e, DELIVERED] > s0:  # a perfect network: held at once
+                        fate = DELIVERED
+                    if fate >= 0:
+                        if n == cap:
+                            return -1
+                        events[n, 0], events[n, 1], events[n, 2], events[n, 3] = e, k, fate, k
+                        n += 1
+        if net_on:
+            for e in range(n_links):
+                before[e] = counters[e, STALE]
+            dl0 = counters[:, DELIVERED].copy()
+            deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
+            for e in range(n_links):
+                if counters[e, DELIVERED] > dl0[e]:
+                    if n == cap:
+                        return -1
+                    events[n, 0], events[n, 1], events[n, 2], events[n, 3] = e, held_stamp[e], DELIVERED, k
+                    n += 1
+                for _ in range(counters[e, STALE] - before[e]):
+                    if n == cap:
+                        return -1
+                    events[n, 0], events[n, 1], events[n, 2], events[n, 3] = e, -1, STALE, k
+                    n += 1
+    return n

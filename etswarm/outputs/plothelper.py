@@ -24,7 +24,7 @@ def main(folder) -> int:
     if "pareto" in job:
         a = job["pareto"]
         plots.pareto(a["path"], a["rows"], a["keys"], error_key=a["error_key"], title=a["title"], front=a["front"],
-                     best=a.get("best"))
+                     best=a.get("best"), budget=a.get("budget"))
         return 0
     from etswarm.outputs import runfolder
 

@@ -13,15 +13,20 @@ import logging
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import LogLocator
 
 logger = logging.getLogger(__name__)
 
 DPI = 150
+PNG = {"compress_level": 1}  # zlib's fastest level: a third of the encoding time, files about 30 % larger
 _formats = ["png"]  # what this drawing writes (set_formats)
+# Figures are matplotlib.figure.Figure objects, never pyplot's: no backend is switched (a notebook keeps its own)
+# and no global figure state is kept. Margins are fixed per figure: one drawing per file, where a tight or
+# constrained layout draws twice.
+MARGINS = {"left": 0.09, "right": 0.80, "bottom": 0.11, "top": 0.91}  # legend beside the axes, on the right
+LINESTYLES = ("-", "--", "-.", ":")  # robots' curves often coincide: each its own style too
 
 EST = r"$\|x - {}^i\hat{x}\|$"
 CENTROID = r"$\|\sigma_{1d} - J_1 x\|$"
@@ -34,12 +39,33 @@ def set_formats(formats) -> None:
 
 
 def _colours(n):
-    cmap = plt.get_cmap("tab10" if n <= 10 else "viridis")
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
     return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
 
 
+def words(summary) -> str:
+    """A run's trigger and tasks in words (``estimation-error trigger (2.69), centroid and formation``)."""
+    from etswarm.engine.summary import describe
+
+    return describe(summary.get("trigger"), summary.get("tasks"))
+
+
 def _title(summary, what):
-    return f"{what} — {summary.get('name', '')}: trigger {summary.get('trigger')}, tasks {summary.get('tasks')}"
+    return f"{what} — {summary.get('name', '')}: {words(summary)}"
+
+
+def _figure(figsize, *, legend=True, **margins):
+    """A new figure with fixed margins (room for a legend on the right unless ``legend`` is False)."""
+    fig = Figure(figsize=figsize, dpi=DPI)
+    m = {**MARGINS, **({} if legend else {"right": 0.97}), **margins}
+    fig.subplots_adjust(**m)
+    return fig
+
+
+def _log(ax, axis="y"):
+    """A log axis with its minor ticks at 2 and 5 only (the default's eight per decade cost time, add little)."""
+    (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
+    getattr(ax, f"{axis}axis").set_minor_locator(LogLocator(subs=(2.0, 5.0)))
 
 
 def _legend(ax, n=0, **kw):
@@ -64,10 +90,13 @@ def _faults(ax, summary, label=True):
 
 
 def _save(fig, path):
+    """Write ``fig`` to ``path`` in every format asked for; with ``path`` None, return the figure instead (the
+    Python API: a notebook shows it)."""
+    if path is None:
+        return fig
     path = Path(path)
     for fmt in _formats:
-        fig.savefig(path.with_suffix("." + fmt), dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
+        fig.savefig(path.with_suffix("." + fmt), dpi=DPI, format=fmt, **({"pil_kwargs": PNG} if fmt == "png" else {}))
     return path
 
 
@@ -81,10 +110,13 @@ def estimation_errors(ts, summary, path):
     """Thesis fig. 3.3: ``||x - ^i x̂||`` per robot, linear and log scale."""
     t, e = ts["t"], ts["estimation_error"]
     n = e.shape[1]
-    fig, axes = plt.subplots(2, 1, figsize=(8.5, 6.5), sharex=True)
+    fig = _figure((8.5, 6.5), bottom=0.08, top=0.94)
+    axes = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(hspace=0.08)
     for i, c in enumerate(_colours(n)):
         axes[0].plot(t, e[:, i], color=c, lw=1, label=f"robot {i + 1}")
-        axes[1].semilogy(t, np.maximum(e[:, i], 1e-16), color=c, lw=1)
+        axes[1].plot(t, np.maximum(e[:, i], 1e-16), color=c, lw=1)
+    _log(axes[1])
     axes[0].set_ylabel(f"estimation error {EST} [m]")
     axes[1].set_ylabel("estimation error [m] (log)")
     axes[1].set_xlabel("time [s]")
@@ -100,7 +132,8 @@ def tracking_errors(ts, summary, path):
     """Thesis fig. 3.4: centroid and formation tracking errors; a task that is off is drawn as not controlled."""
     t = ts["t"]
     c_on, f_on = _tasks(summary)
-    fig, ax = plt.subplots(figsize=(8.5, 4.5))
+    fig = _figure((8.5, 4.5))
+    ax = fig.subplots()
     for on, series, name, colour in ((c_on, ts["centroid_error"], f"centroid {CENTROID}", "tab:blue"),
                                      (f_on, ts["formation_error"], f"formation {FORMATION}", "tab:green")):
         if on:
@@ -123,7 +156,8 @@ def messages_lost(ts, summary, path, window_s=0.1):
     w = max(1, int(round(window_s / dt)))
     rate = np.zeros_like(t, dtype=float)
     rate[w:] = (missed[w:] - missed[:-w]) / (w * dt)
-    fig, ax = plt.subplots(figsize=(8.5, 4))
+    fig = _figure((8.5, 4))
+    ax = fig.subplots()
     ax.plot(t, rate, lw=1, color="tab:red", label=f"lost, cut or dropped\n(over {window_s:g} s)")
     _faults(ax, summary)
     ax.set_xlabel("time [s]")
@@ -135,23 +169,35 @@ def messages_lost(ts, summary, path, window_s=0.1):
 
 
 def time_update(ts, summary, path, detail_s=(1.0, 1.05)):
-    """Thesis figs. 3.5/3.15: time of each robot's latest broadcast against time, whole run and a detail."""
-    t, lu = ts["t"], ts["last_update"]
+    """Thesis figs. 3.5/3.15: when the robots broadcast. Left, over the whole run, each broadcast's inter-event
+    time (the time since the same robot's previous broadcast: how old its neighbours' value of it had become);
+    right, the thesis's staircase of the time of the latest broadcast over a short detail, every step marked."""
+    t, lu, fired = ts["t"], ts["last_update"], ts["fired"]
     n = lu.shape[1]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig = _figure((12, 4.6), left=0.06, right=0.88, top=0.84, wspace=0.28)
+    axes = fig.subplots(1, 2)
     lo, hi = detail_s
     if t.size and t[-1] < hi:
         lo, hi = 0.0, min(float(t[-1]), 0.05)
     sel = (t >= lo) & (t <= hi)
+    gaps = False
     for i, c in enumerate(_colours(n)):
-        axes[0].step(t, lu[:, i], where="post", color=c, lw=1, label=f"robot {i + 1}")
-        axes[1].step(t[sel], lu[sel, i], where="post", color=c, lw=1, marker=".", ms=3)
+        tb = t[fired[:, i]]
+        if tb.size > 1:
+            gaps = True
+            axes[0].plot(tb[1:], 1e3 * np.diff(tb), ls="none", marker=".", ms=2.5, color=c, label=f"robot {i + 1}")
+        axes[1].step(t[sel], lu[sel, i], where="post", color=c, lw=1, marker=".", ms=3, label=f"robot {i + 1}")
+    if gaps:
+        _log(axes[0])
+    axes[0].set_ylabel("time since its previous broadcast [ms]")
+    axes[1].set_ylabel("time of its latest broadcast [s]")
     for ax in axes:
         ax.set_xlabel("time [s]")
-        ax.set_ylabel("time of latest broadcast [s]")
         ax.grid(True, alpha=0.3)
-    axes[0].set_title(_title(summary, "Time update"), fontsize=9)
-    axes[1].set_title(f"detail {lo:g}–{hi:g} s", fontsize=9)
+    _faults(axes[0], summary, label=False)
+    axes[0].set_title("inter-event times: one dot per broadcast, whole run", fontsize=9)
+    axes[1].set_title(f"time of the latest broadcast, {lo:g}–{hi:g} s (thesis fig. 3.5)", fontsize=9)
+    fig.suptitle(_title(summary, "When the robots broadcast"), fontsize=10)
     _legend(axes[1], n)
     return _save(fig, path)
 
@@ -167,7 +213,8 @@ def paths(ts, summary, path, instants=4):
     cols = _colours(n)
     c_on, f_on = _tasks(summary)
     order = np.arange(n)  # the formation's polygon: its vertices in the order formation_shape lists them
-    fig, ax = plt.subplots(figsize=(8.5, 7))
+    fig = _figure((9.5, 7), right=0.74, left=0.08, bottom=0.08, top=0.94)
+    ax = fig.subplots()
     for i, c in enumerate(cols):
         ax.plot(x[:, i, 0], x[:, i, 1], color=c, lw=1, label=f"robot {i + 1}")
     if c_on and "desired_centroid" in ts:
@@ -178,7 +225,7 @@ def paths(ts, summary, path, instants=4):
     span = np.ptp(x[:, :, :2].reshape(-1, 2), axis=0).max() if x.size else 1.0
     for s, k in enumerate(ks):
         poly = x[k, np.r_[order, order[:1]], :2]
-        ax.plot(poly[:, 0], poly[:, 1], color="tab:purple", lw=0.9, alpha=0.8,
+        ax.plot(poly[:, 0], poly[:, 1], color="0.35", lw=0.9, alpha=0.8,
                 label="the team as the formation's polygon" if s == 0 else None)
         for i, c in enumerate(cols):
             ax.plot(x[k, i, 0], x[k, i, 1], "s", color=c, ms=4)
@@ -197,14 +244,25 @@ def paths(ts, summary, path, instants=4):
     return _save(fig, path)
 
 
+def _frame_on(ax, a, b, margin=0.06):
+    """Frame a projection on its data: equal scales, the data's range and a margin, nothing else."""
+    lo = np.array([np.nanmin(a), np.nanmin(b)])
+    hi = np.array([np.nanmax(a), np.nanmax(b)])
+    half = max(float((hi - lo).max()) / 2.0, 1e-3) * (1.0 + margin)
+    mid = (lo + hi) / 2.0
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_aspect("equal", adjustable="box")
+
+
 def _paths_3d(ts, summary, path, instants):
     x = ts["x"]
     n = x.shape[1]
     cols = _colours(n)
     c_on, _ = _tasks(summary)
     order = np.arange(n)  # (as in paths)
-    fig = plt.figure(figsize=(15, 5.8))
-    grid = fig.add_gridspec(1, 3, width_ratios=[1.25, 1, 1], wspace=0.45)
+    fig = _figure((15, 5.8), left=0.02, right=0.98, bottom=0.16, top=0.88, wspace=0.3)
+    grid = fig.add_gridspec(1, 3, width_ratios=[1.25, 1, 1])
     ax3 = fig.add_subplot(grid[0], projection="3d")
     axy, axz = fig.add_subplot(grid[1]), fig.add_subplot(grid[2])
     ks = np.linspace(0, x.shape[0] - 1, instants).astype(int) if x.shape[0] else []
@@ -217,12 +275,12 @@ def _paths_3d(ts, summary, path, instants):
         ax3.plot(dc[:, 0], dc[:, 1], dc[:, 2], "k--", lw=1, label="desired centroid")
         axy.plot(dc[:, 0], dc[:, 1], "k--", lw=1)
         axz.plot(dc[:, 0], dc[:, 2], "k--", lw=1)
-    for s, k in enumerate(ks):
+    for s, k in enumerate(ks):  # the formation's polygon in grey: no robot has that colour
         poly = x[k, np.r_[order, order[:1]], :]
-        ax3.plot(poly[:, 0], poly[:, 1], poly[:, 2], color="tab:purple", lw=0.9,
+        ax3.plot(poly[:, 0], poly[:, 1], poly[:, 2], color="0.35", lw=0.9,
                  label="the team as the formation's polygon" if s == 0 else None)
-        axy.plot(poly[:, 0], poly[:, 1], color="tab:purple", lw=0.9)
-        axz.plot(poly[:, 0], poly[:, 2], color="tab:purple", lw=0.9)
+        axy.plot(poly[:, 0], poly[:, 1], color="0.35", lw=0.9)
+        axz.plot(poly[:, 0], poly[:, 2], color="0.35", lw=0.9)
     ax3.set_xlabel("x [m]")
     ax3.set_ylabel("y [m]")
     ax3.set_zlabel("z [m]")
@@ -232,25 +290,24 @@ def _paths_3d(ts, summary, path, instants):
     axz.set_ylabel("z [m]")
     axy.set_title("x–y", fontsize=9)
     axz.set_title("x–z", fontsize=9)
+    _frame_on(axy, x[:, :, 0], x[:, :, 1])
+    _frame_on(axz, x[:, :, 0], x[:, :, 2])
     for ax in (axy, axz):
-        ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
     ax3.zaxis.labelpad = 2
     fig.suptitle(_title(summary, "Paths (3-D, with the x–y and x–z projections)"), fontsize=10)
     handles, labels = ax3.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 7), fontsize=8, frameon=False,
-               bbox_to_anchor=(0.5, -0.04))  # below the panels: it covers none of them
+               bbox_to_anchor=(0.5, 0.0))  # below the panels: it covers none of them
     return _save(fig, path)
-
-
-LINESTYLES = ("-", "--", "-.", ":")
 
 
 def broadcasts(ts, summary, path):
     """Cumulative broadcasts per robot against time (each its own line style: the curves often coincide)."""
     t, fired = ts["t"], ts["fired"]
     n = fired.shape[1]
-    fig, ax = plt.subplots(figsize=(8.5, 4.5))
+    fig = _figure((8.5, 4.5))
+    ax = fig.subplots()
     cum = np.cumsum(fired, axis=0)
     for i, c in enumerate(_colours(n)):
         ax.plot(t, cum[:, i], color=c, lw=1.3, ls=LINESTYLES[i % len(LINESTYLES)],
@@ -268,7 +325,8 @@ def broadcasts(ts, summary, path):
 def latency(ts, summary, path):
     """Histogram of the one-way transport latency of estimate messages, per link (realtime runs), all of it."""
     lat, link = ts["latency_ms"], ts["latency_link"]
-    fig, ax = plt.subplots(figsize=(8.5, 4.5))
+    fig = _figure((8.5, 4.5))
+    ax = fig.subplots()
     pairs = sorted({(int(j), int(i)) for j, i in link}, key=lambda p: (p[1], p[0]))
     if lat.size:
         hi = max(float(lat.max()), 1e-3)
@@ -283,7 +341,7 @@ def latency(ts, summary, path):
         med = float(np.median(lat))
         ax.axvline(med, color="k", ls=":", lw=1, label=f"median {med:.3f} ms")
         ax.axvline(float(lat.max()), color="tab:red", ls=":", lw=1, label=f"max {float(lat.max()):.3f} ms")
-        ax.set_yscale("log")
+        _log(ax)
         _legend(ax, (1 if many else len(pairs)) + 2)
     ax.set_xlabel("one-way latency of an estimate message [ms]")
     ax.set_ylabel("messages (log)")
@@ -317,7 +375,9 @@ def residuals(ts, summary, path):
     det, dt = summary["detection"], summary.get("dt", float(t[1] - t[0]) if len(t) > 1 else 1.0)
     cols = 2 if n > 1 else 1
     rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(11, 2.3 * rows + 1.0), sharex=True, sharey=True, squeeze=False)
+    fig = _figure((11, 2.3 * rows + 1.0), left=0.08, right=0.82, bottom=0.6 / (2.3 * rows + 1.0),
+                  top=1 - 0.5 / (2.3 * rows + 1.0), hspace=0.35, wspace=0.08)
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
     thr = _threshold_curve(det["settings"], t)
     colours = _colours(n)
     faults = summary.get("actuator_faults", [])
@@ -327,8 +387,9 @@ def residuals(ts, summary, path):
             ax.set_visible(False)
             continue
         for k, c in enumerate(colours):
-            ax.semilogy(t, np.maximum(r[:, m, k], 1e-9), color=c, lw=0.9, label=f"robot {k + 1}")
-        ax.semilogy(t, thr, color="k", lw=1.0, ls="--", label="threshold")
+            ax.plot(t, np.maximum(r[:, m, k], 1e-9), color=c, lw=0.9, label=f"robot {k + 1}")
+        ax.plot(t, thr, color="k", lw=1.0, ls="--", label="threshold")
+        _log(ax)
         for f in faults:
             ax.axvspan(f["start_step"] * dt, min(f["end_step"], len(t) - 1) * dt, color="salmon", alpha=0.15,
                        label=f"robot {f['robot']}: {f['what']}" if m == 0 else None)
@@ -401,13 +462,15 @@ def ensemble(series: dict, t, summary, path, *, bands_of) -> Path:
     panels = [("worst_estimation_error", r"worst estimation error $\max_i \|x - {}^i\hat{x}\|$ [m]", True),
               ("centroid_error", f"centroid error {CENTROID} [m]", c_on),
               ("formation_error", f"formation error {FORMATION} [m]", f_on)]
-    fig, axes = plt.subplots(3, 1, figsize=(8.5, 8.5), sharex=True)
+    fig = _figure((8.5, 8.5), bottom=0.07, top=0.95, right=0.76, left=0.11)
+    axes = fig.subplots(3, 1, sharex=True)
     n = len(summary.get("seeds", ()))
     for ax, (name, label, on) in zip(axes, panels):
         b = bands_of(series[name])
         colour = "tab:blue" if on else "0.6"
-        ax.semilogy(t, np.maximum(b["mean"], 1e-16), color=colour, lw=1.2, ls="-" if on else "--",
-                    label=f"mean of {n} seeds" + ("" if on else " (not controlled)"))
+        ax.plot(t, np.maximum(b["mean"], 1e-16), color=colour, lw=1.2, ls="-" if on else "--",
+                label=f"mean of {n} seeds" + ("" if on else " (not controlled)"))
+        _log(ax)
         ax.fill_between(t, np.maximum(b["lo"], 1e-16), np.maximum(b["hi"], 1e-16), color=colour, alpha=0.3,
                         label="95 % interval of the mean")
         ax.fill_between(t, np.maximum(b["min"], 1e-16), np.maximum(b["max"], 1e-16), color=colour, alpha=0.1,
@@ -445,20 +508,21 @@ def compare(runs: list[tuple[str, dict, dict]], out: Path, *, bands_of) -> list[
     shading = {"network": {"faults": list(faults.values())}}
     colours = _colours(len(runs))
     for name, ylabel, key, task in COMPARED:
-        fig, ax = plt.subplots(figsize=(9.5, 4.8))
+        fig = _figure((9.5, 4.8), right=0.72)
+        ax = fig.subplots()
+        _log(ax)
         for (label, summary, ts), colour in zip(runs, colours):
             on = True if task is None else _tasks(summary)[task]
             ls = "-" if on else "--"
             text = label + ("" if on else " (not controlled)")
             if summary.get("ensemble"):
                 b = bands_of(ts[key])
-                ax.semilogy(ts["t"], np.maximum(b["mean"], 1e-16), color=colour, lw=1.2, ls=ls,
-                            label=f"{text}: mean")
+                ax.plot(ts["t"], np.maximum(b["mean"], 1e-16), color=colour, lw=1.2, ls=ls, label=f"{text}: mean")
                 ax.fill_between(ts["t"], np.maximum(b["lo"], 1e-16), np.maximum(b["hi"], 1e-16), color=colour,
                                 alpha=0.25, lw=0)
             else:
                 series = ts["estimation_error"].max(axis=1) if key == "worst_estimation_error" else ts[key]
-                ax.semilogy(ts["t"], np.maximum(series, 1e-16), color=colour, lw=1.1, ls=ls, label=text)
+                ax.plot(ts["t"], np.maximum(series, 1e-16), color=colour, lw=1.1, ls=ls, label=text)
         _faults(ax, shading)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(ylabel)
@@ -474,43 +538,66 @@ def compare(runs: list[tuple[str, dict, dict]], out: Path, *, bands_of) -> list[
 # ----------------------------------------------------------------------------- a sweep's figure
 
 
-def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: str, front, best=None) -> Path:
+ERROR_LABELS = {"integral_estimation_error": r"$\int \max_i \|x - {}^i\hat{x}\|\,dt$ [m·s]",
+                "final_estimation_error": r"final $\max_i \|x - {}^i\hat{x}\|$ [m]",
+                "max_estimation_error": r"$\max_{t,i} \|x - {}^i\hat{x}\|$ [m]",
+                "detection_delay_s": "detection delay [s]", "false_alarms": "false alarms"}
+
+
+def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: str, front, best=None,
+           budget: dict | None = None) -> Path:
     """A sweep's broadcast ratio against its error: converged points, the Pareto front among them (mask
-    ``front``) marked and labelled, the points that did not converge as crosses, never on the front, and the
-    chosen ``best`` row. Points whose error is not finite (a diverged run) are on no axis: left out."""
+    ``front``) marked and labelled, the points that did not converge as crosses, never on the front, the
+    chosen ``best`` row starred and the ``budget`` that chose it ({figure: max}) drawn where it is this
+    figure's. Points whose error is not finite (a diverged run) are on no axis: left out. Labels of front
+    points too close to one already written are left out, so none sits on another."""
     x = np.array([np.nan if r.get("broadcast_ratio") is None else r["broadcast_ratio"] for r in rows], dtype=float)
     y = np.array([np.nan if r.get(error_key) is None else r[error_key] for r in rows], dtype=float)
     conv = np.array([bool(r.get("converged")) for r in rows])
     front = np.asarray(front, dtype=bool) & conv
     shown = np.isfinite(x) & np.isfinite(y)
     ylog = bool(shown.any() and np.all(y[shown] > 0))
-    fig, ax = plt.subplots(figsize=(9.5, 6.0))
-    ax.scatter(x[~conv & shown], y[~conv & shown], s=34, marker="x", color="0.35", lw=1.2,
-               label="not converged (never on the front)", zorder=4)
-    ax.scatter(x[conv & shown], y[conv & shown], s=16, color="tab:blue", alpha=0.6, label="converged", zorder=2)
+    fig = _figure((9.5, 6.0), right=0.70)
+    ax = fig.subplots()
+    if ylog:
+        _log(ax)
+    if (~conv & shown).any():
+        ax.scatter(x[~conv & shown], y[~conv & shown], s=34, marker="x", color="0.35", lw=1.2,
+                   label="not converged (never on the front)", zorder=4)
+    if (conv & shown).any():
+        ax.scatter(x[conv & shown], y[conv & shown], s=16, color="tab:blue", alpha=0.6, label="converged", zorder=2)
     on = front & shown
     order = np.argsort(x[on], kind="stable")
-    ax.plot(x[on][order], y[on][order], "-o", color="tab:red", mfc="none", ms=8, lw=1.2,
-            label="Pareto front of the converged", zorder=3)
-    idx = np.flatnonzero(on)[order]
-    for n_label, i in enumerate(idx[:: max(1, len(idx) // 12)]):
-        label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys)
-        # neighbours along the front alternate above and below it: their labels never sit on each other
-        above = n_label % 2 == 0
-        ax.annotate(label, (x[i], y[i]), xytext=(6, 9 if above else -13), textcoords="offset points", fontsize=7,
-                    color="tab:red", bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8})
+    if on.any():
+        ax.plot(x[on][order], y[on][order], "-o", color="tab:red", mfc="none", ms=8, lw=1.2,
+                label="Pareto front of the converged", zorder=3)
+    if budget and error_key in budget and np.isfinite(budget[error_key]):
+        ax.axhline(budget[error_key], color="goldenrod", ls="--", lw=1.0,
+                   label=f"budget: {error_key.replace('_', ' ')} ≤ {budget[error_key]:.3g}")
+    ax.set_xlabel("broadcast ratio [broadcasts / (robots × steps)]")
+    ax.set_ylabel(ERROR_LABELS.get(error_key, f"{error_key.replace('_', ' ')} [m]"))
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    if on.any():  # the limits are final now: place the labels in display space
+        ax.set_xlim(*ax.get_xlim())
+        ax.set_ylim(*ax.get_ylim())
+        placed: list = []
+        idx = np.flatnonzero(on)[order]
+        for n_label, i in enumerate(idx):
+            px = ax.transData.transform((x[i], y[i]))
+            above = n_label % 2 == 0  # neighbours along the front alternate above and below it
+            spot = px + np.array([6.0, 9.0 if above else -13.0]) * DPI / 72.0
+            if any(abs(spot[0] - q[0]) < 75.0 * DPI / 72.0 and abs(spot[1] - q[1]) < 11.0 * DPI / 72.0
+                   for q in placed):
+                continue  # it would sit on a label already written
+            placed.append(spot)
+            label = ", ".join(f"{k.split('.')[-1]}={_short(rows[i][k])}" for k in keys)
+            ax.annotate(label, (x[i], y[i]), xytext=(6, 9 if above else -13), textcoords="offset points",
+                        fontsize=7, color="tab:red",
+                        bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8})
     if best is not None and shown[best]:
         ax.scatter([x[best]], [y[best]], s=160, marker="*", color="gold", edgecolor="k", zorder=5,
                    label="best.toml (fewest broadcasts within the budget)")
-    if ylog:
-        ax.set_yscale("log")
-    ylabel = {"integral_estimation_error": r"$\int \max_i \|x - {}^i\hat{x}\|\,dt$ [m·s]",
-              "final_estimation_error": r"final $\max_i \|x - {}^i\hat{x}\|$ [m]",
-              "max_estimation_error": r"$\max_{t,i} \|x - {}^i\hat{x}\|$ [m]"}.get(error_key, f"{error_key} [m]")
-    ax.set_xlabel("broadcast ratio [broadcasts / (robots × steps)]")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
     _legend(ax, 5)
     return _save(fig, path)
 

@@ -41,9 +41,9 @@ def write_best(path: Path, point: Point, budget_words: str) -> None:
 
 
 def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str, helper=None,
-                best=None, formats=("png",)) -> None:
+                best=None, budget: dict | None = None, formats=("png",)) -> None:
     """``pareto.png``: broadcast ratio against error, the front of the converged points marked
-    (:func:`etswarm.outputs.plots.pareto`), the ``best`` row starred.
+    (:func:`etswarm.outputs.plots.pareto`), the ``best`` row starred, the ``budget`` that chose it drawn.
 
     ``helper``: a :class:`etswarm.outputs.runfolder.PlotHelper` started with the sweep (its matplotlib import
     overlaps the runs) draws it; if it does not deliver, it is drawn here.
@@ -51,7 +51,7 @@ def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: st
     front = front_mask(rows, error_key).tolist()
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
     args = {"path": str(path), "rows": clean, "keys": list(keys_), "error_key": error_key, "title": title,
-            "front": front, "best": best}
+            "front": front, "best": best, "budget": budget}
     path = Path(path)
     for fmt in formats:
         path.with_suffix("." + fmt).unlink(missing_ok=True)
@@ -62,4 +62,4 @@ def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: st
     from etswarm.outputs import plots
 
     plots.set_formats(formats)
-    plots.pareto(path, clean, list(keys_), error_key=error_key, title=title, front=front, best=best)
+    plots.pareto(path, clean, list(keys_), error_key=error_key, title=title, front=front, best=best, budget=budget)

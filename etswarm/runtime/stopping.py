@@ -14,12 +14,14 @@ short waits that calls it. stdlib only, so it is cheap to import first.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import signal
 import sys
 import threading
 import time
 
+STOPS = {signal.SIGINT, signal.SIGTERM}
 requested = threading.Event()
 _stop_with: list = []  # what check() raises: the first stop signal's exception
 
@@ -36,6 +38,21 @@ def install(*, sigterm_exit: int | None = None) -> None:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)  # a stop that came while held (held_stops) arrives now
+
+
+@contextlib.contextmanager
+def held_stops():
+    """Start the processes of a run inside this: the stop signals are blocked in this thread meanwhile, so a child
+    is born with them held (a blocked signal waits, it is not lost) and takes them once :func:`install` has put
+    its handler in. Without it a stop in the child's first moments (the interpreter's own start-up) ends it
+    with a traceback. Only for children that call :func:`install` (``python -m sim_server``, ``python -m agent``):
+    another would keep them blocked."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOPS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def check() -> None:

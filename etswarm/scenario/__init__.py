@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from etswarm.scenario import faultspec
+from etswarm.scenario import bundled, faultspec
 from etswarm.maths import graph as graphs
 from etswarm import resources
 from etswarm.errors import ScenarioError
@@ -328,23 +328,50 @@ def parse_value(text: str) -> Any:
 
 
 def apply_override(data: dict, assignment: str) -> None:
-    """Apply one ``KEY=VALUE`` (dotted key) to the raw config dict in place."""
+    """Apply one ``KEY=VALUE`` (dotted key, VALUE read as TOML) to the raw config dict in place."""
     if "=" not in assignment:
         raise ScenarioError(f"--set expects KEY=VALUE, got {assignment!r}")
     key, value = assignment.split("=", 1)
-    key = key.strip()
+    _put(data, key.strip(), parse_value(value.strip()), what="--set")
+
+
+def set_value(data: dict, key: str, value) -> None:
+    """Set the dotted ``key`` of the raw config dict to the Python ``value``, in place; a dict value is merged
+    into the table there (``set_value(raw, "gains", {"observer": 5})`` keeps the other gains)."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            set_value(data, f"{key}.{k}", v)
+        return
+    if isinstance(value, tuple):
+        value = list(value)
+    if hasattr(value, "tolist"):  # a numpy array or scalar
+        value = value.tolist()
+    _put(data, key, value, what="setting")
+
+
+def _put(data: dict, key: str, value, *, what: str) -> None:
     parts = key.split(".")
     if not key or any(not p for p in parts):
-        raise ScenarioError(f"--set: bad key {key!r}")
+        raise ScenarioError(f"{what}: bad key {key!r}")
     node = data
     for p in parts[:-1]:
         child = node.get(p)
         if child is None:
             child = node[p] = {}
         elif not isinstance(child, dict):
-            raise ScenarioError(f"--set {key}: {p!r} is not a table")
+            raise ScenarioError(f"{what} {key}: {p!r} is not a table")
         node = child
-    node[parts[-1]] = parse_value(value.strip())
+    node[parts[-1]] = value
+
+
+def raw_of(source) -> tuple[dict, str]:
+    """``(raw config dict, its name)`` of a scenario source: a file or bundled name, a dict, or a
+    :class:`Scenario` (its resolved config)."""
+    if isinstance(source, Scenario):
+        return source.to_dict(), source.source
+    if isinstance(source, dict):
+        return copy_tree(source), "<data>"
+    return read_toml(source), str(source)
 
 
 def copy_tree(v):
@@ -368,10 +395,13 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
-    """Read a scenario TOML, resolving ``include = "other.toml"`` (relative to the file)."""
+    """Read a scenario TOML (a file, or a bundled scenario's name: :mod:`etswarm.scenario.bundled`), resolving
+    ``include = "other.toml"`` (relative to the file)."""
     path = Path(path)
     if not path.is_file():
-        raise ScenarioError(f"config file not found: {path}")
+        if _seen:  # an include: say which file wants it
+            raise ScenarioError(f"{_seen[-1]}: include = {path.name!r}: file not found ({path})")
+        path = bundled.resolve(path)  # (a bundled scenario's name, else one line)
     if path.resolve() in _seen:
         raise ScenarioError(f"{path}: include cycle")
     try:
@@ -404,14 +434,17 @@ def _format_validation(exc: ValidationError) -> str:
     return f"{loc}: {msg}"
 
 
-def load(path: str | Path | None = None, *, data: dict | None = None, overrides=(), trigger: str | None = None,
-         tasks: str | None = None, check_graph: bool = True) -> Scenario:
+def load(path: str | Path | None = None, *, data: dict | None = None, source: str | None = None, overrides=(),
+         values: dict | None = None, trigger: str | None = None, tasks: str | None = None,
+         check_graph: bool = True) -> Scenario:
     """Load and validate a scenario.
 
     Parameters
     ----------
-    path : scenario TOML file (or ``data``, an already-read dict).
-    overrides : ``KEY=VALUE`` strings, applied in order after the file.
+    path : scenario TOML file, or a bundled scenario's name (:mod:`etswarm.scenario.bundled`); or ``data``, an
+        already-read dict (``source`` names it in messages).
+    overrides : ``KEY=VALUE`` strings (the command line's ``--set``, VALUE read as TOML), applied in order.
+    values : ``{dotted key: value}`` Python values, applied after them (:func:`set_value`).
     trigger : shortcut for ``trigger.kind``.
     tasks : ``both | centroid | formation``, shortcut for ``tasks.centroid/formation``.
     check_graph : reject graphs that are not strongly connected (``analyze`` reports instead).
@@ -420,10 +453,12 @@ def load(path: str | Path | None = None, *, data: dict | None = None, overrides=
     ------
     ScenarioError with a one-line message naming the offending key.
     """
-    source = str(path) if path is not None else "<data>"
+    source = source or (str(path) if path is not None else "<data>")
     raw = read_toml(path) if path is not None else copy_tree(data or {})
     for o in overrides:
         apply_override(raw, o)
+    for key, value in (values or {}).items():
+        set_value(raw, key, value)
     if trigger is not None:
         if trigger not in TRIGGER_KINDS:
             raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)}, got {trigger!r}")

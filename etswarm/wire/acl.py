@@ -71,8 +71,8 @@ def for_process(scn, run: str, role: str) -> dict:
             b.allow(a, "egress", ["declare_subscriber"], [keys.input_(run, i)])
             b.allow(a, "egress", ["put"], [keys.state(run, i), keys.control(run)])
             b.allow(a, "ingress", ["declare_subscriber"], [keys.state(run, i), keys.control(run)])
-            b.allow(a, "ingress", LIVELINESS, [keys.alive(run, i), keys.alive(run, "plant")])
-            b.allow(a, "egress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run)])
+            b.allow(a, "ingress", LIVELINESS, [keys.alive(run, i), keys.starting(run, i), keys.alive(run, "plant")])
+            b.allow(a, "egress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run)])
         return b.config()
     if role == OBSERVER:
         return b.config()  # (an observer's own session: it takes part in nothing of the run)
@@ -84,8 +84,8 @@ def for_process(scn, run: str, role: str) -> dict:
     b.allow(PLANT, "egress", ["declare_subscriber"], [keys.state(run, me), keys.control(run)])
     b.allow(PLANT, "egress", ["put"], [keys.input_(run, me)])
     b.allow(PLANT, "ingress", ["declare_subscriber"], [keys.input_(run, me)])
-    b.allow(PLANT, "egress", LIVELINESS, [keys.alive(run, me), keys.alive(run, "plant")])
-    b.allow(PLANT, "ingress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run)])
+    b.allow(PLANT, "egress", LIVELINESS, [keys.alive(run, me), keys.starting(run, me), keys.alive(run, "plant")])
+    b.allow(PLANT, "ingress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run)])
     for j in graphs.in_neighbours(scn.adjacency, me - 1) + 1:
         b.allow(agent_role(int(j)), "ingress", ["put"], [keys.estimate(run, int(j))])
         b.allow(agent_role(int(j)), "egress", ["declare_subscriber"], [keys.estimate(run, int(j))])

@@ -58,6 +58,15 @@ def all_alive(run: str) -> str:
     return f"{PREFIX}/{run}/alive/*"
 
 
+def starting(run: str, robot: int) -> str:
+    """Liveliness token of agent ``robot`` while it starts (loads, or compiles, its kernels): it is on its way."""
+    return f"{PREFIX}/{run}/starting/{robot}"
+
+
+def all_starting(run: str) -> str:
+    return f"{PREFIX}/{run}/starting/*"
+
+
 def mirror(run: str, key: str) -> str:
     """The observers' copy of run key ``key`` (``etswarm/<run>/...``): ``etswarm/<run>/mirror/...``."""
     prefix = f"{PREFIX}/{run}/"
