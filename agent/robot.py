@@ -27,10 +27,11 @@ import sys
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 
-from etswarm.wire import acl, inbox, keys, layout, transport, schema as wire
+from etswarm.wire import acl, inbox, keys, layout, startup, transport, schema as wire
 from etswarm.app import procargs
 from etswarm import scenario
 from etswarm.runtime import scheduling, stopping
@@ -84,18 +85,32 @@ class ZenohPort:
         return transport.has_subscriber(self.inp)
 
 
+@dataclass(frozen=True)
+class Options:
+    """What an agent takes of its command line (the parsed ``args`` stop at :func:`main`)."""
+
+    id: int  # its robot, 1..N
+    run: str
+    mode: str = "lockstep"
+    timeout: float = 20.0  # [s] without a message from the plant before it leaves
+
+    @classmethod
+    def of(cls, args) -> "Options":
+        return cls(id=args.id, run=args.run, mode=args.mode, timeout=args.timeout)
+
+
 class Robot:
-    def __init__(self, args, scn, dsg: Design, port=None):
-        self.args = args
+    def __init__(self, opts: Options, scn, dsg: Design, port=None):
+        self.opts = opts
         self.scn = scn
-        self.rid = args.id  # 1-based on the wire
+        self.rid = opts.id  # 1-based on the wire
         self.port = port if port is not None else ZenohPort()
         self.local = LocalAgent(scn, self.rid - 1, dsg)
         self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
-        self.run = keys.check_run_id(args.run)
+        self.run = keys.check_run_id(opts.run)
         # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
-        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
-        ahead = int(args.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
+        self.realtime = opts.mode == "realtime"
+        ahead = int(opts.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
         self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims), steps=scn.steps, ahead=ahead)
         self.plant_inbox = inbox.PlantInbox(dims=scn.dims, in_degree=len(self.in_nb), steps=scn.steps,
                                             realtime=self.realtime, down_row=scn.network.down[self.rid - 1])
@@ -421,7 +436,7 @@ class Robot:
     def startup(self):
         """Hello on the estimate key until every in-neighbour's hello arrived and the plant's subscriber
         matches; then declare the liveliness token and keep saying hello until the plant's init."""
-        deadline = time.monotonic() + 3 * self.args.timeout
+        deadline = time.monotonic() + 3 * self.opts.timeout
         self.token = None
         while not self.started.is_set() and not self.finished.is_set():
             if time.monotonic() > deadline:
@@ -443,8 +458,8 @@ class Robot:
         while not self.finished.wait(0.25):
             stopping.check()
             now = time.monotonic()
-            if now - self.last_activity > self.args.timeout:
-                self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.args.timeout} s")
+            if now - self.last_activity > self.opts.timeout:
+                self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.opts.timeout} s")
             if now >= next_status:
                 next_status = now + STATUS_EVERY_S
                 with self.lock:
@@ -493,7 +508,7 @@ def main(argv=None) -> int:
             dsg = design(scn)
             if args.lambda_m is not None:
                 dsg = Design(lambda_M=args.lambda_m, mu=dsg.mu, mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
-        robot = Robot(args, scn, dsg)
+        robot = Robot(Options.of(args), scn, dsg)
         from viz import rerun_log
 
         if args.standby:  # ready: sleep until the plant needs this agent (its robot's crash)
@@ -501,25 +516,20 @@ def main(argv=None) -> int:
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
         # the plant logs every agent's estimates and broadcasts; only a realtime agent has figures of its own
-        robot.viz = rerun_log.process_logger(args, args.run, scn) if args.mode == "realtime" else None
-        scheme, tls = procargs.security(args, acl.agent_role(args.id))
-        listen = args.listen or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"]
-        connect = args.connect or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT}"]
-        rules = acl.for_process(scn, args.run, acl.agent_role(args.id)) if tls else None
-        conf = transport.session_config(args.zenoh_config, listen=listen, connect=connect, tls=tls,
-                                        access_control=rules)  # (a bad endpoint or setting is said now)
+        robot.viz = (rerun_log.process_logger(rerun_log.ViewerOptions.of(args, scn.dt), args.run, scn)
+                     if args.mode == "realtime" else None)
+        ep = startup.endpoints(scn, args.run, acl.agent_role(args.id), credentials=args.credentials,
+                               insecure=args.insecure,
+                               listen=args.listen or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"],
+                               connect=args.connect or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"],
+                               zenoh_config=args.zenoh_config)
+        session = startup.open_session(ep, scn)
+    except startup.SessionFailed as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        return procargs.EXIT_PORT_TAKEN if exc.taken else 2
     except (EtswarmError, ValueError) as exc:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return 2
-    try:
-        session = transport.open_session(args.zenoh_config, listen=listen, connect=connect, tls=tls,
-                                         access_control=rules, lease_s=scn.model.deployment.lease_s,
-                                         keep_alive=scn.model.deployment.keep_alive)
-    except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
-        taken = transport.port_taken(exc)
-        print(f"agent {args.id}: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
-              + (" (the port is taken)" if taken else f" ({exc})"), file=sys.stderr)
-        return procargs.EXIT_PORT_TAKEN if taken else 2
     try:
         robot.open(session)
         # loading (on a fresh install: compiling) the kernels takes a while; the plant sees that this agent is

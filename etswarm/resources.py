@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import re
 
-from etswarm.errors import EtswarmError
+from etswarm.errors import EtswarmError, ResourceError  # noqa: F401 (raised here)
 
 ENV = "ETSWARM_MEMORY_BUDGET"
 DEFAULT_FRACTION = 0.5  # of the machine's physical memory
@@ -21,10 +21,6 @@ NS_PER_UNIT = 30.0  # batch engine cost per N² n of a step [ns]: the scale of t
 
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "kib": 2**10, "m": 10**6, "mb": 10**6, "mib": 2**20,
           "g": 10**9, "gb": 10**9, "gib": 2**30, "t": 10**12, "tb": 10**12, "tib": 2**40}
-
-
-class ResourceError(EtswarmError, MemoryError):
-    """What was asked for would not fit in the memory budget."""
 
 
 def parse_bytes(text: str) -> int:

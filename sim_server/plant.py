@@ -23,16 +23,17 @@ import logging
 import signal
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from etswarm.wire import acl, keys, transport
+from etswarm.wire import acl, keys, startup, transport
 from etswarm.app import procargs
 from etswarm.engine import realtime, record
 from etswarm.outputs import runfolder
 from etswarm import scenario
 from etswarm.runtime import scheduling, stopping
 from etswarm.maths.analysis import design
-from etswarm.errors import EtswarmError
+from etswarm.errors import EtswarmError, RunAborted
 from etswarm.app.progress import Progress
 from sim_server import realfaults, summary
 from sim_server.intake import Intake
@@ -41,19 +42,13 @@ from sim_server.mirror import Mirror
 from sim_server.outbox import Outbox
 from sim_server.steps import RunState, StepRecorder, TickReports
 from sim_server.supervisor import Presence, Supervisor
-from sim_server.wallclock import Aborted, RealtimeClock
+from sim_server.wallclock import RealtimeClock
 
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
 STARTING_WAIT_S = 600.0  # how long agents that are still loading (compiling) their kernels are waited for [s]
 EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN  # another process took the listen port: the launcher takes another
-
-
-class RunAborted(Exception):
-    def __init__(self, reason, missing=None):
-        super().__init__(reason)
-        self.missing = missing or []
 
 
 def parse_args(argv=None):
@@ -96,6 +91,25 @@ def parse_args(argv=None):
     return args
 
 
+@dataclass(frozen=True)
+class Options:
+    """What the plant takes of its command line (the parsed ``args`` stop at :func:`main`)."""
+
+    run: str
+    mode: str = "lockstep"
+    agent_timeout: float = 10.0  # [s]
+    startup_timeout: float = 60.0  # [s]
+    agent_commands: str | None = None  # {robot: argv} of the fresh agents of crash faults, as JSON
+    host_faults: list = field(default_factory=list)
+    no_realtime_priority: bool = False
+
+    @classmethod
+    def of(cls, args) -> "Options":
+        return cls(run=args.run, mode=args.mode, agent_timeout=args.agent_timeout,
+                   startup_timeout=args.startup_timeout, agent_commands=args.agent_commands,
+                   host_faults=args.host_faults or [], no_realtime_priority=args.no_realtime_priority)
+
+
 class ZenohPort:
     """The plant's publishers (each agent's state key, the run's control key): the outbox's port."""
 
@@ -117,10 +131,10 @@ class ZenohPort:
 class Plant:
     """The parts of the plant server of one run, wired together; Zenoh's callbacks come in here."""
 
-    def __init__(self, args, scn, dsg, bar=None, *, viz=None, port=None):
-        self.args, self.scn = args, scn
-        self.run_id = keys.check_run_id(args.run)
-        self.realtime = getattr(args, "mode", "lockstep") == "realtime"
+    def __init__(self, opts: Options, scn, dsg, bar=None, *, viz=None, port=None):
+        self.opts, self.scn = opts, scn
+        self.run_id = keys.check_run_id(opts.run)
+        self.realtime = opts.mode == "realtime"
         self.port = port if port is not None else ZenohPort()
         self.run = RunState(scn)
         self.recorder = record.Recorder(scn, dsg)
@@ -132,11 +146,11 @@ class Plant:
         self.mirror = Mirror(scn, self.run_id)
         self.outbox = Outbox(scn, self.port, realtime=self.realtime, presence=self.presence, mirror=self.mirror)
         self.sup = Supervisor(scn, self.run, self.presence, self.outbox, self.reports.counts,
-                              agent_timeout=args.agent_timeout, startup_timeout=args.startup_timeout,
-                              commands=args.agent_commands, evidence=self.intake.evidence)
+                              agent_timeout=opts.agent_timeout, startup_timeout=opts.startup_timeout,
+                              commands=opts.agent_commands, evidence=self.intake.evidence)
         parts = (scn, self.run, self.reports, self.steps, self.outbox, self.presence, self.sup, self.intake)
         if self.realtime:
-            self.clock = RealtimeClock(*parts, agent_timeout=args.agent_timeout, bar=bar)
+            self.clock = RealtimeClock(*parts, agent_timeout=opts.agent_timeout, bar=bar)
         else:
             self.clock = LockstepClock(*parts, bar=bar)
         self.t0 = time.monotonic()
@@ -144,7 +158,7 @@ class Plant:
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
         if viz is not None:
             self.sup.on_event = viz.event
-        self.real = realfaults.RealFaults(getattr(args, "host_faults", None) or [], self.run,
+        self.real = realfaults.RealFaults(opts.host_faults, self.run,
                                           on_event=viz.event if viz is not None else None,
                                           alive=lambda: set(self.sup.alive))
 
@@ -208,7 +222,7 @@ class Plant:
             if ready and all(self.port.reaches(i) for i in range(self.scn.n_robots)):
                 break
             now = time.monotonic()
-            if now - t0 > self.args.startup_timeout:
+            if now - t0 > self.opts.startup_timeout:
                 with run.lock:
                     missing = sup.never_joined()
                     on_the_way = sorted(set(missing) & self.starting)
@@ -269,7 +283,7 @@ class Plant:
         logger.info("run %s waiting for %d agents", self.run_id, self.scn.n_robots)
         self.start()
         if self.realtime:
-            if not getattr(self.args, "no_realtime_priority", False):
+            if not self.opts.no_realtime_priority:
                 self.priority = realtime_priority()
                 refused = [f"{who}: {got}" for who, got in self.priority.items() if got.startswith("no realtime")]
                 if refused:
@@ -277,8 +291,6 @@ class Plant:
                           file=sys.stderr)
             try:
                 self.clock.run_loop()
-            except Aborted as exc:
-                raise RunAborted(str(exc), exc.missing) from None
             finally:
                 scheduling.ordinary_thread()  # the run folder and the plots are no realtime work
         self.supervise()
@@ -294,7 +306,7 @@ class Plant:
             net = summary.link_summary(self.scn, self.intake, self.recorder, self.sup)
             res = self.recorder.result(complete=complete, wall_time_s=wall_s, network=net,
                                        missed=self.scn.network.active)
-            extra = summary.extra_fields(mode=self.args.mode, run_id=self.run_id, run=run, intake=self.intake,
+            extra = summary.extra_fields(mode=self.opts.mode, run_id=self.run_id, run=run, intake=self.intake,
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
             if run.diverged_at is not None:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
@@ -329,37 +341,30 @@ def main(argv=None) -> int:
         if args.run is None:
             args.run = keys.new_run_id()
         keys.check_run_id(args.run)
-        scheme, tls = procargs.security(args, acl.PLANT)
-        listen = args.listen or [f"{scheme}/127.0.0.1:{procargs.DEFAULT_PORT}"]
-        rules = acl.for_process(scn, args.run, acl.PLANT) if tls else None
-        transport.session_config(args.zenoh_config, listen=listen, connect=args.connect, tls=tls,
-                                 access_control=rules)  # (a bad endpoint or setting is said now)
+        ep = startup.endpoints(scn, args.run, acl.PLANT, credentials=args.credentials, insecure=args.insecure,
+                               listen=args.listen or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"],
+                               connect=args.connect, zenoh_config=args.zenoh_config)
         if args.observe:
-            transport.session_config(args.zenoh_config, listen=[args.observe], tls=tls)
+            transport.session_config(args.zenoh_config, listen=[args.observe], tls=ep.tls)
         out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
+        session = startup.open_session(ep, scn)
+    except startup.SessionFailed as exc:
+        print(f"sim_server: error: {exc}", file=sys.stderr)
+        return EXIT_PORT_TAKEN if exc.taken else 2
     except (EtswarmError, ValueError) as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
-    try:
-        session = transport.open_session(args.zenoh_config, listen=listen, connect=args.connect, tls=tls,
-                                         access_control=rules, lease_s=scn.model.deployment.lease_s,
-                                         keep_alive=scn.model.deployment.keep_alive)
-    except Exception as exc:
-        taken = transport.port_taken(exc)
-        print(f"sim_server: error: cannot open the Zenoh session on {listen[0] if listen else '?'}"
-              + (" (the port is taken)" if taken else f" ({exc})"), file=sys.stderr)
-        return EXIT_PORT_TAKEN if taken else 2
     bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
     from viz import rerun_log
 
-    viz = rerun_log.process_logger(args, args.run, scn)
+    viz = rerun_log.process_logger(rerun_log.ViewerOptions.of(args, scn.dt), args.run, scn)
     if viz is not None:
         viz.static()
-    plant = Plant(args, scn, dsg, bar, viz=viz)
+    plant = Plant(Options.of(args), scn, dsg, bar, viz=viz)
     if args.observe:
         try:
-            plant.mirror.open(args.zenoh_config, args.observe, tls=tls,
-                              access_control=acl.for_mirror(args.run) if tls else None)
+            plant.mirror.open(args.zenoh_config, args.observe, tls=ep.tls,
+                              access_control=acl.for_mirror(args.run) if ep.tls else None)
         except Exception as exc:
             session.close()
             taken = transport.port_taken(exc)

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from etswarm.errors import RunAborted
 from etswarm.maths import actuator, noise
 from etswarm.engine import realtime
 from etswarm.runtime import stopping
@@ -20,14 +21,6 @@ from etswarm.network import links as netlinks
 
 HOUSEKEEPING_S = 0.02  # supervision at most this often [s]
 PROGRESS_EVERY = 256  # steps between progress-bar updates
-
-
-class Aborted(Exception):
-    """The run ended before its first step (``missing``: the agents to blame)."""
-
-    def __init__(self, reason, missing=()):
-        super().__init__(reason)
-        self.missing = list(missing)
 
 
 class RealtimeClock:
@@ -79,11 +72,11 @@ class RealtimeClock:
         while not self.ready.wait(0.05):
             stopping.check()
             if self.run.done.is_set():
-                raise Aborted(self.run.error, self.run.missing)
+                raise RunAborted(self.run.error, self.run.missing)
             if time.monotonic() > deadline:
                 with self.run.lock:
                     missing = sorted(set(self.presence.every_robot) - set(self.reports.got))
-                raise Aborted(f"agents {missing} never reported step 0", missing)
+                raise RunAborted(f"agents {missing} never reported step 0", missing)
 
     def run_loop(self) -> None:
         """Main thread, after start-up: integrate on the wall clock until the last step (or a failure)."""

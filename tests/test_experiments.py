@@ -59,7 +59,6 @@ def test_noise_changes_the_run_and_the_seed_changes_the_noise():
     np.testing.assert_array_equal(noisy.x, again.x)  # seeded: the same numbers every time
     assert not np.array_equal(noisy.x, other.x)
     # actuator noise moves a robot by sum(w) dt: the positions differ by about sqrt(k) sigma_u dt
-    scn = noisy.scenario
     drift = np.abs(noisy.x[-1] - quiet.x[-1]).max()
     assert 0 < drift < 1.0
 

@@ -75,11 +75,11 @@ class Net:
         self.scn, self.bus = scn, Bus()
         dsg = design(scn)
         args = plant_mod.parse_args([str(THESIS), "--run", "fuzz", "--quiet"])
-        self.plant = plant_mod.Plant(args, scn, dsg, port=PlantPort(self.bus))
+        self.plant = plant_mod.Plant(plant_mod.Options.of(args), scn, dsg, port=PlantPort(self.bus))
         self.robots = []
         for i in range(1, scn.n_robots + 1):
             a = robot_mod.parse_args([str(THESIS), "--id", str(i), "--run", "fuzz"])
-            r = robot_mod.Robot(a, scn, dsg, port=AgentPort(self.bus, i))
+            r = robot_mod.Robot(robot_mod.Options.of(a), scn, dsg, port=AgentPort(self.bus, i))
             r.heard = set(r.in_nb)
             self.robots.append(r)
         self.listeners = {j: [r for r in self.robots if j in r.in_nb] for j in range(1, scn.n_robots + 1)}

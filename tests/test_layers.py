@@ -105,3 +105,31 @@ def test_importing_the_library_loads_no_transport_or_viewer():
             "print(','.join(sorted(m for m in ('zenoh', 'msgpack', 'rerun') if m in sys.modules)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == ""
+
+
+def test_every_error_the_package_defines_is_an_etswarm_error_of_one_tree():
+    """One exception tree (etswarm/errors.py): every exception class of the project derives from EtswarmError
+    and is defined there."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import etswarm
+    from etswarm.errors import EtswarmError
+
+    found = {}
+    for info in pkgutil.walk_packages(etswarm.__path__, "etswarm."):
+        if info.name.endswith("__main__"):
+            continue
+        mod = importlib.import_module(info.name)
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if issubclass(cls, BaseException) and cls.__module__.split(".")[0] in PACKAGES:
+                found[f"{cls.__module__}.{cls.__qualname__}"] = cls
+    for pkg in ("agent", "sim_server", "viz"):
+        for path in (ROOT / pkg).glob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ClassDef) and any(getattr(b, "id", getattr(b, "attr", "")).endswith(
+                        ("Error", "Exception", "Aborted")) for b in node.bases):
+                    found[f"{pkg}.{path.stem}.{node.name}"] = None
+    assert found and all(cls is not None and issubclass(cls, EtswarmError) and cls.__module__ == "etswarm.errors"
+                         for cls in found.values()), sorted(found)

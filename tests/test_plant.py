@@ -42,7 +42,7 @@ class FakePort:
 def make_plant(scn, *extra, mode="lockstep"):
     args = plant_mod.parse_args([str(THESIS), "--run", "unit", "--quiet", "--mode", mode, *extra])
     port = FakePort()
-    return plant_mod.Plant(args, scn, design(scn), port=port), port
+    return plant_mod.Plant(plant_mod.Options.of(args), scn, design(scn), port=port), port
 
 
 class Agents:

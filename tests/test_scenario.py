@@ -4,7 +4,7 @@ import pytest
 from etswarm import scenario
 from etswarm.errors import ScenarioError
 
-from conftest import THESIS
+from conftest import ROOT, THESIS
 
 
 def test_the_thesis_scenario():
@@ -49,3 +49,38 @@ def test_errors_name_the_key():
         scenario.load(THESIS, overrides=["graph.kind=edges", "graph.edges=[[1, 5]]"])
     with pytest.raises(ScenarioError, match="shorter than one step"):
         scenario.load(THESIS, overrides=["duration=0.0001"])
+
+
+@pytest.mark.parametrize("sets, words", [
+    (['duration="3"'], "duration: expected a number, got '3' (a number in quotes is a string"),
+    (['tasks.centroid="yes"'], "tasks.centroid: expected true or false, got 'yes'"),
+    (["trigger.period=5.5"], "trigger.period: expected an integer, got 5.5"),
+    (["trigger.sigmaa=0.2"], "unknown key 'trigger.sigmaa' (did you mean 'trigger.sigma'?)"),
+    (["graph.knd=ring"], "unknown key 'graph.knd' (did you mean 'graph.kind'?)"),
+    (["robots.initial_positions=[[0,0],[1,1],[2,0]]"],
+     "robots.initial_positions gives 3 robots, but tasks.formation_shape.offsets gives 4 vertices"),
+])
+def test_a_config_error_names_the_right_key_in_words(sets, words):
+    with pytest.raises(ScenarioError) as err:
+        scenario.load(THESIS, overrides=sets)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_misspelt_section_is_named_with_the_right_one(tmp_path):
+    text = (ROOT / "config" / "thesis.toml").read_text().replace("[gains]", "[gain]")
+    (tmp_path / "s.toml").write_text(text)
+    with pytest.raises(ScenarioError, match=r"unknown key 'gain' \(did you mean 'gains'\?\)"):
+        scenario.load(tmp_path / "s.toml")
+
+
+def test_a_missing_include_names_the_file_that_includes_it(tmp_path):
+    (tmp_path / "a.toml").write_text('include = "gone.toml"\n')
+    with pytest.raises(ScenarioError, match=r"a\.toml: include = 'gone\.toml': file not found"):
+        scenario.load(tmp_path / "a.toml")
+
+
+def test_a_bundled_scenario_is_found_by_name_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert scenario.load("thesis").n_robots == 4 and scenario.load("faults-cut.toml").network.active
+    with pytest.raises(ScenarioError, match="did you mean thesis"):
+        scenario.load("thesys")

@@ -168,21 +168,35 @@ def open_stream(run_id: str, *, n_robots: int, dims: int = 2, save: str | None =
         return None
 
 
-def process_logger(args, run_id: str, scn):
-    """The :class:`RunLogger` of a run process (plant or agent) from its command line: a live viewer if
-    asked, its part file if given; None if neither."""
-    from etswarm.app import procargs
+class ViewerOptions:
+    """Where a run process's part of the recording goes (its command line's rerun flags; the parsed ``args``
+    stop at the process's ``main``)."""
 
-    live = bool(args.rerun_connect or args.spawn or args.serve)
-    save = args.rerun_part or (args.save if live else None)
+    def __init__(self, *, connect=None, spawn=False, serve=False, headless=False, part=None, save=None,
+                 every=1, background=False):
+        self.connect, self.spawn, self.serve, self.headless = connect, spawn, serve, headless
+        self.part, self.save, self.every, self.background = part, save, every, background
+
+    @classmethod
+    def of(cls, args, dt: float) -> "ViewerOptions":
+        from etswarm.app import procargs
+
+        # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
+        return cls(connect=args.rerun_connect, spawn=args.spawn, serve=args.serve, headless=args.headless,
+                   part=getattr(args, "rerun_part", None), save=args.save, every=procargs.rerun_every(args, dt),
+                   background=getattr(args, "mode", "lockstep") == "realtime")
+
+
+def process_logger(opts: ViewerOptions, run_id: str, scn):
+    """The :class:`RunLogger` of a run process (plant or agent): a live viewer if asked, its part file if given;
+    None if neither."""
+    live = bool(opts.connect or opts.spawn or opts.serve)
+    save = opts.part or (opts.save if live else None)
     if not (live or save):
         return None
-    rec = open_stream(run_id, n_robots=scn.n_robots, dims=scn.dims, save=save, connect=args.rerun_connect,
-                      spawn=args.spawn, serve=args.serve, headless=args.headless)
-    # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
-    background = getattr(args, "mode", "lockstep") == "realtime"
-    return (RunLogger(rec, scn, every=procargs.rerun_every(args, scn.dt), background=background)
-            if rec is not None else None)
+    rec = open_stream(run_id, n_robots=scn.n_robots, dims=scn.dims, save=save, connect=opts.connect,
+                      spawn=opts.spawn, serve=opts.serve, headless=opts.headless)
+    return RunLogger(rec, scn, every=opts.every, background=opts.background) if rec is not None else None
 
 
 def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int, dims: int = 2) -> Path | None:

@@ -93,24 +93,6 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     add_viewer(p, zenoh=True)  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
 
 
-def security(args, role: str) -> tuple[str, dict | None]:
-    """``(scheme, tls)`` of a run process from its command line: ``("tls", its TLS settings)`` with
-    ``--credentials``, ``("tcp", None)`` with ``--insecure``; EtswarmError if it is neither (or both)."""
-    from etswarm.wire import credentials
-    from etswarm.errors import EtswarmError
-
-    if args.insecure and args.credentials:
-        raise EtswarmError("give --credentials DIR or --insecure, not both")
-    if args.insecure:
-        return "tcp", None
-    if not args.credentials:
-        raise EtswarmError("give --credentials DIR (etswarm credentials CONFIG --out DIR issues them) or --insecure")
-    try:
-        return "tls", credentials.tls(args.credentials, role)
-    except ValueError as exc:
-        raise EtswarmError(str(exc)) from None
-
-
 class ConnectAction(argparse.Action):
     """``--connect [URL]``: rerun's viewer URL, or (where the process also speaks Zenoh) a Zenoh endpoint.
 

@@ -24,7 +24,7 @@ from etswarm.engine import batch, ensemble, points as point_kernel
 from etswarm.maths import detection, graph as graphs, stats, trigger as triggers
 from etswarm import resources, scenario
 from etswarm.maths.analysis import design
-from etswarm.errors import ScenarioError
+from etswarm.errors import ScenarioError, SweepSpecError
 from etswarm.maths.metrics import N_AGG
 from etswarm.engine.record import RunResult
 
@@ -34,10 +34,6 @@ ROW_FIGURES = ensemble.FIGURES  # the figures of a row, as summary.json holds th
 #: a row's detection figures (summary.json's ``detection``), in a sweep of a scenario with ``[detection]``
 DETECTION_FIGURES = ("false_alarms", "detection_delay_s")
 CHUNK = 32  # points per compiled call, the unit of progress and of distribution
-
-
-class SweepSpecError(ScenarioError):
-    """A ``--param`` that is not ``KEY=SPEC`` with a valid SPEC."""
 
 
 def parse_param(text: str) -> tuple[str, list]:
@@ -72,11 +68,22 @@ def parse_param(text: str) -> tuple[str, list]:
             values = np.geomspace(start, stop, count)
         else:
             values = np.linspace(start, stop, count)
-        return key, [float(f"{v:.12g}") for v in values]  # 0.6, not linspace's 0.6000000000000001
+        values = [float(f"{v:.12g}") for v in values]  # 0.6, not linspace's 0.6000000000000001
+        if all(_is_int(t) for t in nums[:2]) and all(v.is_integer() for v in values):
+            return key, [int(v) for v in values]  # integer ends, integer steps: integers (a period, a count)
+        return key, values
     values = [scenario.parse_value(v.strip()) for v in spec.split(",") if v.strip()]
     if not values:
         raise SweepSpecError(f"{where}: no values")
     return key, values
+
+
+def _is_int(text: str) -> bool:
+    try:
+        int(text)
+    except ValueError:
+        return False
+    return True
 
 
 def toml_value(v) -> str:

@@ -38,7 +38,7 @@ HOST_FAULTS = ("host_down", "host_partition")  # the kernel's, between real host
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=False, frozen=True, allow_inf_nan=False,
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False,
                               ser_json_inf_nan="constants")
 
 
@@ -140,7 +140,7 @@ class LinkParams(_Strict):
 class LinkOverride(LinkParams):
     from_: int = Field(alias="from", ge=1)
     to: int = Field(ge=1)
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, populate_by_name=True, allow_inf_nan=False,
                               ser_json_inf_nan="constants")
     jitter_steps: int | None = Field(default=None, ge=0)
     loss: float | None = Field(default=None, ge=0, le=1)
@@ -166,7 +166,7 @@ class FaultModel(_Strict):
     bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = None  # added to the applied input [m/s]
     gain: float | None = Field(default=None, ge=0, le=1e3)  # the applied input scaled (loss of effectiveness)
     stuck: bool | None = None  # the robot stops moving
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False,
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, populate_by_name=True, allow_inf_nan=False,
                               ser_json_inf_nan="constants")
 
 
@@ -419,16 +419,73 @@ def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
     return data
 
 
+_EXPECTED = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer",
+             "int_parsing": "an integer", "int_from_float": "an integer", "bool_type": "true or false",
+             "bool_parsing": "true or false", "string_type": "a string", "list_type": "a list", "dict_type": "a table",
+             "model_type": "a table", "model_attributes_type": "a table"}
+
+
+def _location(err) -> list:
+    """The user's key path of a pydantic error: its names and list indices, without pydantic's own tags."""
+    return [p for p in err["loc"] if not (isinstance(p, str) and (
+        p.startswith(("literal[", "function-")) or "[" in p or re.fullmatch(r"[A-Z]\w*Model", p)))]
+
+
+def _model_at(path: list):
+    """The pydantic model whose keys a table at ``path`` (names and indices) may hold, or None."""
+    import typing
+
+    model = ScenarioModel
+    for part in path:
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(part) if model is not None else None
+        if field is None:
+            return None
+        todo, found = [field.annotation], None
+        while todo and found is None:
+            t = todo.pop()
+            if isinstance(t, type) and issubclass(t, BaseModel):
+                found = t
+            else:
+                todo.extend(a for a in typing.get_args(t) if a is not type(None))
+        model = found
+    return model
+
+
+def _numeric(v) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return isinstance(v, str)
+
+
 def _format_validation(exc: ValidationError) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and (
-        p.startswith(("literal[", "function-")) or "[" in p or re.fullmatch(r"[A-Z]\w*Model", p))))
-    msg = err["msg"].removeprefix("Value error, ")
+    """One line for a scenario's validation errors: an unknown key first (with the closest known one: a
+    misspelt key also makes its right name missing), then the first other error, in words."""
+    import difflib
+
+    errors = exc.errors()
+    extra = [e for e in errors if e["type"] == "extra_forbidden"]
+    err = extra[0] if extra else errors[0]
+    path = _location(err)
+    loc = ".".join(str(p) for p in path)
     if err["type"] == "extra_forbidden":
-        return f"unknown key {loc!r}"
+        model = _model_at(path[:-1])
+        known = [f.alias or name for name, f in model.model_fields.items()] if model is not None else []
+        close = difflib.get_close_matches(str(path[-1]), known, n=1, cutoff=0.6)
+        hint = f" (did you mean {'.'.join([*map(str, path[:-1]), close[0]])!r}?)" if close else (
+            f" (the keys here: {', '.join(known)})" if known else "")
+        return f"unknown key {loc!r}{hint}"
     if err["type"] == "missing":
         return f"missing key {loc!r}"
     got = err.get("input")
+    if err["type"] in _EXPECTED and not isinstance(got, dict | list):
+        quoted = " (a number in quotes is a string: write it without them)" if _numeric(got) and \
+            _EXPECTED[err["type"]] in ("a number", "an integer") else ""
+        return f"{loc}: expected {_EXPECTED[err['type']]}, got {got!r}{quoted}"
+    msg = err["msg"].removeprefix("Value error, ")
     if err["type"] not in ("value_error",) and not isinstance(got, dict | list):
         msg = f"{msg} (got {got!r})"
     return f"{loc}: {msg}"
@@ -593,6 +650,10 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
             if arr.ndim == 2:
                 arr = np.broadcast_to(_array(arr, (n_robots, n), "robots.initial_estimates"), (n_robots, n_robots, n))
             xhat0 = _array(arr, (n_robots, n_robots, n), "robots.initial_estimates").copy()
+        given = m.tasks.formation_shape.offsets
+        if not isinstance(pos, RandomModel) and len(given) != n_robots:  # which key sets N: the positions
+            raise ScenarioError(f"robots.initial_positions gives {n_robots} robots, but tasks.formation_shape.offsets "
+                                f"gives {len(given)} vertices: one offset per robot")
         offsets = _array(m.tasks.formation_shape.offsets, (n_robots, n),
                          f"tasks.formation_shape.offsets (N = {n_robots} robots, dims = {n})")
         p = m.tasks.centroid_path

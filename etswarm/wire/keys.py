@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 import secrets
 
-from etswarm.errors import EtswarmError
+from etswarm.errors import RunIdError
 
 PREFIX = "etswarm"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -17,10 +17,6 @@ _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 def new_run_id() -> str:
     return "run-" + secrets.token_hex(4)
-
-
-class RunIdError(EtswarmError, ValueError):
-    """A run id that cannot name Zenoh keys."""
 
 
 def check_run_id(run: str) -> str:

@@ -21,19 +21,13 @@ from threading import local
 import msgpack
 import numpy as np
 
+from etswarm.errors import WireError
+
 SCHEMA_VERSION = 1
 KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye", "status")
 REASONS = ("malformed", "version", "kind", "shape", "nonfinite", "foreign_sender", "sender_mismatch",
            "stale", "duplicate", "gap", "out_of_range", "future", "bad_time", "overflow")
 F64 = np.dtype("<f8")  # every array on the wire
-
-
-class WireError(ValueError):
-    """A rejected message; ``reason`` names why (one of :data:`REASONS`)."""
-
-    def __init__(self, reason: str, detail: str = ""):
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
 
 
 @dataclass(slots=True)

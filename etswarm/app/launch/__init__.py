@@ -9,7 +9,8 @@ starts rerun viewers, :mod:`~etswarm.app.launch.deployment` writes the commands 
 
 from etswarm.app.launch.orchestrate import LaunchOptions, launch
 from etswarm.app.launch.plan import Plan, make_plan, shell_plan
-from etswarm.app.launch.ports import PortBlock, PortTaken, pick_ports, port_free, ports_needed
+from etswarm.app.launch.ports import PortBlock, pick_ports, port_free, ports_needed
+from etswarm.errors import PortTaken
 from etswarm.app.launch.supervise import run
 from etswarm.app.launch.viewers import EXIT_PORT_TAKEN, VIEWER_URL, record_run, serve_web, spawn_viewer
 from etswarm.app.launch.deployment import deployment_guide

@@ -15,7 +15,7 @@ from etswarm import scenario
 from etswarm.app import procargs
 from etswarm.app.launch import plan as plans
 from etswarm.app.launch import ports, supervise, viewers
-from etswarm.errors import EtswarmError
+from etswarm.errors import EtswarmError, PortTaken
 
 logger = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say) -> int:
                     _hosts_done(dep, plan)
             _realtime_verdict(plan, say)
             return status
-        except ports.PortTaken as exc:
+        except PortTaken as exc:
             if o.port is not None:
                 raise EtswarmError(f"{exc}; give another --port") from None
             out = plan.out

@@ -14,14 +14,6 @@ PORT_STEP = 100
 LOCK_DIR = Path(os.environ.get("XDG_RUNTIME_DIR") or "/tmp") / "etswarm-ports"
 
 
-class PortTaken(EtswarmError):
-    """A run process found its listen port taken (by another program) after the plan chose it."""
-
-    def __init__(self, port: int, who: str):
-        super().__init__(f"port {port} ({who}) was taken by another program")
-        self.port, self.who = port, who
-
-
 def port_free(port: int, host: str = "127.0.0.1") -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

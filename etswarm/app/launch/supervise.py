@@ -13,7 +13,7 @@ from pathlib import Path
 from etswarm import scenario
 from etswarm.app import procargs
 from etswarm.app.launch.plan import Plan
-from etswarm.app.launch.ports import PortTaken
+from etswarm.errors import PortTaken
 from etswarm.maths.analysis import design
 from etswarm.outputs import runfolder
 from etswarm.runtime import stopping
