@@ -1,4 +1,4 @@
-"""``python -m agent CONFIG --id I``: one robot as a Zenoh process (SPEC §6, lockstep mode)."""
+"""``python -m agent CONFIG --id I``: one robot as a Zenoh process (docs/guide/launch.md, lockstep mode)."""
 
 from etswarm.runtime import stopping
 

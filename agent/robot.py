@@ -5,7 +5,7 @@ only, and to the run's control key; it publishes its estimate when its trigger
 fires and its input to the plant every tick. It never receives another
 robot's true position.
 
-The tick runs in whichever Zenoh callback completes what SPEC §3 needs at that
+The tick runs in whichever Zenoh callback completes what docs/how-it-is-computed.md needs at that
 step (the plant's state, plus every in-neighbour broadcast the tick's counts
 announce), under one lock, so no thread hand-off sits in the loop. In the
 realtime mode it runs on each state as it arrives, with whatever estimates
@@ -108,7 +108,7 @@ class Robot:
         self.local = LocalAgent(scn, self.rid - 1, dsg)
         self.in_nb = [int(j) + 1 for j in self.local.in_neighbours]  # 1-based
         self.run = keys.check_run_id(opts.run)
-        # realtime mode (SPEC §6): act on whatever has arrived; measure transport latency and information age
+        # realtime mode (docs/guide/launch.md): act on whatever has arrived; measure transport latency and information age
         self.realtime = opts.mode == "realtime"
         ahead = int(opts.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
         self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims), steps=scn.steps, ahead=ahead)
@@ -262,7 +262,7 @@ class Robot:
         return True
 
     def _advance(self):
-        """Run the waiting plant message if everything SPEC §3 makes usable at its step has arrived (lock held).
+        """Run the waiting plant message if everything docs/how-it-is-computed.md makes usable at its step has arrived (lock held).
 
         ``self.state``: (kind, step, own position (array or raw bytes), the in-neighbours' counts, meta)."""
         kind, k, x, counts, meta = self.state
@@ -309,7 +309,7 @@ class Robot:
                 self.viz.close()
             self._end(0, None)
         else:  # stop
-            self.local.deliver(k)  # the last step has its delivery too (SPEC §3), and its detector step
+            self.local.deliver(k)  # the last step has its delivery too (docs/how-it-is-computed.md), and its detector step
             self.local.detect(k, x)
             if self.realtime:  # neighbours' last broadcasts may still be in flight; take them, then leave
                 threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
@@ -326,7 +326,7 @@ class Robot:
         """Report to the plant, then broadcast if the trigger of the next step fired.
 
         The report first: the plant's tick waits for it, while a broadcast is used only at the next step,
-        whose tick carries the count a receiver waits for (SPEC §6)."""
+        whose tick carries the count a receiver waits for (docs/guide/launch.md)."""
         lo = self.local
         meta = (lo.broadcasts, fired, lo.missed(), lo.dnorm[0], lo.thr[0])
         if self.detect:  # with the detector's residual norms and alarm of this step, for the record

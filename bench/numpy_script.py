@@ -4,7 +4,7 @@ What a researcher writes from the thesis's listings 3.1-3.3 without etswarm:
 stacked vectors, the task matrices J1, J2 and their pseudo-inverses, one Python
 loop per step and per agent, the estimation-error trigger (2.69), the run's
 arrays saved to an ``.npz``. Robots, graph, gains and λ_M are the thesis
-scenario's (SPEC §5), written out here so that the script imports nothing of
+scenario's (docs/getting-started.md), written out here so that the script imports nothing of
 etswarm.
 
     python bench/numpy_script.py [OUT.npz]

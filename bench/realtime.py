@@ -1,4 +1,4 @@
-"""Realtime-mode figures (SPEC §6): deadline misses, transport latency, information age and the final errors
+"""Realtime-mode figures (docs/guide/launch.md): deadline misses, transport latency, information age and the final errors
 against the batch engine at the same step, for the thesis scenario with N = 4, 8, 16 robots (ring).
 
     python bench/realtime.py [--sizes 4,8,16] [--dts 0.002] [--duration 12] [--repeat 1] [--recording on|off|both]

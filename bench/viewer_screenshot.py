@@ -1,6 +1,6 @@
 """Serve a run's recording to rerun's web viewer and take a headless-Chromium screenshot of it.
 
-    python bench/viewer_screenshot.py RUN_DIR --out docs/viewer-2d.png [--until 5.2] [--wait 40] [--size 1600x900]
+    python bench/viewer_screenshot.py RUN_DIR --out docs/img/viewer-2d.png [--until 5.2] [--wait 40] [--size 1600x900]
     python bench/viewer_screenshot.py RECORDING.rrd --out shot.png
 
 With a run folder and ``--until S`` the recording is made afresh up to simulated time S

@@ -1,7 +1,8 @@
-"""Draw the README's figures from the library (python docs/figures.py): what noise does to each trigger.
+"""Draw the figures of the README and the docs from the library (python docs/figures.py).
 
-Writes docs/noise-triggers.png: the broadcast rate of the thesis scenario over time, for the estimation-error
-and the Lyapunov triggers, without noise and with measurement noise on each robot's own position.
+Writes docs/img/paths.png (the thesis run's paths, as its run folder draws them) and docs/img/noise-triggers.png:
+the broadcast rate of the thesis scenario over time, for the estimation-error and the Lyapunov triggers,
+without noise and with measurement noise on each robot's own position.
 """
 
 from pathlib import Path
@@ -28,7 +29,18 @@ def rate(res):
     return (np.arange(n) + 0.5) * w * res.scenario.dt, 100 * f[: n * w].reshape(n, w).mean(axis=1)
 
 
+def paths():
+    """The thesis run's paths figure, drawn by the run folder's own code."""
+    import etswarm
+
+    run = etswarm.simulate("thesis")
+    out = HERE / "img" / "paths.png"
+    run.figure("paths").savefig(out, dpi=110)
+    print(out)
+
+
 def main():
+    paths()
     runs = {
         "estimation_error": [("no noise", [], "-"), (r"$\sigma_p$ = 1 cm", ["noise.position_std=0.01"], "--"),
                              (r"$\sigma_p$ = 5 cm", ["noise.position_std=0.05"], ":")],
@@ -51,7 +63,7 @@ def main():
     axes[0].set_ylabel(f"broadcasts [% of robot-steps, {WINDOW_S:g} s windows]")
     fig.suptitle("Measurement noise and the triggers (thesis scenario, 4 robots, dt = 1 ms)", fontsize=11)
     fig.tight_layout()
-    out = HERE / "noise-triggers.png"
+    out = HERE / "img" / "noise-triggers.png"
     fig.savefig(out, dpi=130)
     print(out)
 

@@ -1,4 +1,4 @@
-"""``python -m sim_server CONFIG``: the plant server of a distributed run (SPEC §6)."""
+"""``python -m sim_server CONFIG``: the plant server of a distributed run (docs/guide/launch.md)."""
 
 from etswarm.runtime import stopping
 

@@ -1,4 +1,4 @@
-"""The plant's intake: every message on the agents' input keys, read, checked against the run and counted (SPEC §9).
+"""The plant's intake: every message on the agents' input keys, read, checked against the run and counted (docs/reference/rejections.md).
 
 :meth:`Intake.read` takes a payload from robot ``who``'s input key and gives
 what it is: a tick's report (the values of :func:`etswarm.wire.layout.input_layout`),

@@ -1,4 +1,4 @@
-"""The lockstep clock (SPEC §6): a step ends when every agent present has reported it; then the plant integrates.
+"""The lockstep clock (docs/guide/launch.md): a step ends when every agent present has reported it; then the plant integrates.
 
 Each tick runs in the callback of the report that completes it (under the
 run's lock, no thread hand-off): integrate with the crash policy, send the

@@ -1,4 +1,4 @@
-"""The plant server: true positions, the clock and the recorder of a distributed run, over Zenoh (SPEC §6).
+"""The plant server: true positions, the clock and the recorder of a distributed run, over Zenoh (docs/guide/launch.md).
 
 It publishes agent i's own position on ``etswarm/<run>/plant/<i>/state``
 (to agent i only), collects inputs from ``etswarm/<run>/agent/<i>/input``,

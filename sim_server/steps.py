@@ -143,7 +143,7 @@ class TickReports:
 
 
 class StepRecorder:
-    """Records step k (SPEC §3: after sub-step 1, before sub-step 4) from the plant's positions and the tick's
+    """Records step k (docs/how-it-is-computed.md: after sub-step 1, before sub-step 4) from the plant's positions and the tick's
     reports, into the run's :class:`etswarm.engine.record.Recorder` and the live viewer.
 
     Steps are copied into a chunk the compiled recorder takes every :data:`REC_CHUNK` steps, at the last

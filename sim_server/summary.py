@@ -55,7 +55,7 @@ def link_summary(scn, intake, recorder, supervisor) -> dict:
 
 def extra_fields(*, mode: str, run_id: str, run, intake, reports, outbox, error: str | None = None,
                  missing=()) -> dict:
-    """The fields a launched run adds to ``summary.json`` (SPEC §8): mode, messages, timings."""
+    """The fields a launched run adds to ``summary.json`` (docs/reference/run-folder.md): mode, messages, timings."""
     msgs, rejected = messages(intake, reports, outbox)
     finals = sorted(intake.finals.items())
     startup = {"plant": run.startup_s, **{str(i): m.get("startup_s") for i, m in finals}}

@@ -1,4 +1,4 @@
-"""The plant's agent supervisor: who is there, who went silent, and fresh agents for crash faults (SPEC §6, §9).
+"""The plant's agent supervisor: who is there, who went silent, and fresh agents for crash faults (docs/guide/launch.md, §9).
 
 It keeps the agents' presence (liveliness), reads the crash schedule
 (:attr:`etswarm.network.schedule.Network.down` / ``restart``), decides when a missing

@@ -1,4 +1,4 @@
-"""The realtime clock (SPEC §6): the plant integrates on the wall clock at dt with the newest input of each agent.
+"""The realtime clock (docs/guide/launch.md): the plant integrates on the wall clock at dt with the newest input of each agent.
 
 Step k is due at ``t0 + k·dt`` (:class:`etswarm.engine.realtime.DeadlineClock`); the
 main thread sleeps between steps, the callbacks only keep the newest report of

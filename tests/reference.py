@@ -1,4 +1,4 @@
-"""An independent, deliberately plain implementation of SPEC §2-§4 for the tests.
+"""An independent, deliberately plain implementation of docs/how-it-is-computed.md-§4 for the tests.
 
 Stacked vectors, dense matrices built here with np.kron and np.linalg.pinv,
 one Python loop per step. It shares no code with etswarm's engines: only the
@@ -9,7 +9,7 @@ import numpy as np
 
 
 def run(scn, lambda_m, mu, network=False):
-    """SPEC §3 step by step; with ``network``, SPEC §7's delay, jitter, loss and cuts per link, drawn from
+    """docs/how-it-is-computed.md step by step; with ``network``, docs/guide/faults.md's delay, jitter, loss and cuts per link, drawn from
     ``default_rng([seed, j, i])`` (one loss draw, then one jitter draw, per broadcast of j)."""
     N, n, dt, K = scn.n_robots, scn.dims, scn.dt, scn.steps
     I = np.eye(n)

@@ -13,7 +13,7 @@ def _count(values, target, tol=1e-7):
 
 @pytest.mark.parametrize("n_robots,dims,k1,k2", [(3, 2, 1.0, 2.5), (4, 2, 0.7, 1.9), (5, 3, 2.0, 0.5), (6, 1, 1.3, 3.1)])
 def test_minus_kc_star_spectrum(n_robots, dims, k1, k2):
-    """SPEC §2 / thesis §2.2.7: Nn eigenvalues at 0, (N-1)n at -k1, (N-1)²n at -k2 (full N²n matrix)."""
+    """docs/how-it-is-computed.md / thesis §2.2.7: Nn eigenvalues at 0, (N-1)n at -k1, (N-1)²n at -k2 (full N²n matrix)."""
     m = -analysis.kc_star(n_robots, dims, k1=k1, k2=k2, s1=1, s2=1).toarray()
     assert m.shape == (n_robots**2 * dims,) * 2
     ev = np.linalg.eigvals(m)

@@ -1,4 +1,4 @@
-"""The batch engine: SPEC §3 step by step, against a hand-worked case and an independent implementation."""
+"""The batch engine: docs/how-it-is-computed.md step by step, against a hand-worked case and an independent implementation."""
 
 import numpy as np
 import pytest

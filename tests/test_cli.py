@@ -30,7 +30,8 @@ def _assert_one_line_error(proc, *needles):
 @pytest.mark.parametrize("sets,needles", [
     (["foo=1"], ["unknown key", "foo"]),
     (["trigger.sgima=0.3"], ["unknown key", "trigger.sgima"]),
-    (["robots.initial_positions=[[0, 0], [1, 1], [2, 0]]"], ["tasks.formation_shape.offsets", "[3, 2]"]),
+    (["robots.initial_positions=[[0, 0], [1, 1], [2, 0]]"],
+     ["robots.initial_positions gives 3 robots", "tasks.formation_shape.offsets gives 4"]),
     (["robots.initial_positions=[[0, 0, 1], [1, 1, 1], [2, 0, 1], [1, 1, 1]]"], ["robots.initial_positions", "[4, 2]"]),
     (["graph.kind=edges", "graph.edges=[[1, 2], [2, 3], [3, 4]]"], ["not strongly connected", "robot 2 to robot 1"]),
     (["graph.kind=adjacency", "graph.adjacency=[[0, 1], [1, 0]]"], ["graph.adjacency", "[4, 4]"]),
@@ -147,7 +148,7 @@ def test_headline_of_a_run_that_never_stepped():
                     "estimation -, centroid -, formation -")
 
 
-# ----------------------------------------------------------------------------- hostile and careless input (SPEC §9)
+# ----------------------------------------------------------------------------- hostile and careless input (docs/reference/rejections.md)
 
 RAGGED = "[[0, 0], [0.5], [1, 0.5], [0.6, 0.7]]"
 

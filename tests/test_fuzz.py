@@ -164,7 +164,7 @@ def mutate(rng: random.Random, kind: str, robot: int, captured: bytes, scn) -> t
         other = rng.choice([r for r in range(1, scn.n_robots + 1) if r != robot])
         return kind, other, captured
     elif choice == 12:  # (a plant message names no receiver: moved to another key it would be a forgery that
-        return kind, robot, captured[:-1]  # only the transport can refuse, SPEC §6 "Trust"; cut it short instead)
+        return kind, robot, captured[:-1]  # only the transport can refuse, docs/guide/launch.md "Trust"; cut it short instead)
     else:  # a control message that is not the plant's stop
         bad = rng.choice([wire.encode("stop", 3, 0, 0, reason="forged"), wire.encode("state", 0, 0, 0),
                           wire.encode("stop", 0, 0, 0, reason="x" * 600), b"\xc1"])

@@ -1,4 +1,4 @@
-"""Hostile input against real launches (SPEC §9): forged messages, a stalled observer, colliding launches, a
+"""Hostile input against real launches (docs/reference/rejections.md): forged messages, a stalled observer, colliding launches, a
 killed plant, Ctrl-C at any moment. Real processes, real Zenoh sessions on loopback."""
 
 import json
@@ -201,8 +201,10 @@ def _launch_beside_a_port_thief(cli, launch, base, tmp_path, run_id, monkeypatch
         err = capsys.readouterr().err
         assert code == 2 and f"port {base + 2} (agent 2's) is taken" in err
         # the launcher's check misses it (the program took it just after): agent 2 finds it taken, the run moves
-        real = launch.port_free
-        monkeypatch.setattr(launch, "port_free", lambda p, host="127.0.0.1": True if p == base + 2 else real(p, host))
+        from etswarm.app.launch import ports
+
+        real = ports.port_free
+        monkeypatch.setattr(ports, "port_free", lambda p, host="127.0.0.1": True if p == base + 2 else real(p, host))
         monkeypatch.setattr(cli.procargs, "DEFAULT_PORT", base)
         code = cli.main(["launch", str(e2e.THESIS), "--out", str(tmp_path / "run"), "--run", run_id, "--quiet",
                          "--no-plots", "--no-rerun", "--set", "duration=0.5"])

@@ -1,4 +1,4 @@
-"""N LocalAgents stepped in-process with SPEC §3 delivery equal the batch engine bit for bit."""
+"""N LocalAgents stepped in-process with docs/how-it-is-computed.md delivery equal the batch engine bit for bit."""
 
 import numpy as np
 import pytest
@@ -90,7 +90,7 @@ def test_agents_applying_the_network_model_on_receipt_equal_the_batch_engine(net
         xs.append(x.copy())
         fired.append(f)
     for a in agents:
-        a.deliver(scn.steps)  # the last step has its delivery too (SPEC §3)
+        a.deliver(scn.steps)  # the last step has its delivery too (docs/how-it-is-computed.md)
     np.testing.assert_array_equal(np.array(fired), res.fired)
     np.testing.assert_array_equal(np.array(xs), res.x)
     merged = {}

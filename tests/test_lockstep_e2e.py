@@ -1,4 +1,4 @@
-"""End to end: the plant and one agent per robot as real processes over real Zenoh (SPEC §6).
+"""End to end: the plant and one agent per robot as real processes over real Zenoh (docs/guide/launch.md).
 
 Lockstep mode must equal the batch engine: same positions and errors to 1e-9,
 the same trigger decision at every step, and message counts that an
@@ -360,7 +360,7 @@ def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
      'robots.initial_estimates={random = "normal", mean = "true", std = 0.5}'],
 ])
 def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, sets):
-    """SPEC §7 in both engines: same trajectories, decisions and message accounting with every fault kind."""
+    """docs/guide/faults.md in both engines: same trajectories, decisions and message accounting with every fault kind."""
     args = [a for s in ["duration=1.5", *sets] for a in ("--set", s)]
     proc = e2e.run_launch(tmp_path / "run", run_id, *args, "--trigger", "always")
     assert proc.returncode == 0, proc.stderr

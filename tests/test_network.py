@@ -1,4 +1,4 @@
-"""The network model and fault schedule (SPEC §7) in the batch engine."""
+"""The network model and fault schedule (docs/guide/faults.md) in the batch engine."""
 
 import shutil
 import subprocess

@@ -109,7 +109,7 @@ def run_in_process(scn, plant, port):
 @pytest.mark.parametrize("kind,noisy", [("estimation_error", False), ("always", False), ("lyapunov", False),
                                         ("estimation_error", True), ("lyapunov", True)])
 def test_the_lockstep_clock_equals_the_batch_engine(kind, noisy):
-    """(With noise: the agents measure and the plant actuates with the batch engine's draws, SPEC §2.)"""
+    """(With noise: the agents measure and the plant actuates with the batch engine's draws, docs/how-it-is-computed.md.)"""
     scn = short_thesis(0.3, trigger=kind, set={"noise.position_std": 0.02, "noise.input_std": 0.05} if noisy else {})
     plant, port = make_plant(scn)
     run_in_process(scn, plant, port)

@@ -1,4 +1,4 @@
-"""End to end, realtime mode (SPEC §6): the plant on the wall clock, agents acting on what has arrived.
+"""End to end, realtime mode (docs/guide/launch.md): the plant on the wall clock, agents acting on what has arrived.
 
 Real plant and agent processes over real Zenoh on loopback. The realtime run is
 not bit-exact; it is compared with the batch engine at the same step with a
@@ -146,7 +146,7 @@ def test_a_realtime_run_records_the_same_rerun_entities_as_lockstep(tmp_path, ru
 
 
 def test_realtime_with_loss_and_a_crash_that_restarts(tmp_path, run_id):
-    """Loss, a delay, a cut, a partition and a crash with restart work in the realtime mode (SPEC §7)."""
+    """Loss, a delay, a cut, a partition and a crash with restart work in the realtime mode (docs/guide/faults.md)."""
     cfg = tmp_path / "faults.toml"
     cfg.write_text(f'include = "{REALTIME}"\nname = "rt-faults"\nduration = 5.0\n'
                    "[network]\nloss = 0.3\ndelay_ms = 20\n"

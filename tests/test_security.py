@@ -1,4 +1,4 @@
-"""Only graph neighbours talk (SPEC §6, "Trust"): per-run identities, TLS with mutual authentication and access
+"""Only graph neighbours talk (docs/guide/launch.md, "Trust"): per-run identities, TLS with mutual authentication and access
 control derived from the graph. The access control is checked rule by rule against the graph; the rest against
 real secure launches (real processes, real TLS), which must still equal simulate."""
 

@@ -1,4 +1,4 @@
-"""The wire decoder rejects every kind of bad message (SPEC §9) and names why."""
+"""The wire decoder rejects every kind of bad message (docs/reference/rejections.md) and names why."""
 
 import msgpack
 import numpy as np
@@ -192,7 +192,7 @@ def _plain(body):
 
 @pytest.mark.parametrize("case", range(8))
 def test_a_layout_writes_the_specs_msgpack_map(case):
-    """Read back by msgpack itself: the map of SPEC §6 with every field, arrays as raw float64 bytes + shape."""
+    """Read back by msgpack itself: the map of docs/guide/launch.md with every field, arrays as raw float64 bytes + shape."""
     layout, values, want = _layouts()[case]
     payload = layout.encode(*values)
     assert len(payload) == layout.size

@@ -1,4 +1,4 @@
-"""rerun logging of a run: one recording per run, each process logging its own part (SPEC §8).
+"""rerun logging of a run: one recording per run, each process logging its own part (docs/reference/run-folder.md).
 
 Entities (robots 1..N, links ``j-i``; 3-D archetypes when the scenario is 3-D, 2-D otherwise):
 
@@ -50,13 +50,22 @@ COUNT_NAMES = ("sent", "delivered", "lost", "cut", "stale", "dropped")  # (the a
 LEVELS = ("DEBUG", "INFO", "WARN", "ERROR")
 
 
-def colours(n: int) -> np.ndarray:
-    """One RGBA colour per robot (uint8, (N, 4))."""
-    import matplotlib
+# matplotlib's tab10, and viridis at nine stops: the figures' colours, without importing matplotlib here
+TAB10 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+         (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+VIRIDIS = [(68, 1, 84), (71, 45, 123), (59, 82, 139), (44, 114, 142), (33, 145, 140), (40, 174, 128),
+           (94, 201, 98), (173, 220, 48), (253, 231, 37)]
 
-    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
-    rgba = np.array([cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)])
-    return (rgba * 255).astype(np.uint8)
+
+def colours(n: int) -> np.ndarray:
+    """One RGBA colour per robot (uint8, (N, 4)): tab10 up to ten robots, viridis (interpolated) above."""
+    if n <= 10:
+        rgb = np.array(TAB10[:n], dtype=float)
+    else:
+        stops = np.array(VIRIDIS, dtype=float)
+        x = np.linspace(0.0, len(stops) - 1, n)
+        rgb = np.stack([np.interp(x, np.arange(len(stops)), stops[:, c]) for c in range(3)], axis=1)
+    return np.concatenate([np.round(rgb), np.full((n, 1), 255.0)], axis=1).astype(np.uint8)
 
 
 def link_name(j: int, i: int) -> str:
@@ -392,90 +401,136 @@ class RunLogger:
         the current positions, the fate of every message of the steps since the last frame (``fired_since``: who
         broadcast at each of them, with their ‖δ‖ and thresholds ``dn_since``, ``thr_since`` [m] for the log of
         broadcasts), crashed robots. The plant logs what the agents reported, so an agent needs no recording of
-        its own (a realtime agent adds its latency and information age)."""
+        its own (a realtime agent adds its latency and information age). One frame of :meth:`plant_frames`."""
         rows = (lambda a: None if a is None else np.array(a, dtype=float))
-        self._run(self._plant_frame, int(k), np.array(x, dtype=float), np.array(s1d, dtype=float), float(cen),
-                  float(form), np.array(est, dtype=float), np.array(fired_since, dtype=np.bool_),
-                  np.array(counts, dtype=float), rows(xhat), rows(dn_since), rows(thr_since))
+        self._run(self._plant_frames, np.array([int(k)]), np.array(x, dtype=float)[None],
+                  np.array(s1d, dtype=float)[None], np.array([float(cen)]), np.array([float(form)]),
+                  np.array(est, dtype=float)[None], np.array(counts, dtype=float)[None],
+                  np.array(fired_since, dtype=np.bool_), rows(dn_since), rows(thr_since),
+                  None if xhat is None else [np.array(xhat, dtype=float)])
 
-    def _plant_frame(self, k, x, s1d, cen, form, est, fired_since, counts, xhat, dn_since, thr_since):
-        scn, dt = self.scn, self.scn.dt
-        p = self._p(x)
-        for i in range(self.n):
-            self._buf(f"world/robots/{i + 1}/true", "points", k, p[i:i + 1])
-            self._buf(f"errors/estimation/{i + 1}", "scalar", k, float(est[i]))
-        k0, c0 = self.rate_prev
-        rate = (counts - c0) / ((k - k0) * dt) if k > k0 else np.zeros(self.n)
-        self.rate_prev = (k, counts)
-        for i in range(self.n):
-            self._buf(f"messages/per_second/{i + 1}", "scalar", k, float(rate[i]))
+    def plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn=None, thr=None, xhat=None):
+        """F frames at once, at steps ``ks`` (F,): positions ``x`` (F, N, n) [m], the desired centroid ``s1d``
+        (F, n) [m], the tracking errors ``cen``, ``form`` (F,) [m], the estimation errors ``est`` (F, N) [m], the
+        broadcasts so far ``counts`` (F, N); ``fired`` (R, N) who broadcast at every step from the one after the
+        previous frame to ``ks[-1]`` (with ``dn``, ``thr`` (R, N) [m]); ``xhat``: per frame (N, N, n) estimates
+        [m] or None. What :meth:`plant_frame` logs, frame by frame."""
+        self._run(self._plant_frames, np.asarray(ks, dtype=np.int64), np.asarray(x, dtype=float),
+                  np.asarray(s1d, dtype=float), np.asarray(cen, dtype=float), np.asarray(form, dtype=float),
+                  np.asarray(est, dtype=float), np.asarray(counts, dtype=float), np.asarray(fired, dtype=np.bool_),
+                  None if dn is None else np.asarray(dn, dtype=float),
+                  None if thr is None else np.asarray(thr, dtype=float), xhat)
+
+    def _plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn, thr, xhat):
+        scn, dt, n, nf = self.scn, self.scn.dt, self.n, len(ks)
+        p = self._p(x)  # (F, N, d)
+        steps = ks.tolist()
+        for i in range(n):
+            self._bufs(f"world/robots/{i + 1}/true", "points", steps, [p[f, i:i + 1] for f in range(nf)])
+            self._bufs(f"errors/estimation/{i + 1}", "scalar", steps, est[:, i].tolist())
+        k_prev = np.concatenate([[self.rate_prev[0]], ks[:-1]])
+        c_prev = np.concatenate([np.asarray(self.rate_prev[1], dtype=float)[None], counts[:-1]])
+        span = (ks - k_prev) * dt
+        rate = np.where((ks > k_prev)[:, None], (counts - c_prev) / np.where(span > 0, span, 1.0)[:, None], 0.0)
+        self.rate_prev = (int(ks[-1]), counts[-1])
+        for i in range(n):
+            self._bufs(f"messages/per_second/{i + 1}", "scalar", steps, rate[:, i].tolist())
         if scn.s1:
-            self._buf("world/desired/centroid", "points", k, self._p(s1d[None, :]))
-        self._buf("errors/centroid", "scalar", k, cen)
-        self._buf("errors/formation", "scalar", k, form)
-        self._network(k, p, fired_since)
-        if xhat is not None:
-            for i in range(self.n):
-                self._buf(f"world/estimates/{i + 1}", "points", k, self._p(xhat[i]))
-        self._broadcasts(k - len(fired_since) + 1, fired_since, dn_since, thr_since)
-        while self.next_event < len(self.schedule) and self.schedule[self.next_event][0] <= k:
-            ks, level, text = self.schedule[self.next_event]
-            self._buf("log/events", "text", ks, (text, level))
+            self._bufs("world/desired/centroid", "points", steps, [self._p(s1d[f][None, :]) for f in range(nf)])
+        self._bufs("errors/centroid", "scalar", steps, cen.tolist())
+        self._bufs("errors/formation", "scalar", steps, form.tolist())
+        k_first = int(ks[-1]) - len(fired) + 1
+        self._network(ks, p, fired, k_first)
+        for f, xh in enumerate(xhat or ()):
+            if xh is not None:
+                for i in range(n):
+                    self._buf(f"world/estimates/{i + 1}", "points", steps[f], self._p(xh[i]))
+        self._broadcasts(k_first, fired, dn, thr)
+        while self.next_event < len(self.schedule) and self.schedule[self.next_event][0] <= ks[-1]:
+            k_ev, level, text = self.schedule[self.next_event]
+            self._buf("log/events", "text", k_ev, (text, level))
             self.next_event += 1
-        self.trail.append(p.copy())
-        if len(self.trail) > self.trail_len:
-            self.trail.pop(0)
-        if self.frame_no % SLOW_EVERY == 0:
-            self._slow(k, s1d, np.stack(self.trail))
-        self.frame_no += 1
+        for f in range(nf):
+            self.trail.append(p[f].copy())
+            if len(self.trail) > self.trail_len:
+                self.trail.pop(0)
+            if (self.frame_no + f) % SLOW_EVERY == 0:
+                self._slow(steps[f], s1d[f], np.stack(self.trail))
+        self.frame_no += nf
         if len(self.frames.get("errors/centroid", ())) >= FLUSH_FRAMES:
             self._flush()
 
-    def _network(self, k, p, fired_since):
+    def _network(self, ks, p, fired, k_first):
+        """The network view of frames ``ks``: the links between the robots' positions ``p`` (F, N, d), every
+        message's fate (the link model replayed over ``fired``, rows from step ``k_first``), cut links, crashed
+        robots, and the per-link counts at the slow frames."""
         from etswarm.network import replay as rp
 
-        scn = self.scn
+        scn, nf = self.scn, len(ks)
         if self.replay is None:
             self.replay = rp.Replay(scn)
-        events = self.replay.advance(fired_since) if len(fired_since) else np.zeros((0, 4), dtype=np.int64)
         src, dst = self.links[:, 0], self.links[:, 1]
-        d = p[dst] - p[src]
-        span = np.linalg.norm(d, axis=1)
-        lane_w = 0.04 * float(span.mean()) if span.size else 0.0
+        d = p[:, dst] - p[:, src]  # (F, E, d)
+        lane_w = 0.04 * np.linalg.norm(d, axis=2).mean(axis=1) if len(src) else np.zeros(nf)
         # one geometry per frame: each link's arrow clear of the robots' markers at both ends, and its sideways
         # unit, so messages of different fates on one link take different lanes and never hide each other
-        origin, vector = p[src] + 0.1 * d, 0.8 * d
-        perp = np.stack([-d[:, 1], d[:, 0]] + ([np.zeros(len(d))] if self.d3 else []), axis=1)
-        perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-12)
+        origin, vector = p[:, src] + 0.1 * d, 0.8 * d
+        perp = np.stack([-d[..., 1], d[..., 0]] + ([np.zeros(d.shape[:2])] if self.d3 else []), axis=2)
+        perp /= np.maximum(np.linalg.norm(perp, axis=2, keepdims=True), 1e-12)
+        steps = ks.tolist()
+        self._bufs("world/network/links", "arrows", steps, [(origin[f], vector[f]) for f in range(nf)])
 
-        def arrows(e, lane=0):
-            return (origin[e] + (lane * lane_w) * perp[e] if lane else origin[e]), vector[e]
+        def arrows(f, e, lane=0):
+            return (origin[f, e] + (lane * lane_w[f]) * perp[f, e] if lane else origin[f, e]), vector[f, e]
 
-        self._buf("world/network/links", "arrows", k, (origin, vector))
         net = scn.network
         on = net is not None and net.active
-        blocked = np.flatnonzero(net.blocked[:, min(k, net.blocked.shape[1] - 1)]) if on else np.zeros(0, int)
-        self._sparse("world/network/cut", "arrows", k, arrows(blocked), len(blocked))
+        blocked = net.blocked[:, np.minimum(ks, net.blocked.shape[1] - 1)].T if on else np.zeros((nf, len(src)), bool)
+        self._sparse("world/network/cut", "arrows", steps,
+                     [arrows(f, np.flatnonzero(blocked[f])) for f in range(nf)], blocked.sum(axis=1))
+        # replay up to each frame that shows the per-link counts (a slow series, and the end), then the rest
+        slow = [f for f in range(nf) if (self.frame_no + f) % SLOW_EVERY == 0 or ks[f] == scn.steps]
+        events, counts, row = [], {}, 0
+        for f in [*slow, nf - 1]:
+            upto = int(ks[f]) - k_first + 1
+            if upto > row:
+                events.append(self.replay.advance(fired[row:upto]))
+                row = upto
+            if f in slow:
+                counts[f] = self.replay.counters.copy()
+        events = np.concatenate(events) if events else np.zeros((0, 4), dtype=np.int64)
+        frame_of = np.searchsorted(ks, events[:, rp.STEP], side="left")  # an event is shown at the next frame
         fate = events[:, rp.FATE]
         late = (fate == rp.DELIVERED) & (events[:, rp.STAMP] >= 0) & (events[:, rp.STAMP] < events[:, rp.STEP])
         masks = {"delivered": (fate == rp.DELIVERED) & ~late, "delivered_late": late, "lost": fate == rp.LOST,
                  "cut": fate == rp.CUT, "stale": fate == rp.STALE, "dropped": fate == rp.DROPPED}
         for name in FATES:
-            e = events[masks[name], rp.LINK]
-            self._sparse(f"world/network/messages/{name}", "arrows", k, arrows(e, LANES[name]), len(e))
-        gone = net.down[:, k] if on else np.zeros(self.n, dtype=bool)  # (until the fresh agent starts)
-        self._sparse("world/robots/crashed", "points", k, p[gone], int(gone.sum()))
-        if self.frame_no % SLOW_EVERY == 0 or k == scn.steps:  # (counts so far: a slow series, and the end)
-            counters = self.replay.counters
+            sel = masks[name]
+            at, links_ = frame_of[sel], events[sel, rp.LINK]
+            bounds = np.searchsorted(at, np.arange(nf + 1))
+            self._sparse(f"world/network/messages/{name}", "arrows", steps,
+                         [arrows(f, links_[bounds[f]:bounds[f + 1]], LANES[name]) for f in range(nf)],
+                         np.diff(bounds))
+        gone = net.down[:, ks].T if on else np.zeros((nf, self.n), dtype=bool)  # (until the fresh agent starts)
+        self._sparse("world/robots/crashed", "points", steps, [p[f][gone[f]] for f in range(nf)], gone.sum(axis=1))
+        for f, counters in counts.items():
             for e, (j, i) in enumerate(self.links):
-                self._buf(f"network/links/{link_name(j, i)}/counts", "vector", k, counters[e].astype(float))
+                self._buf(f"network/links/{link_name(j, i)}/counts", "vector", steps[f], counters[e].astype(float))
 
-    def _sparse(self, entity, kind, k, value, n):
-        """Buffer ``value`` (``n`` instances) only if it shows something or clears what the last one showed:
-        most frames have no lost, cut or stale message, and an empty frame costs as much to send as a full one."""
-        if n or self.shown.get(entity):
-            self._buf(entity, kind, k, value)
-        self.shown[entity] = n > 0
+    def _sparse(self, entity, kind, steps, values, counts):
+        """Buffer each frame's value only if it shows something (``counts``: its instances) or clears what the
+        frame before showed: most frames have no lost, cut or stale message, and an empty frame costs as much to
+        send as a full one."""
+        shown = self.shown.get(entity, False)
+        for k, v, c in zip(steps, values, counts):
+            if c or shown:
+                self._buf(entity, kind, k, v)
+            shown = bool(c)
+        self.shown[entity] = shown
+
+    def _bufs(self, entity, kind, steps, values):
+        self.kinds[entity] = kind
+        self.frames.setdefault(entity, []).extend(zip(steps, values))
 
     def _slow(self, k, s1d, path):
         import rerun as rr
@@ -606,27 +661,35 @@ def _schedule_events(scn) -> list:
 
 def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None) -> None:
     """A batch run's recording from its run folder's arrays (``timeseries.npz``): the same entities the
-    plant and the agents log live (``until``: its steps up to that one only)."""
+    plant and the agents log live, logged a block of frames at a time (``until``: its steps up to that one
+    only)."""
     lg = RunLogger(rec, scn, every=every)
     lg.static()
     t = ts["t"]
     n = t.size if until is None else min(t.size, int(until) + 1)
-    s1d, _ = scn.desired_centroid(t)
-    fired = ts["fired"]
+    s1d, _ = scn.desired_centroid(t[:n])
+    fired = ts["fired"][:n]
     cum = np.cumsum(fired, axis=0)
     xh_every, xhat = int(ts["xhat_every"]), ts["xhat"]
     dn, thr = ts.get("delta_norm"), ts.get("threshold")
+    detect = "residual" in ts and scn.detection is not None
+    frames = np.asarray(frame_steps(n - 1, every), dtype=np.int64)
+    block = FLUSH_FRAMES * 4
     prev = -1
-    for k in frame_steps(n - 1, every):
-        kept = xh_every and k % xh_every == 0 and k // xh_every < len(xhat)  # (estimates are kept at ~100 Hz)
-        lg.plant_frame(k, ts["x"][k], s1d[k], ts["centroid_error"][k], ts["formation_error"][k],
-                       ts["estimation_error"][k], fired[prev + 1:k + 1], cum[k],
-                       xhat=xhat[k // xh_every] if kept else None,
-                       dn_since=None if dn is None else dn[prev + 1:k + 1],
-                       thr_since=None if thr is None else thr[prev + 1:k + 1])
-        if "residual" in ts and scn.detection is not None:
-            lg.detection_frame(k, ts["residual"][k], ts["alarm"][prev + 1:k + 1], prev + 1)
-        prev = k
+    for b0 in range(0, len(frames), block):
+        ks = frames[b0:b0 + block]
+        rows = slice(prev + 1, int(ks[-1]) + 1)
+        kept = [xhat[k // xh_every] if xh_every and k % xh_every == 0 and k // xh_every < len(xhat) else None
+                for k in ks.tolist()]  # (estimates are kept at ~100 Hz)
+        lg.plant_frames(ks, ts["x"][ks], s1d[ks], ts["centroid_error"][ks], ts["formation_error"][ks],
+                        ts["estimation_error"][ks], cum[ks], fired[rows], None if dn is None else dn[rows],
+                        None if thr is None else thr[rows], kept)
+        if detect:
+            k_prev = prev
+            for k in ks.tolist():
+                lg.detection_frame(k, ts["residual"][k], ts["alarm"][k_prev + 1:k + 1], k_prev + 1)
+                k_prev = k
+        prev = int(ks[-1])
     lg.close()
 
 

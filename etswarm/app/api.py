@@ -67,7 +67,7 @@ def _bar(progress, *, dt=None, unit="steps"):
 
 def simulate(scenario="thesis", *, progress=False, record_every: int | None = None, on_slow_start=None,
              **values) -> Run:
-    """Run a scenario in the batch engine (SPEC §3: the whole team in one process).
+    """Run a scenario in the batch engine (docs/how-it-is-computed.md: the whole team in one process).
 
     Parameters
     ----------

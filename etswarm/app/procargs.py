@@ -79,7 +79,7 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
     p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep (exact, simulated time) or realtime (the wall clock, SPEC §6)")
+                   help="lockstep (exact, simulated time) or realtime (the wall clock, docs/guide/launch.md)")
     p.add_argument("--no-realtime-priority", action="store_true",
                    help="realtime mode: leave the scheduling as it is (by default the clock and the transport's "
                         "threads run at a realtime priority where the OS permits)")

@@ -1,4 +1,4 @@
-"""The in-process engine: every agent of the team in one array program (SPEC §3).
+"""The in-process engine: every agent of the team in one array program (docs/how-it-is-computed.md).
 
 At every step k, in this order:
 
@@ -49,7 +49,7 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_dot, offsets, ids,
                 topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det):
-    """Run steps ``k_begin .. k_end-1`` of SPEC §3 on the state arrays, in place.
+    """Run steps ``k_begin .. k_end-1`` of docs/how-it-is-computed.md on the state arrays, in place.
 
     Every part a run may lack is an argument that is None then, so that its code is pruned before numba
     types it and a run compiles only what it uses:
@@ -66,7 +66,7 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
       :func:`aggregate_step`, the same numbers). (Two arguments: numba prunes a branch on an argument that
       is None, never on one that is not);
     - ``net``: the link model and the fault schedule (:meth:`etswarm.network.links.LinkState.kernel_args`), or
-      None: a perfect network (SPEC §7);
+      None: a perfect network (docs/guide/faults.md);
     - ``noise_k``: (measurement, actuation) noise (:func:`etswarm.maths.noise.arrays`), or None: each agent
       works from its true own position and each robot applies its input exactly;
     - ``act``: the actuator faults (:meth:`etswarm.scenario.faultspec.Faults.arrays`), or None;
@@ -317,5 +317,5 @@ class BatchEngine:
 
 
 def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
-    """Run a scenario in the batch engine (SPEC §3) and return its records."""
+    """Run a scenario in the batch engine (docs/how-it-is-computed.md) and return its records."""
     return BatchEngine(scn, dsg=dsg).run(progress=progress)

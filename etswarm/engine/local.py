@@ -1,4 +1,4 @@
-"""One agent's share of SPEC §3, for the agent process: pure computation, no I/O.
+"""One agent's share of docs/how-it-is-computed.md, for the agent process: pure computation, no I/O.
 
 The same :mod:`etswarm.maths.observer`, :mod:`etswarm.maths.controller` and
 :mod:`etswarm.maths.trigger` functions the batch engine runs, called with a batch of
@@ -158,7 +158,7 @@ class LocalAgent:
                            self.act_faults)
 
     def _init_links(self, scn, robot):
-        """The link model of this agent's in-links (SPEC §7), applied on receipt as the batch engine does."""
+        """The link model of this agent's in-links (docs/guide/faults.md), applied on receipt as the batch engine does."""
         lk = graphs.links(scn.adjacency)
         mine = np.flatnonzero(lk[:, 1] == robot)  # sender order, like self.in_neighbours
         self.net_active = scn.network is not None and scn.network.active
@@ -168,7 +168,7 @@ class LocalAgent:
 
     def receive(self, sender: int, stamp: int, seq: int, value) -> None:
         """A broadcast of 0-based in-neighbour ``sender`` (its ``seq``-th, stamped ``stamp``) has arrived:
-        loss, cut, delay and jitter of the link decide when, if ever, it becomes usable (SPEC §7)."""
+        loss, cut, delay and jitter of the link decide when, if ever, it becomes usable (docs/guide/faults.md)."""
         steps = self.scn.steps
         if sender not in self.slot or not 0 <= stamp <= steps or not 0 <= seq <= steps:
             raise ValueError(f"a broadcast of robot {sender + 1} stamped {stamp}, seq {seq}: not one of this run "

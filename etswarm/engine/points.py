@@ -1,4 +1,4 @@
-"""Many runs of one structure in one compiled call: the sweeps' kernel (SPEC §3 on a batch of points).
+"""Many runs of one structure in one compiled call: the sweeps' kernel (docs/how-it-is-computed.md on a batch of points).
 
 :func:`run_points` steps P scenario points that share N, n, K, the graph, the
 trigger kind and the tasks, on a perfect network, with only the aggregates
@@ -36,7 +36,7 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
                 ids, in_ptr, link_src, out_ptr, out_links, out_counts, out_agg, out_final_est, out_final_c,
                 out_final_f):
     """Run P points of one structure (same N, n, K, graph, trigger kind and tasks, a perfect network)
-    together, with no per-step history: sweeps (SPEC §3 without a network model).
+    together, with no per-step history: sweeps (docs/how-it-is-computed.md without a network model).
 
     Why a second loop beside the batch engine's: the engine keeps one run's
     state as ``(M, N, n)`` and its inner loops run over robots and dimensions

@@ -1,4 +1,4 @@
-"""The realtime mode's clock and figures (SPEC §6): pure timing logic and statistics, no transport.
+"""The realtime mode's clock and figures (docs/guide/launch.md): pure timing logic and statistics, no transport.
 
 In the realtime mode the plant integrates on a monotonic wall clock: step k
 is due at ``t0 + k·dt`` (deadlines accumulate from ``t0``, so late steps never

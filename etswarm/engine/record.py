@@ -1,4 +1,4 @@
-"""The records of one run (SPEC §3, §8): what every engine keeps of every step, and the run's result.
+"""The records of one run (docs/how-it-is-computed.md, §8): what every engine keeps of every step, and the run's result.
 
 One :class:`Recorder` per run holds the per-step history and the running
 aggregates. The batch engine's compiled loop writes into its arrays
@@ -171,7 +171,7 @@ class Recorder:
 
 
 def diverged(scn, k: int) -> dict:
-    """``summary.json``'s ``diverged``: where the run left the scenario's bound (SPEC §9)."""
+    """``summary.json``'s ``diverged``: where the run left the scenario's bound (docs/reference/rejections.md)."""
     return {"step": int(k), "t": k * scn.dt, "bound_m": scn.divergence_bound_m,
             "message": f"the run diverged at step {k} (t = {k * scn.dt:g} s): a robot's position left "
                        f"±{scn.divergence_bound_m:g} m (is dt = {scn.dt:g} s too large for forward Euler?)"}

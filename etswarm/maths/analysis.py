@@ -195,7 +195,7 @@ def lyapunov_mu(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int,
 
 @dataclass(frozen=True)
 class Design:
-    """Design-time quantities handed to every agent before a run (SPEC §4)."""
+    """Design-time quantities handed to every agent before a run (docs/how-it-is-computed.md)."""
 
     lambda_M: float
     mu: float | None  # the μ the Lyapunov trigger uses; None for other triggers

@@ -1,4 +1,4 @@
-"""Per-step metrics of a run (SPEC §3, §8), shared by the batch engine, the sweeps and the plant server."""
+"""Per-step metrics of a run (docs/how-it-is-computed.md, §8), shared by the batch engine, the sweeps and the plant server."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
     ^i x̂' = k_o ( Σ_{j ∈ N_i} (^j x̂_held - ^i x̂) + Π_i (x - ^i x̂) ) + ^i û
 
-with the consensus term summed as differences (SPEC §2; listing 3.2), the
+with the consensus term summed as differences (docs/how-it-is-computed.md; listing 3.2), the
 held values being the last broadcasts of each in-neighbour that reached i,
 and ``Π_i x`` agent i's own measured position only.
 """
@@ -23,7 +23,7 @@ def rate(ko, c, u):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def euler(xh, dt, r):
-    """Forward Euler of one estimate component (SPEC §3 sub-step 4)."""
+    """Forward Euler of one estimate component (docs/how-it-is-computed.md sub-step 4)."""
     return xh + dt * r
 
 
@@ -91,7 +91,7 @@ def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
 
 @njit(cache=True, error_model="numpy")
 def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out):
-    """Sub-steps 3-4 of SPEC §3 for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
+    """Sub-steps 3-4 of docs/how-it-is-computed.md for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
 
     ``xhat`` is advanced in place; ``u_out[m]`` receives agent m's applied
     input ``u_i(t, ^i x̂)`` [m/s]. The same numbers as :func:`estimated_inputs`

@@ -1,4 +1,4 @@
-"""Event-triggering conditions (thesis §2.2.8-§2.2.9, SPEC §4): one interface for every trigger, built in or not.
+"""Event-triggering conditions (thesis §2.2.8-§2.2.9, docs/how-it-is-computed.md): one interface for every trigger, built in or not.
 
 | kind               | agent i broadcasts at t_k when                                  |
 |--------------------|-----------------------------------------------------------------|

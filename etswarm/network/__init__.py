@@ -1,4 +1,4 @@
-"""The link model and the fault schedule (SPEC §7): what happens to every message on every link, in every engine.
+"""The link model and the fault schedule (docs/guide/faults.md): what happens to every message on every link, in every engine.
 
 - :mod:`etswarm.network.schedule`: the scenario's ``[network]`` and ``[[faults]]``
   resolved into arrays (:class:`~etswarm.network.schedule.Network`), numpy only;

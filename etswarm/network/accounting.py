@@ -1,4 +1,4 @@
-"""The link model's counters and the message accounting of ``summary.json`` (SPEC §7, §8); plain Python.
+"""The link model's counters and the message accounting of ``summary.json`` (docs/guide/faults.md, §8); plain Python.
 
 Per link ``"j->i"`` (robots 1..N): messages ``sent``, ``delivered``, ``lost``,
 ``cut``, ``stale`` (an older stamp after a newer one), ``dropped`` (to an

@@ -1,7 +1,7 @@
-"""The per-link state and the compiled kernels of the link model (SPEC §7), and the crash policy.
+"""The per-link state and the compiled kernels of the link model (docs/guide/faults.md), and the crash policy.
 
 :func:`send` puts one broadcast onto a link (cut, dropped, lost, or in flight
-until usable); :func:`deliver` is sub-step 2 of SPEC §3 with a network model.
+until usable); :func:`deliver` is sub-step 2 of docs/how-it-is-computed.md with a network model.
 The batch engine runs them over every link, an agent process over its
 in-links (applying the model on receipt), the realtime mode on the wall clock.
 :func:`apply_crash_policy` is what a crashed robot does, in the batch engine
@@ -253,7 +253,7 @@ def missed(counters):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def apply_crash_policy(u, gone, hold_last, u_last):
-    """The crash policy (SPEC §7): the robot of each agent that is ``gone`` holds still (zero input), or with
+    """The crash policy (docs/guide/faults.md): the robot of each agent that is ``gone`` holds still (zero input), or with
     policy ``"last"`` (``hold_last``) keeps the input it applied last (``u_last``). ``u`` (N, n) is written."""
     for i in range(u.shape[0]):
         if gone[i]:

@@ -4,7 +4,7 @@ The link model is deterministic given the run's seed and the broadcasts
 (:mod:`etswarm.network.links`: a broadcast's draws are indexed by the
 sender's broadcast count), so replaying it on a run's ``fired`` record with
 the same kernels (:func:`~etswarm.network.links.send`,
-:func:`~etswarm.network.links.deliver`, the crash handling of SPEC §7 in the
+:func:`~etswarm.network.links.deliver`, the crash handling of docs/guide/faults.md in the
 batch engine's order) gives each message's fate on each link: the same
 counts as the run's accounting in the batch and lockstep engines. (In the
 realtime mode the plant's record holds at most one broadcast per robot and

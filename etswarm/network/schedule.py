@@ -1,4 +1,4 @@
-"""The scenario's link model and fault schedule, resolved into arrays (SPEC §7); numpy only.
+"""The scenario's link model and fault schedule, resolved into arrays (docs/guide/faults.md); numpy only.
 
 Per link j -> i (robots 1..N in files; links ordered as :func:`etswarm.maths.graph.links`):
 a fixed delay, a jitter drawn uniformly from 0..jitter_steps, an independent

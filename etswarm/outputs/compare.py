@@ -20,6 +20,7 @@ ENSEMBLE_FIGURE = {"broadcasts": "broadcasts", "delivered": "delivered", "lost":
                    "final_est": "final_estimation_error", "max_est": "max_estimation_error",
                    "final_centroid": "final_centroid_error", "final_formation": "final_formation_error"}
 NOT_DELIVERED = ("lost", "cut", "dropped")  # what did not get through (stale ones did, superseded)
+DETECTION = ("detect_s", "false_alarms")  # with fault detection: the team's detection delay [s], its false alarms
 
 
 def labels(runs: list[tuple[Path, dict]]) -> list[str]:
@@ -59,7 +60,9 @@ def row(run_dir: Path, summary: dict, ts: dict, label: str | None = None) -> dic
     lost = sum(net.get(c, 0) for c in NOT_DELIVERED) if net else 0
     worst = ts["estimation_error"].max(axis=1)
     f = summary["final"]
+    det = summary.get("detection")
     return {
+        **({"detect_s": det.get("detection_delay_s"), "false_alarms": det.get("false_alarms")} if det else {}),
         **head, "seeds": 1, "broadcasts": summary.get("broadcasts_total", sum(summary["broadcasts"])),
         "delivered": delivered, "lost": lost,
         "final_est": max(f["estimation_error"]) if f["estimation_error"] else None,
@@ -86,20 +89,27 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def columns(rows: list[dict]) -> tuple:
+    """The table's columns: :data:`COLUMNS`, and the detection figures when a run detects."""
+    return COLUMNS + (DETECTION if any(c in r for r in rows for c in DETECTION) else ())
+
+
 def table(rows: list[dict]) -> str:
-    """The rows as an aligned text table (errors in m, times in s; an ensemble's mean [95 % interval])."""
-    cells = [list(COLUMNS)] + [[_fmt(r[c]) for c in COLUMNS] for r in rows]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]
+    """The rows as an aligned text table (errors in m, times in s; an ensemble's mean [95 % interval]; with
+    fault detection the team's detection delay [s] and its false alarms)."""
+    cols = columns(rows)
+    cells = [list(cols)] + [[_fmt(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(cols))]
     lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
 
-def flat(r: dict) -> dict:
+def flat(r: dict, extra=()) -> dict:
     """A row with each number as ``col``, ``col_ci95_lo``, ``col_ci95_hi`` (empty for a single run)."""
     out = {c: r[c] for c in ("run", "folder", "mode", "trigger", "tasks", "seeds")}
-    for c in NUMBERS:
-        v = r[c]
+    for c in NUMBERS + tuple(extra):
+        v = r.get(c)
         out[c] = _mean(v)
         ci = v.get("ci95") if isinstance(v, dict) else None
         out[f"{c}_ci95_lo"], out[f"{c}_ci95_hi"] = ci if ci else (None, None)
@@ -108,7 +118,8 @@ def flat(r: dict) -> dict:
 
 def write_csv(path, rows: list[dict]) -> None:
     """The table as CSV: a column per figure and its 95 % interval's ends."""
-    flats = [flat(r) for r in rows]
+    extra = columns(rows)[len(COLUMNS):]
+    flats = [flat(r, extra) for r in rows]
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(flats[0]), lineterminator="\n")
         w.writeheader()

@@ -79,7 +79,7 @@ FAULT_COLOURS = {"cut": "gold", "partition": "plum", "crash": "salmon"}  # (no l
 
 
 def _faults(ax, summary, label=True):
-    """Shade the fault intervals of a run (SPEC §7) on a time axis."""
+    """Shade the fault intervals of a run (docs/guide/faults.md) on a time axis."""
     net = summary.get("network") or {}
     shown = set()
     for f in net.get("faults", []):

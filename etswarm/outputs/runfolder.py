@@ -1,4 +1,4 @@
-"""Run folders: what every run leaves on disk (SPEC §8).
+"""Run folders: what every run leaves on disk (docs/reference/run-folder.md).
 
 ::
 
@@ -30,6 +30,20 @@ from etswarm.errors import RunFolderError
 logger = logging.getLogger(__name__)
 
 RESULT_FILES = ("summary.json", "timeseries.npz", "sweep.csv", "ensemble.csv")
+#: What a run folder holds (the docs' reference table).
+FILES = {
+    "config.toml": "the resolved scenario: every key as the run used it, loadable again",
+    "summary.json": "the headline figures: broadcasts per robot and their ratio, final and largest errors, λ_M and μ, "
+                    "inter-event times, time to converge, `converged`, `complete`, the network's accounting, "
+                    "detection, `provenance` (version, commit, command line, config hash, date, host, packages)",
+    "timeseries.npz": "the per-step arrays (below)",
+    "events.csv": "one row per broadcast: `step,t,robot,delta_norm,threshold` (robots 1..N, floats exact)",
+    "plots/*.png": "the thesis's figures 3.3-3.6 and the broadcasts (and `.pdf`/`.svg` with `--format`)",
+    "recording.rrd": "the rerun recording (`rerun recording.rrd` opens it)",
+    "ensemble.csv": "(an ensemble folder) one row of figures per seed",
+    "sweep.csv, sweep_seeds.csv, best.toml, pareto.png": "(a sweep folder) a row per point, per point and seed, "
+                                                          "the best point's scenario, the trade-off",
+}
 
 
 def fresh_out(out) -> Path:
@@ -278,9 +292,16 @@ def headline(run_dir, summary: dict) -> str:
         state = f" [DIVERGED at step {summary['diverged']['step']}]"
     ratio = summary.get("broadcast_ratio")
     share = f"{100 * ratio:.1f} %" if ratio is not None else "-"
+    tasks = summary.get("tasks", "both")
+    off = {"centroid": tasks == "formation", "formation": tasks == "centroid"}  # a task this run does not control
+
+    def task(name):
+        v = _g(f.get(f"{name}_error"))
+        return f"{name} {v} (not controlled)" if off[name] and v != "-" else f"{name} {v}"
+
     return (f"run folder: {run_dir}{state} | broadcasts {summary.get('broadcasts_total', '-')} "
-            f"({share} of robot-steps) | final errors [m]: "
-            f"estimation {_g(est)}, centroid {_g(f.get('centroid_error'))}, formation {_g(f.get('formation_error'))}")
+            f"({share} of robot-steps) | final errors [m]: estimation {_g(est)}, {task('centroid')}, "
+            f"{task('formation')}")
 
 
 def _g(v) -> str:

@@ -1,4 +1,4 @@
-"""Scenario files: TOML -> validated, frozen :class:`Scenario` (SPEC §5, §9).
+"""Scenario files: TOML -> validated, frozen :class:`Scenario` (docs/getting-started.md, §9).
 
 One loader, one place for defaults. Robots are numbered 1..N in files; the
 arrays of a :class:`Scenario` are 0-based.
@@ -59,7 +59,7 @@ class RobotsModel(_Strict):
 
 
 class NoiseModel(_Strict):
-    """Noise on what each robot measures of its own position and on the inputs it applies (SPEC §2)."""
+    """Noise on what each robot measures of its own position and on the inputs it applies (docs/how-it-is-computed.md)."""
 
     position_std: float = Field(default=0.0, ge=0, le=1e6)  # [m]
     input_std: float = Field(default=0.0, ge=0, le=1e6)  # [m/s]

@@ -1,4 +1,4 @@
-"""Zenoh access control of a run, derived from its graph: who may send what to whom (SPEC §6, "Trust").
+"""Zenoh access control of a run, derived from its graph: who may send what to whom (docs/guide/launch.md, "Trust").
 
 Every run process enforces its own rules on its own links (Zenoh ACL in peer
 mode), with ``default_permission: "deny"`` and allow rules only: an explicit

@@ -1,4 +1,4 @@
-"""Per-run identities: a certificate authority and a key pair and certificate per process (SPEC §6, "Trust").
+"""Per-run identities: a certificate authority and a key pair and certificate per process (docs/guide/launch.md, "Trust").
 
 :func:`issue` makes, with ``cryptography``, a fresh authority and one
 certificate per role (``plant``, ``agent-<i>``, ``observer``; the common name

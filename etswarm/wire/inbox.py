@@ -1,4 +1,4 @@
-"""Checks of the messages an agent receives against the run: who may send what, when, in which order (SPEC §9).
+"""Checks of the messages an agent receives against the run: who may send what, when, in which order (docs/reference/rejections.md).
 
 :mod:`etswarm.wire.schema` checks a message's form; the inboxes here check it
 against what the receiver knows of the run before any value reaches a kernel

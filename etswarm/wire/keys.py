@@ -1,4 +1,4 @@
-"""Zenoh key expressions of one run (SPEC §6). Robots are numbered 1..N on the wire.
+"""Zenoh key expressions of one run (docs/guide/launch.md). Robots are numbered 1..N on the wire.
 
 ``<run>`` namespaces every key, so two runs on one machine never see each
 other's messages.

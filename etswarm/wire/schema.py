@@ -1,4 +1,4 @@
-"""The message schema of the distributed runtime (SPEC §6, §9): msgpack maps, encoded and validated.
+"""The message schema of the distributed runtime (docs/guide/launch.md, §9): msgpack maps, encoded and validated.
 
 Every message is a map with ``v`` (schema version), ``kind``, ``from``
 (sender robot 1..N, 0 for the plant), ``step`` (stamp), ``seq`` (sender's
@@ -27,6 +27,27 @@ SCHEMA_VERSION = 1
 KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye", "status")
 REASONS = ("malformed", "version", "kind", "shape", "nonfinite", "foreign_sender", "sender_mismatch",
            "stale", "duplicate", "gap", "out_of_range", "future", "bad_time", "overflow")
+#: Why a message is rejected, in words (the docs' reference table).
+REASON_WORDS = {
+    "malformed": "not msgpack, not a map, a field of the wrong type, a meta value that is not what it should be (a "
+                 "count that is not an integer, a final report whose fields are not the run's)",
+    "version": "another schema version",
+    "kind": "a kind of message the key does not carry",
+    "shape": "an array of the wrong shape or byte length",
+    "nonfinite": "a NaN or Inf anywhere (arrays, norms)",
+    "foreign_sender": "a robot that is not an in-neighbour of the receiver",
+    "sender_mismatch": "a sender that is not the key's owner (the plant on a state or control key)",
+    "stale": "an older seq, a stamp not after the last accepted one, a tick of a step already done",
+    "duplicate": "a repeated seq, a report of a step already taken",
+    "gap": "a seq that skips ahead: never accepted, so a receiver never waits for the ones between",
+    "out_of_range": "a step or stamp outside the run, an estimate whose seq exceeds its stamp, a count that grows by "
+                    "more than one broadcast a step, missed-message counts or norms out of range",
+    "future": "a stamp further ahead of the receiver's own step than the protocol allows (lockstep: 2 steps), a "
+              "report of a step the plant has not sent, a tick while another waits",
+    "bad_time": "(realtime) a send time that is not a finite number within an hour of the receiver's clock: the "
+                "estimate is used, its time is not",
+    "overflow": "more estimates before an agent's start than it keeps (256): the oldest are dropped",
+}
 F64 = np.dtype("<f8")  # every array on the wire
 
 

@@ -1,4 +1,4 @@
-"""The Zenoh transport of a distributed run: sessions, publishers and subscriptions (SPEC §6).
+"""The Zenoh transport of a distributed run: sessions, publishers and subscriptions (docs/guide/launch.md).
 
 The only module of the library that imports zenoh. Transport settings stay
 in the JSON5 session file plus ``--listen``/``--connect`` overrides.

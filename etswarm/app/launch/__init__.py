@@ -1,4 +1,4 @@
-"""Start a distributed run (SPEC §6): ports, the plan, viewers, supervision of the processes, the whole launch.
+"""Start a distributed run (docs/guide/launch.md): ports, the plan, viewers, supervision of the processes, the whole launch.
 
 Process management only (no math, no transport): :mod:`~etswarm.app.launch.ports` holds a block of loopback
 ports, :mod:`~etswarm.app.launch.plan` makes every process's command line, :mod:`~etswarm.app.launch.viewers`

@@ -1,4 +1,4 @@
-"""A launch's plan: the run id, ports, run folder, design quantities and every process's command line (SPEC §6).
+"""A launch's plan: the run id, ports, run folder, design quantities and every process's command line (docs/guide/launch.md).
 
 ``etswarm launch`` and ``scripts/launch_swarm.sh`` both come here, so the two
 start exactly the same processes.
@@ -40,7 +40,7 @@ class Plan:
     rerun_every: int | None = None
     rerun_off: bool = False
     restarts: list = field(default_factory=list)  # robots whose agent a crash fault restarts
-    mode: str = "lockstep"  # or "realtime" (SPEC §6)
+    mode: str = "lockstep"  # or "realtime" (docs/guide/launch.md)
     credentials: str | None = None  # the run's identities (a private directory); None: --insecure
     dims: int = 2  # the scenario's (the recording's blueprint is 3-D for a 3-D run)
     deployment: object = None  # etswarm.app.hosts.Deployment: the processes on hosts in namespaces (--hosts)

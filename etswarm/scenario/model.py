@@ -1,0 +1,267 @@
+"""The scenario file's keys: pydantic models with every key's type, default, unit and meaning (its description).
+
+The reference page of the docs is generated from these descriptions; units are in brackets. Strict types: a
+string where a number belongs (``duration = "3"``) is refused, not converted.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run folders, so no path in it
+TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
+
+
+def F(default=..., description: str = "", **kw):
+    """A field with its description (what the reference page says of the key)."""
+    return Field(default, description=description, **kw)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants", populate_by_name=True)
+
+
+class RandomModel(_Strict):
+    """Random initial conditions, drawn from the run's seed (:mod:`etswarm.maths.noise`) [m]."""
+
+    random: Literal["uniform", "normal"] = F(description="the distribution")
+    count: int | None = F(None, ge=2, le=100_000,
+                          description="the number of robots N (initial positions only: it sets the team's size)")
+    low: float | list[float] = F(0.0, description="uniform: lower bound, one or one per dimension [m]")
+    high: float | list[float] = F(1.0, description="uniform: upper bound, one or one per dimension [m]")
+    mean: float | list[float] | Literal["true"] = F(
+        0.0, description='normal: mean, one or one per dimension [m]; "true" (estimates): around the true positions')
+    std: float = F(1.0, ge=0, description="normal: standard deviation [m]")
+
+
+class RobotsModel(_Strict):
+    """``[robots]``: the team's initial state."""
+
+    initial_positions: Annotated[list[list[float]], Field(min_length=2)] | RandomModel = F(
+        description="each robot's position [[x, y], ...] (robots 1..N in order) [m], or a random draw "
+                    "{random, count, ...}: its length is the team's size N")
+    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] | RandomModel = F(
+        "zeros", description='every agent\'s initial estimate of the team: "zeros" (the thesis\'s), "true", one '
+                             "list of N positions for all, one per agent, or a random draw [m]")
+
+
+class NoiseModel(_Strict):
+    """``[noise]``: noise on what each robot measures of its own position and on the inputs it applies."""
+
+    position_std: float = F(0.0, ge=0, le=1e6, description="standard deviation of each measured own position [m]")
+    input_std: float = F(0.0, ge=0, le=1e6, description="standard deviation added to each applied input [m/s]")
+
+
+class GraphModel(_Strict):
+    """``[graph]``: who hears whom (a_ij = 1: robot j sends to robot i, (2.11)); it must be strongly connected."""
+
+    kind: Literal["ring", "adjacency", "edges", "complete"] = F(
+        "ring", description="ring (robot i hears robot i-1), adjacency (the matrix), edges (the list), complete")
+    adjacency: list[list[int]] | None = F(None, description="N x N of 0/1, a_ij = 1: j sends to i (kind adjacency)")
+    edges: list[list[int]] | None = F(None, description="[[sender, receiver], ...], robots 1..N (kind edges)")
+
+
+class PathModel(_Strict):
+    """``[tasks.centroid_path]``: the desired centroid, a cubic from start to goal with zero end velocities (2.27)."""
+
+    kind: Literal["cubic"] = F("cubic", description="the path's shape")
+    start: list[float] = F(description="where the centroid starts [m], one value per dimension")
+    goal: list[float] = F(description="where it ends [m]")
+    duration: float = F(gt=0, description="how long it travels (it holds the goal afterwards) [s]")
+
+
+class FormationModel(_Strict):
+    """``[tasks.formation_shape]``: the desired formation as each robot's offset from the centroid."""
+
+    offsets: list[list[float]] = F(description="one vertex offset per robot, [[x, y], ...] in robot order [m]")
+
+
+class TasksModel(_Strict):
+    """``[tasks]``: which of the two tasks are controlled (the switches s1, s2 of (2.36)) and their targets."""
+
+    centroid: bool = F(True, description="control the centroid (task 1, (2.14))")
+    formation: bool = F(True, description="control the formation (task 2, (2.16))")
+    centroid_path: PathModel = F(description="the desired centroid path")
+    formation_shape: FormationModel = F(description="the desired formation")
+
+
+class GainsModel(_Strict):
+    """``[gains]``: the observer's and the controller's gains."""
+
+    observer: float = F(gt=0, description="k_o, the observer's gain (2.57) [1/s]")
+    centroid: float = F(1.0, gt=0, description="k_1, the centroid task's gain (2.43) [1/s]")
+    formation: float = F(1.0, gt=0, description="k_2, the formation task's gain (2.43) [1/s]")
+
+
+class TriggerModel(_Strict):
+    """``[trigger]``: when an agent broadcasts its estimate (docs/how-it-is-computed.md)."""
+
+    kind: Literal["always", "periodic", "estimation_error", "lyapunov"] = F(
+        "estimation_error", description="always (every step), periodic, estimation_error (2.69), lyapunov (2.86)")
+    sigma: float = F(0.5, description="σ ∈ (0, 1) of both event triggers")
+    delta_bar: float = F(1.0, gt=0, description="δ̄ of the estimation-error trigger (2.69) [m]")
+    epsilon: float = F(0.3, gt=0, description="ε of the estimation-error trigger (2.69), with λ_M + ε < 0 [1/s]")
+    period: int = F(10, ge=1, description="the periodic trigger's period [steps]")
+    mu: Literal["theory"] | float = F("theory", description='μ of the Lyapunov trigger (2.86): "theory" computes '
+                                                             "(2.85), or a number ≥ 0")
+    d: float | None = F(None, gt=0, description="d of (2.77) for μ = theory (default λ_Qm / (2 λ_PM))")
+    omega0: float = F(1e-4, gt=0, description="ω0 of the Lyapunov trigger's floor ω(t) = ω0 e^{-λω t} (2.87) [m²]")
+    omega_rate: float = F(0.5, gt=0, description="λω of (2.87) [1/s]")
+
+    @field_validator("sigma")
+    @classmethod
+    def _sigma_open_unit(cls, v: float) -> float:
+        if not 0.0 < v < 1.0:
+            raise ValueError(f"sigma must be in (0, 1), got {v}")
+        return v
+
+    @field_validator("mu")
+    @classmethod
+    def _mu_nonnegative(cls, v):
+        if v != "theory" and not (v >= 0 and math.isfinite(v)):
+            raise ValueError(f"mu must be 'theory' or a number >= 0, got {v}")
+        return v
+
+
+class BurstModel(_Strict):
+    """Gilbert-Elliott bursty loss: a link is good or bad, its state moves with each broadcast."""
+
+    enter_bad: float = F(ge=0, le=1, description="probability a good link turns bad, per broadcast")
+    leave_bad: float = F(ge=0, le=1, description="probability a bad link turns good, per broadcast")
+    loss_in_bad: float = F(ge=0, le=1, description="probability a broadcast is lost while the link is bad")
+
+
+class LinkParams(_Strict):
+    """A link's model (docs/guide/faults.md): delay, jitter, loss."""
+
+    delay_steps: int | None = F(None, ge=0, description="delay [steps] (0: usable in the step it is sent)")
+    delay_ms: float | None = F(None, ge=0, description="delay [ms], rounded to steps (instead of delay_steps)")
+    jitter_steps: int = F(0, ge=0, description="extra delay drawn uniformly in 0..jitter_steps [steps]")
+    loss: float = F(0.0, ge=0, le=1, description="probability a broadcast is lost on the link")
+    burst: BurstModel | None = F(None, description="bursty loss instead of independent loss")
+
+
+class LinkOverride(LinkParams):
+    """``[[network.links]]``: one link's own model."""
+
+    from_: int = F(alias="from", ge=1, description="the sender, 1..N")
+    to: int = F(ge=1, description="the receiver, 1..N")
+    jitter_steps: int | None = F(None, ge=0, description="as network.jitter_steps, for this link [steps]")
+    loss: float | None = F(None, ge=0, le=1, description="as network.loss, for this link")
+
+
+class NetworkModel(LinkParams):
+    """``[network]``: every link's model (docs/guide/faults.md), with per-link overrides."""
+
+    links: list[LinkOverride] = F([], description="links with a model of their own")
+
+
+class FaultModel(_Strict):
+    """``[[faults]]``: a fault in simulated time (docs/guide/faults.md), on the links, an agent, an actuator or a real host."""
+
+    kind: Literal["cut", "partition", "crash", "actuator", "host_down", "host_partition"] = F(
+        description="cut (a link), partition (groups), crash (an agent's process), actuator (a robot's input), "
+                    "host_down, host_partition (real hosts, etswarm launch --hosts)")
+    from_: int | None = F(None, alias="from", ge=1, description="cut: the sender, 1..N")
+    to: int | None = F(None, ge=1, description="cut: the receiver, 1..N")
+    groups: list[list[int]] | None = F(None, description="partition: the groups of robots (or hosts) cut apart")
+    robot: int | None = F(None, ge=1, description="crash, actuator: the robot, 1..N")
+    start: float | None = F(None, ge=0, description="when the fault starts [s]")
+    end: float | None = F(None, ge=0, description="when it ends [s] (default: with the run)")
+    at: float | None = F(None, ge=0, description="crash: when the agent's process dies [s]")
+    restart: float | None = F(None, ge=0, description="crash: when a fresh agent starts [s] (default: never)")
+    policy: Literal["hold", "last"] = F("hold", description="crash: the robot holds still, or keeps its last input")
+    host: int | None = F(None, ge=1, description="host_down: the host, 1..K")
+    bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = F(
+        None, description="actuator: added to the applied input [m/s], one value per dimension")
+    gain: float | None = F(None, ge=0, le=1e3, description="actuator: the applied input is scaled by this")
+    stuck: bool | None = F(None, description="actuator: the robot stops moving")
+
+
+class DeploymentLinks(_Strict):
+    """``[deployment.links]``: every host's uplink (a ``tc`` token bucket)."""
+
+    rate: str | None = F(None, pattern=r"^[0-9]+(\.[0-9]+)?(bit|kbit|mbit|gbit|bps|kbps|mbps)$",
+                         description="the uplink's rate, as tc writes it (100mbit)")
+    limit: str | None = F(None, pattern=r"^[0-9]+(b|kb|mb)$", description="the queue, as tc writes it (64kb) [bytes]")
+
+
+class DeploymentModel(_Strict):
+    """``[deployment]``: the run's processes on hosts (``etswarm launch --hosts``), and its links' timing."""
+
+    hosts: Annotated[int, Field(ge=1, le=99)] | list[list[Annotated[int, Field(ge=1)]]] | None = F(
+        None, description="K hosts (robots spread over them), or the robots of each host [[1, 2], [3, 4]]")
+    plant: Literal["own", "host1"] = F("own", description="the plant on a host of its own, or on host 1")
+    links: DeploymentLinks = F(DeploymentLinks(), description="every host's uplink")
+    lease_s: float = F(10.0, gt=0, le=3600, description="Zenoh's link lease: a silent link is dropped after it [s]")
+    keep_alive: int = F(4, ge=1, le=100, description="keep-alives sent per lease")
+    agent_timeout_s: float = F(10.0, gt=0, le=3600, description="an agent silent this long is declared dead [s]")
+
+
+class ThresholdModel(_Strict):
+    """A detection threshold decaying from ``initial`` to ``floor``: ``floor + (initial - floor) e^{-decay t}``."""
+
+    initial: float = F(gt=0, le=1e6, description="the threshold at t = 0 [m]")
+    decay: float = F(ge=0, le=1e6, description="its decay rate [1/s]")
+    floor: float = F(gt=0, le=1e6, description="where it ends, above the residual's fault-free level [m]")
+
+
+class DetectionModel(_Strict):
+    """``[detection]``: fault detection and isolation in every agent (:mod:`etswarm.maths.detection`)."""
+
+    threshold: Annotated[float, Field(gt=0, le=1e6)] | ThresholdModel = F(
+        ThresholdModel(initial=1.5, decay=1.0, floor=0.025),
+        description="on each residual's norm ‖ⁱr_j‖: a constant [m] or {initial, decay, floor}")
+    persistence: int = F(20, ge=1, le=10**7, description="consecutive steps above (or below, to clear) [steps]")
+    accommodate: bool = F(False, description="a robot that isolates itself cancels its estimated bias")
+    accommodation_rate: float = F(2.0, gt=0, le=1e6, description="how fast the bias estimate follows [1/s]")
+
+
+class ScenarioModel(_Strict):
+    """A scenario file: the team, its graph, its tasks, its gains, its trigger and its world."""
+
+    name: str = F("scenario", description="names run folders: 1-64 letters, digits, '.', '-' or '_'")
+    include: str | None = F(None, description="a scenario file this one starts from (relative to it), its keys "
+                                              "overridden by this file's")
+    dims: int = F(2, ge=1, le=3, description="n, the space's dimension")
+    dt: float = F(description="the step [s]")
+    duration: float = F(description="how long the run lasts [s] (K = duration / dt steps, K + 1 samples)")
+    seed: int = F(0, ge=0, lt=2**63, description="every random draw of a run comes from it")
+    tolerance: float = F(1e-2, gt=0, description='"converged": every final controlled error below this [m]')
+    robots: RobotsModel = F(description="the team's initial state")
+    graph: GraphModel = F(GraphModel(), description="who hears whom")
+    tasks: TasksModel = F(description="the centroid and formation tasks")
+    gains: GainsModel = F(description="the observer's and the controller's gains")
+    trigger: TriggerModel = F(TriggerModel(), description="when an agent broadcasts")
+    noise: NoiseModel = F(NoiseModel(), description="measurement and actuation noise")
+    network: NetworkModel = F(NetworkModel(), description="the link model")
+    faults: list[FaultModel] = F([], description="faults in simulated time")
+    detection: DetectionModel | None = F(None, description="fault detection and isolation (absent: none)")
+    deployment: DeploymentModel = F(DeploymentModel(), description="the processes on hosts, the links' timing")
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if not NAME.fullmatch(v) or v in (".", ".."):
+            raise ValueError(f"name must be a plain name of 1-64 letters, digits, '.', '-' or '_' "
+                             f"(it names run folders), got {v!r}")
+        return v
+
+    @field_validator("dt")
+    @classmethod
+    def _dt_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"dt must be > 0 s, got {v}")
+        return v
+
+    @field_validator("duration")
+    @classmethod
+    def _duration_positive(cls, v: float) -> float:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"duration must be > 0 s, got {v}")
+        return v
