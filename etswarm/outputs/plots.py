@@ -245,13 +245,12 @@ def paths(ts, summary, path, instants=4):
 
 
 def _frame_on(ax, a, b, margin=0.06):
-    """Frame a projection on its data: equal scales, the data's range and a margin, nothing else."""
-    lo = np.array([np.nanmin(a), np.nanmin(b)])
-    hi = np.array([np.nanmax(a), np.nanmax(b)])
-    half = max(float((hi - lo).max()) / 2.0, 1e-3) * (1.0 + margin)
-    mid = (lo + hi) / 2.0
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
+    """Frame a projection on its data: the data's range and a margin on both axes, at equal scales (the axes'
+    box takes the data's shape: a flat path gets a flat panel, not a square of empty space)."""
+    for lim, v in ((ax.set_xlim, a), (ax.set_ylim, b)):
+        lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
+        pad = max(hi - lo, 1e-3) * margin
+        lim(lo - pad, hi + pad)
     ax.set_aspect("equal", adjustable="box")
 
 
@@ -556,14 +555,15 @@ def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: st
     conv = np.array([bool(r.get("converged")) for r in rows])
     front = np.asarray(front, dtype=bool) & conv
     shown = np.isfinite(x) & np.isfinite(y)
-    ylog = bool(shown.any() and np.all(y[shown] > 0))
-    fig = _figure((9.5, 6.0), right=0.70)
+    # a log scale only where the errors span more than a decade (within one, its ticks say little)
+    ylog = bool(shown.any() and np.all(y[shown] > 0) and y[shown].max() > 10 * y[shown].min())
+    fig = _figure((10, 6.0), left=0.11, right=0.68)
     ax = fig.subplots()
     if ylog:
         _log(ax)
     if (~conv & shown).any():
         ax.scatter(x[~conv & shown], y[~conv & shown], s=34, marker="x", color="0.35", lw=1.2,
-                   label="not converged (never on the front)", zorder=4)
+                   label="not converged\n(never on the front)", zorder=4)
     if (conv & shown).any():
         ax.scatter(x[conv & shown], y[conv & shown], s=16, color="tab:blue", alpha=0.6, label="converged", zorder=2)
     on = front & shown
@@ -597,7 +597,7 @@ def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: st
                         bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8})
     if best is not None and shown[best]:
         ax.scatter([x[best]], [y[best]], s=160, marker="*", color="gold", edgecolor="k", zorder=5,
-                   label="best.toml (fewest broadcasts within the budget)")
+                   label="best.toml: the fewest broadcasts\nwithin the budget")
     _legend(ax, 5)
     return _save(fig, path)
 
