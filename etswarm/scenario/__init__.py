@@ -9,17 +9,17 @@ from __future__ import annotations
 import functools
 
 import logging
-import math
 import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ValidationError
 
 from etswarm.scenario import bundled, faultspec
+from etswarm.scenario.model import NAME, TRIGGER_KINDS  # noqa: F401
 from etswarm.maths import graph as graphs
 from etswarm import resources
 from etswarm.errors import ScenarioError
@@ -28,8 +28,6 @@ from etswarm.maths.trajectory import PATHS
 
 logger = logging.getLogger(__name__)
 
-TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
-NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run folders, so no path in it
 MAX_COORD_M = 1e9  # positions, offsets and path ends beyond this [m] are a mistake, not a scenario
 DIVERGENCE_FACTOR = 1e3  # a run whose robots go this many times beyond the scenario's scale has diverged
 TASK_CHOICES = {"both": (1, 1), "centroid": (1, 0), "formation": (0, 1)}
@@ -37,217 +35,9 @@ MODEL_FAULTS = ("cut", "partition", "crash")  # the link model's (etswarm.networ
 HOST_FAULTS = ("host_down", "host_partition")  # the kernel's, between real hosts (etswarm.app.hosts)
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False,
-                              ser_json_inf_nan="constants")
-
-
-class RandomModel(_Strict):
-    """Random initial conditions, drawn from the run's seed (:mod:`etswarm.maths.noise`) [m]."""
-
-    random: Literal["uniform", "normal"]
-    count: int | None = Field(default=None, ge=2, le=100_000)  # robots (initial positions only)
-    low: float | list[float] = 0.0
-    high: float | list[float] = 1.0
-    mean: float | list[float] | Literal["true"] = 0.0  # "true": around the robots' initial positions
-    std: float = Field(default=1.0, ge=0)
-
-
-class RobotsModel(_Strict):
-    initial_positions: Annotated[list[list[float]], Field(min_length=2)] | RandomModel
-    initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] | RandomModel = "zeros"
-
-
-class NoiseModel(_Strict):
-    """Noise on what each robot measures of its own position and on the inputs it applies (docs/how-it-is-computed.md)."""
-
-    position_std: float = Field(default=0.0, ge=0, le=1e6)  # [m]
-    input_std: float = Field(default=0.0, ge=0, le=1e6)  # [m/s]
-
-
-class GraphModel(_Strict):
-    kind: Literal["ring", "adjacency", "edges", "complete"] = "ring"
-    adjacency: list[list[int]] | None = None
-    edges: list[list[int]] | None = None
-
-
-class PathModel(_Strict):
-    kind: Literal["cubic"] = "cubic"
-    start: list[float]
-    goal: list[float]
-    duration: float = Field(gt=0)
-
-
-class FormationModel(_Strict):
-    offsets: list[list[float]]
-
-
-class TasksModel(_Strict):
-    centroid: bool = True
-    formation: bool = True
-    centroid_path: PathModel
-    formation_shape: FormationModel
-
-
-class GainsModel(_Strict):
-    observer: float = Field(gt=0)
-    centroid: float = Field(default=1.0, gt=0)
-    formation: float = Field(default=1.0, gt=0)
-
-
-class TriggerModel(_Strict):
-    kind: Literal["always", "periodic", "estimation_error", "lyapunov"] = "estimation_error"
-    sigma: float = 0.5
-    delta_bar: float = Field(default=1.0, gt=0)
-    epsilon: float = Field(default=0.3, gt=0)
-    period: int = Field(default=10, ge=1)
-    mu: Literal["theory"] | float = "theory"
-    d: float | None = Field(default=None, gt=0)
-    omega0: float = Field(default=1e-4, gt=0)
-    omega_rate: float = Field(default=0.5, gt=0)
-
-    @field_validator("sigma")
-    @classmethod
-    def _sigma_open_unit(cls, v: float) -> float:
-        if not 0.0 < v < 1.0:
-            raise ValueError(f"sigma must be in (0, 1), got {v}")
-        return v
-
-    @field_validator("mu")
-    @classmethod
-    def _mu_nonnegative(cls, v):
-        if v != "theory" and not (v >= 0 and math.isfinite(v)):
-            raise ValueError(f"mu must be 'theory' or a number >= 0, got {v}")
-        return v
-
-
-class BurstModel(_Strict):
-    """Gilbert-Elliott bursty loss: probabilities per broadcast."""
-
-    enter_bad: float = Field(ge=0, le=1)
-    leave_bad: float = Field(ge=0, le=1)
-    loss_in_bad: float = Field(ge=0, le=1)
-
-
-class LinkParams(_Strict):
-    delay_steps: int | None = Field(default=None, ge=0)
-    delay_ms: float | None = Field(default=None, ge=0)
-    jitter_steps: int = Field(default=0, ge=0)
-    loss: float = Field(default=0.0, ge=0, le=1)
-    burst: BurstModel | None = None
-
-
-class LinkOverride(LinkParams):
-    from_: int = Field(alias="from", ge=1)
-    to: int = Field(ge=1)
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, populate_by_name=True, allow_inf_nan=False,
-                              ser_json_inf_nan="constants")
-    jitter_steps: int | None = Field(default=None, ge=0)
-    loss: float | None = Field(default=None, ge=0, le=1)
-
-
-class NetworkModel(LinkParams):
-    links: list[LinkOverride] = []
-
-
-class FaultModel(_Strict):
-    kind: Literal["cut", "partition", "crash", "actuator", "host_down", "host_partition"]
-    from_: int | None = Field(default=None, alias="from", ge=1)
-    to: int | None = Field(default=None, ge=1)
-    groups: list[list[int]] | None = None
-    robot: int | None = Field(default=None, ge=1)
-    start: float | None = Field(default=None, ge=0)
-    end: float | None = Field(default=None, ge=0)
-    at: float | None = Field(default=None, ge=0)
-    restart: float | None = Field(default=None, ge=0)
-    policy: Literal["hold", "last"] = "hold"
-    host: int | None = Field(default=None, ge=1)  # host_down: the host (etswarm.app.hosts), 1..K
-    # an actuator fault (etswarm.maths.actuator): one of these
-    bias: list[Annotated[float, Field(ge=-1e6, le=1e6)]] | None = None  # added to the applied input [m/s]
-    gain: float | None = Field(default=None, ge=0, le=1e3)  # the applied input scaled (loss of effectiveness)
-    stuck: bool | None = None  # the robot stops moving
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, populate_by_name=True, allow_inf_nan=False,
-                              ser_json_inf_nan="constants")
-
-
-class DeploymentLinks(_Strict):
-    """``[deployment.links]``: every host's uplink (``tc`` token bucket)."""
-
-    rate: str | None = Field(default=None, pattern=r"^[0-9]+(\.[0-9]+)?(bit|kbit|mbit|gbit|bps|kbps|mbps)$")
-    limit: str | None = Field(default=None, pattern=r"^[0-9]+(b|kb|mb)$")  # the queue [bytes]
-
-
-class DeploymentModel(_Strict):
-    """``[deployment]``: the run's processes on hosts (``etswarm launch --hosts``; etswarm.app.hosts), and the
-    timing of the links between them."""
-
-    hosts: Annotated[int, Field(ge=1, le=99)] | list[list[Annotated[int, Field(ge=1)]]] | None = None
-    plant: Literal["own", "host1"] = "own"
-    links: DeploymentLinks = DeploymentLinks()
-    lease_s: float = Field(default=10.0, gt=0, le=3600)  # Zenoh's link lease: a silent link is dropped after it
-    keep_alive: int = Field(default=4, ge=1, le=100)  # keep-alives sent per lease
-    agent_timeout_s: float = Field(default=10.0, gt=0, le=3600)  # an agent silent this long is declared dead
-
-
-class ThresholdModel(_Strict):
-    """An adaptive detection threshold ``floor + (initial - floor) e^{-decay t}`` [m]."""
-
-    initial: float = Field(gt=0, le=1e6)  # [m]
-    decay: float = Field(ge=0, le=1e6)  # [1/s]
-    floor: float = Field(gt=0, le=1e6)  # [m]
-
-
-class DetectionModel(_Strict):
-    """Fault detection and isolation in every agent (etswarm.maths.detection)."""
-
-    # on ‖ⁱr_k‖ [m]: a constant, or decaying from the initial estimation error's scale to a floor above the
-    # residual's fault-free level (noise and the trigger's threshold included)
-    threshold: Annotated[float, Field(gt=0, le=1e6)] | ThresholdModel = ThresholdModel(initial=1.5, decay=1.0,
-                                                                                       floor=0.025)
-    persistence: int = Field(default=20, ge=1, le=10**7)  # consecutive steps above (or below, to clear)
-    accommodate: bool = False  # a robot that isolates itself cancels its estimated bias
-    accommodation_rate: float = Field(default=2.0, gt=0, le=1e6)  # how fast the bias estimate follows [1/s]
-
-
-class ScenarioModel(_Strict):
-    name: str = "scenario"
-    dims: int = Field(default=2, ge=1, le=3)
-    dt: float
-    duration: float
-    seed: int = Field(default=0, ge=0, lt=2**63)
-    tolerance: float = Field(default=1e-2, gt=0)
-    robots: RobotsModel
-    graph: GraphModel = GraphModel()
-    tasks: TasksModel
-    gains: GainsModel
-    trigger: TriggerModel = TriggerModel()
-    noise: NoiseModel = NoiseModel()
-    network: NetworkModel = NetworkModel()
-    faults: list[FaultModel] = []
-    detection: DetectionModel | None = None
-    deployment: DeploymentModel = DeploymentModel()
-
-    @field_validator("name")
-    @classmethod
-    def _plain_name(cls, v: str) -> str:
-        if not NAME.fullmatch(v) or v in (".", ".."):
-            raise ValueError(f"name must be a plain name of 1-64 letters, digits, '.', '-' or '_' "
-                             f"(it names run folders), got {v!r}")
-        return v
-
-    @field_validator("dt")
-    @classmethod
-    def _dt_positive(cls, v: float) -> float:
-        if not (v > 0 and math.isfinite(v)):
-            raise ValueError(f"dt must be > 0 s, got {v}")
-        return v
-
-    @field_validator("duration")
-    @classmethod
-    def _duration_positive(cls, v: float) -> float:
-        if not (v > 0 and math.isfinite(v)):
-            raise ValueError(f"duration must be > 0 s, got {v}")
-        return v
+from etswarm.scenario.model import (  # noqa: F401 (the models are this package's too)
+    RandomModel, RobotsModel, NoiseModel, GraphModel, PathModel, FormationModel, TasksModel, GainsModel, TriggerModel, BurstModel, LinkParams, LinkOverride, NetworkModel, FaultModel, DeploymentLinks, DeploymentModel, ThresholdModel, DetectionModel, ScenarioModel,
+)
 
 
 @dataclass(frozen=True, eq=False)
