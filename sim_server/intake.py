@@ -21,21 +21,26 @@ from collections import Counter
 import numpy as np
 
 from etswarm.maths import graph as graphs
-from etswarm.wire import layout, schema as wire
+from etswarm.wire import keys, layout, sizes, schema as wire
 from etswarm.network import accounting
 
 logger = logging.getLogger(__name__)
 
 KINDS_IN = ("init", "input", "bye", "status")
 MAX_COUNT = 2**62  # a counter beyond this is not one
+AGENT_KINDS = ("estimate", "hello", "init", "state", "stop")  # what an agent takes, as its report counts them
+LOGGED = 5  # rejections logged per sender and reason (the rest are counted)
+DETAIL_CHARS = 300  # a rejection's detail in the log is cut here (it may quote the message)
 
 
 class Intake:
     """Reads the messages of N agents' input keys (robots 1..N) of a run of ``scn``; ``counts`` are the
-    broadcast counts the plant has taken (updated in place by the plant), what a report's count must follow."""
+    broadcast counts the plant has taken (updated in place by the plant), what a report's count must follow.
+    ``realtime``: the run's mode (its final reports carry timing samples); ``run``: its id, for the log."""
 
-    def __init__(self, scn, counts):
-        self.n, self.steps = scn.n_robots, scn.steps
+    def __init__(self, scn, counts, *, realtime: bool = False, run: str = "<run>"):
+        self.n, self.steps, self.run = scn.n_robots, scn.steps, run
+        self.limit = sizes.of_run(scn, realtime=realtime).input  # the largest message an input key carries
         self.counts = counts
         self.detect = scn.detection is not None
         self.lay_input = layout.input_layout("input", scn.n_robots, scn.dims, self.detect)
@@ -44,8 +49,9 @@ class Intake:
             self.shapes["residual"] = (scn.n_robots,)
         self.in_nb = [(graphs.in_neighbours(scn.adjacency, i) + 1).tolist() for i in range(scn.n_robots)]
         self.links_of = [{f"{j}->{i + 1}" for j in self.in_nb[i]} for i in range(scn.n_robots)]
-        self.rejected: Counter = Counter()
-        self.rejected_from: Counter = Counter()  # robot whose key carried each rejected message
+        self.rejected: Counter = Counter()  # reason -> messages
+        self.rejected_from: Counter = Counter()  # (robot whose key carried it, reason) -> messages
+        self.received: Counter = Counter()  # (robot, kind) -> messages taken
         self.finals: dict = {}  # robot -> meta of its final report
         self.final_arrays: dict = {}  # robot -> arrays of its final report (realtime: latency and age samples)
         self.crash_finals: dict = {}  # robot -> [meta of the report of each of its agents that died by a fault]
@@ -57,10 +63,14 @@ class Intake:
         ``("crash", meta)`` (the last report of an agent a crash fault ends), or ``(None, None)`` for a
         rejected message."""
         try:
+            if len(payload) > self.limit:  # before any decoding: its cost is bounded by the run's largest message
+                raise wire.WireError("oversize", f"{len(payload)} bytes, more than the {self.limit} of the run's "
+                                                 "largest report (not decoded)")
             report = self.lay_input.match(payload)  # a tick's report, read at fixed width
             if report is not None and report[0] == who:
                 report = layout.report_values(report, self.detect)
                 self._check(who, report)
+                self.received[who, "input"] += 1
                 return "input", report
             msg = wire.decode(payload, kinds=KINDS_IN)
             if msg.sender != who or not 1 <= msg.sender <= self.n:
@@ -76,14 +86,17 @@ class Intake:
                     raise wire.WireError("malformed", "count, missed, delta_norm, threshold or alarm is not a "
                                                       "number") from None
                 self._check(who, values)
+                self.received[who, msg.kind] += 1
                 return msg.kind, values
             if msg.kind == "status":
                 self.statuses[who] = self._status(who, msg.meta)
+                self.received[who, "status"] += 1
                 return "status", self.statuses[who]
             meta, arrays = self._final(who, msg)
         except wire.WireError as exc:
             self.reject(exc.reason, str(exc), who=who)
             return None, None
+        self.received[who, "bye"] += 1
         meta["step"] = msg.step  # (decode checked it is an int; the plant uses it only if it is the last step)
         if meta.get("crash"):
             self.crash_finals.setdefault(who, []).append(meta)
@@ -94,24 +107,43 @@ class Intake:
         return "bye", meta
 
     def reject(self, reason: str, detail: str = "", who: int | None = None) -> None:
-        """Count (and log) one rejected message."""
+        """Count (and log, the first few of each robot and reason) one rejected message on robot ``who``'s
+        input key (in a secure run only agent ``who`` may write there)."""
         self.rejected[reason] += 1
         if who is not None:
-            self.rejected_from[who] += 1
-        if detail and self.rejected[reason] <= 5:
-            logger.warning("rejected an input message: %s", detail)
+            self.rejected_from[who, reason] += 1
+        if detail and (who is None or self.rejected_from[who, reason] <= LOGGED):
+            where = f"from robot {who} on {keys.input_(self.run, who)}" if who is not None else "an input message"
+            logger.warning("rejected a message %s: %s", where, detail[:DETAIL_CHARS])
+
+    def rejected_by_sender(self) -> dict:
+        """What the plant rejected, by robot and reason: ``{"2": {"oversize": 17}}``."""
+        out: dict = {}
+        for (who, reason), n in sorted(self.rejected_from.items()):
+            out.setdefault(str(who), {})[reason] = n
+        return out
+
+    def receipts(self) -> dict:
+        """What the plant took, by robot and kind: ``{"1": {"init": 1, "input": 12000, "bye": 1}}``."""
+        out: dict = {}
+        for (who, kind), n in sorted(self.received.items()):
+            out.setdefault(str(who), {})[kind] = n
+        return out
 
     def evidence(self, robot: int) -> str:
         """What the plant knows of 1-based ``robot``'s trouble, for a failed run's ``error``: the messages it
         rejected (its own counts, from its status or final report) and the broadcast it waits for."""
         meta = self.finals.get(robot) or self.statuses.get(robot) or {}
         parts = []
-        rej = meta.get("rejected") or {}
+        rej = [(reason, n, sender) for sender, reasons in (meta.get("rejected") or {}).items()
+               for reason, n in reasons.items()]
         if rej:
-            detail = ", ".join(f"{reason} {n}" for reason, n in sorted(rej.items(), key=lambda kv: -kv[1]))
-            parts.append(f"it had rejected {sum(rej.values())} messages ({detail})")
-        if self.rejected_from.get(robot):
-            parts.append(f"the plant rejected {self.rejected_from[robot]} messages on its input key")
+            detail = ", ".join(f"{reason} {n} from " + ("the plant" if sender == "plant" else f"robot {sender}")
+                               for reason, n, sender in sorted(rej, key=lambda r: -r[1]))
+            parts.append(f"it had rejected {sum(n for _, n, _ in rej)} messages ({detail})")
+        mine = sum(n for (who, _), n in self.rejected_from.items() if who == robot)
+        if mine:
+            parts.append(f"the plant rejected {mine} messages on its input key")
         w = meta.get("waiting_for")
         if w:
             parts.append(f"it was waiting for robot {w['robot']}'s broadcast #{w['broadcast']} at step {w['step']} "
@@ -141,7 +173,7 @@ class Intake:
                 raise wire.WireError("out_of_range", f"robot {who}'s residual norms below 0")
 
     def _status(self, who, meta) -> dict:
-        out = {"rejected": _reasons(meta.get("rejected", {}), who)}
+        out = {"rejected": self._by_sender(meta.get("rejected", {}), who, wire.REASONS, "rejection counts")}
         w = meta.get("waiting_for")
         if w is not None:
             if w.__class__ is not dict or not all(_count(w.get(k)) for k in ("robot", "broadcast", "heard", "step")) \
@@ -165,7 +197,9 @@ class Intake:
             elif key == "links":
                 out[key] = _links(value, mine, who)
             elif key == "rejected":
-                out[key] = _reasons(value, who)
+                out[key] = self._by_sender(value, who, wire.REASONS, "rejection counts")
+            elif key == "received":
+                out[key] = self._by_sender(value, who, AGENT_KINDS, "message counts")
             elif key in ("estimate_published", "waited_ticks"):
                 if not _count(value):
                     raise wire.WireError("malformed", f"robot {who}'s final report: {key} {value!r}")
@@ -183,13 +217,22 @@ class Intake:
                 out[key] = value
             # anything else is not read: left out
         arrays = {}
-        cap = (self.steps + 2) * max(1, len(self.in_nb[who - 1]))
-        names = {f"latency_ms {name}" for name in mine} | {"age_ms"}
+        deg = len(self.in_nb[who - 1])
+        caps = {f"latency_ms {name}": sizes.max_latency_samples(self.steps) for name in mine}
+        caps["age_ms"] = sizes.max_age_samples(deg, self.steps)
         for name, a in msg.arrays.items():
-            if name not in names or a.ndim != 1 or a.size > cap:
+            if name not in caps or a.ndim != 1 or a.size > caps[name]:
                 raise wire.WireError("malformed", f"robot {who}'s final report: array {name!r} of shape {a.shape}")
             arrays[name] = np.array(a)
         return out, arrays
+
+    def _by_sender(self, value, who, names, what) -> dict:
+        """An agent's counts by sender (``"plant"`` or one of its in-neighbours) and name (a reason, a kind)."""
+        senders = {"plant", *map(str, self.in_nb[who - 1])}
+        if value.__class__ is not dict or not set(value) <= senders or not all(
+                v.__class__ is dict and set(v) <= set(names) and all(map(_count, v.values())) for v in value.values()):
+            raise wire.WireError("malformed", f"robot {who}'s {what} {value!r}")
+        return {s: dict(v) for s, v in value.items()}
 
 
 def _count(v) -> bool:
@@ -202,12 +245,6 @@ def _seconds(v, who, key):
     if v.__class__ not in (int, float) or not (math.isfinite(v) and v >= 0):
         raise wire.WireError("malformed", f"robot {who}'s report: {key} {v!r}")
     return float(v)
-
-
-def _reasons(value, who) -> dict:
-    if value.__class__ is not dict or not set(value) <= set(wire.REASONS) or not all(map(_count, value.values())):
-        raise wire.WireError("malformed", f"robot {who}'s rejection counts {value!r}")
-    return dict(value)
 
 
 def _links(value, mine, who) -> dict:

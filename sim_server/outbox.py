@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from etswarm.maths import graph as graphs
-from etswarm.wire import layout, schema as wire
+from etswarm.wire import layout, sizes, schema as wire
 
 
 class Outbox:
@@ -20,11 +20,13 @@ class Outbox:
 
     ``presence.absent(i, step)`` tells whether 0-based robot i has no agent at ``step`` (nothing is sent
     to it): a :class:`sim_server.supervisor.Presence`. ``mirror`` (:class:`sim_server.mirror.Mirror`) gets a
-    copy of each state for the observers.
+    copy of each state for the observers. ``bodies`` (:class:`etswarm.engine.robots.Bodies`, robots that are
+    not points): an init carries the robot's own state too, from which its agent's copy of it starts.
     """
 
-    def __init__(self, scn, port, *, realtime: bool, presence, mirror=None):
+    def __init__(self, scn, port, *, realtime: bool, presence, mirror=None, bodies=None):
         self.scn, self.port, self.presence, self.mirror = scn, port, presence, mirror
+        self.bodies = bodies
         self.n = scn.n_robots
         self.realtime = realtime
         self.in_nb = [graphs.in_neighbours(scn.adjacency, i).tolist() for i in range(self.n)]  # 0-based
@@ -60,7 +62,10 @@ class Outbox:
                     meta["final"] = True
                 if only is not None:
                     meta["count"] = counts[i]  # a fresh agent goes on numbering its broadcasts
-                payload = wire.encode(kind, 0, step, step, {"x": x[i]}, **meta)
+                arrays = {"x": x[i]}
+                if kind == "init" and self.bodies is not None:
+                    arrays["z"] = self.bodies.z[i]
+                payload = wire.encode(kind, 0, step, step, arrays, **meta)
             self.port.put_state(i, payload)
             self.sent += 1
             if self.mirror is not None:
@@ -78,6 +83,6 @@ class Outbox:
     def abort(self, reason: str) -> None:
         """Tell every process the run is over (control key)."""
         try:
-            self.port.put_control(wire.encode("stop", 0, 0, 0, reason=reason))
+            self.port.put_control(wire.encode("stop", 0, 0, 0, reason=reason[:sizes.MAX_REASON]))
         except Exception:  # the session may already be closing
             pass

@@ -254,3 +254,52 @@ def test_mutated_real_messages_change_nothing_and_are_counted(running, seed):
     running.deliver(where, who, bad)  # to whoever listens on that key, as the transport would
     assert running.rejected() == counted + receivers
     assert _snapshot(running) == before
+
+
+def test_every_message_of_a_run_is_within_its_keys_bound():
+    """The bounds (etswarm.wire.sizes) hold every message a real run sends, on every key."""
+    from etswarm.wire import sizes
+
+    scn = short_thesis(0.05)
+    net = Net(scn)
+    net.start()
+    net.bus.pump(net)
+    assert net.plant.run.phase == "done", net.plant.run.error
+    bound = sizes.of_run(scn, realtime=False)
+    limit = {"state": bound.state, "estimate": bound.estimate, "input": bound.input, "control": bound.control}
+    seen = collections.Counter()
+    for (kind, _), payloads in net.bus.captured.items():
+        for p in payloads:
+            assert len(p) <= limit[kind], (kind, len(p), limit[kind])
+            seen[kind] = max(seen[kind], len(p))
+    assert set(seen) >= {"state", "estimate", "input"}
+    assert net.rejected() == 0
+
+
+def test_a_message_longer_than_its_keys_bound_is_refused_before_it_is_decoded(running, monkeypatch):
+    """Well-formed messages that would be taken if they were read, made longer than the run can send: each
+    handler refuses them as ``oversize``, counted on the robot whose key carried them, without decoding."""
+    from etswarm.wire import sizes
+
+    net = running
+    r = net.robots[1]  # robot 2: hears robot 1
+    bound = sizes.of_run(net.scn, realtime=False)
+    pad = "x" * 4000  # a meta value nobody reads: the message stays valid, and longer than any of the run's
+    nxt = r.inbox.heard(1)
+    estimate = wire.encode("estimate", 1, r.step + 1, nxt, {"xhat": np.zeros((4, 2))}, pad=pad)
+    stop = wire.encode("stop", 0, 0, 0, reason="over", pad=pad)
+    report = wire.encode("status", 2, 0, 0, rejected={}, pad=pad * 2)
+    assert min(len(estimate) - bound.estimate, len(stop) - bound.control, len(report) - bound.input) > 0
+
+    def no_decoding(*a, **k):
+        raise AssertionError("decoded")
+
+    monkeypatch.setattr(wire, "decode", no_decoding)
+    before = _snapshot(net)
+    r.on_estimate(1, estimate)
+    r.on_control(stop)
+    r.on_state(stop)
+    net.plant.on_input(2, report)
+    assert r.rejected[1, "oversize"] == 1 and r.rejected["plant", "oversize"] == 2
+    assert net.plant.intake.rejected_from[2, "oversize"] == 1
+    assert _snapshot(net) == before

@@ -91,7 +91,8 @@ def test_the_worst_messages_into_a_real_launch_change_nothing_and_are_counted(tm
         summary, ts = e2e.load_run(tmp_path / "run")
         assert summary["complete"] is True
         _equal(ts, _batch(3.0))
-        rej = summary["rejected"]
+        rej = summary["rejected_by_reason"]
+        assert set(summary["rejected"]) == {"plant", "3", "4"}  # whose keys carried them
         for reason, payloads in forged.items():  # agent 1's counts, in summary.json through its reports
             n = len(payloads) + (2 if reason == "out_of_range" else 0)  # + the state and the report
             assert rej.get(reason) == n, (reason, rej)

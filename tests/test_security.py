@@ -6,8 +6,10 @@ import itertools
 import json
 import os
 import stat
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,19 +112,28 @@ def test_issued_identities_are_private_and_name_their_roles(tmp_path):
 
     out = credentials.issue(tmp_path / "cred", acl.roles(4))
     assert stat.S_IMODE(out.stat().st_mode) == 0o700
-    files = sorted(p.name for p in out.iterdir())
-    assert files == sorted(["ca.pem"] + [f"{r}.{x}" for r in acl.roles(4) for x in ("pem", "key")])  # no CA key
-    ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+    assert sorted(p.name for p in out.iterdir()) == sorted(acl.roles(4))  # one folder per process, nothing else
+    ca = x509.load_pem_x509_certificate((out / "plant" / "ca.pem").read_bytes())
     for role in acl.roles(4):
-        assert stat.S_IMODE((out / f"{role}.key").stat().st_mode) == 0o600
-        cert = x509.load_pem_x509_certificate((out / f"{role}.pem").read_bytes())
+        own = out / role
+        assert stat.S_IMODE(own.stat().st_mode) == 0o700
+        assert sorted(p.name for p in own.iterdir()) == sorted(["ca.pem", f"{role}.pem", f"{role}.key"])  # no CA key
+        assert (own / "ca.pem").read_bytes() == (out / "plant" / "ca.pem").read_bytes()
+        assert stat.S_IMODE((own / f"{role}.key").stat().st_mode) == 0o600
+        cert = x509.load_pem_x509_certificate((own / f"{role}.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
         assert cert.issuer == ca.subject
         ca.public_key().verify(cert.signature, cert.tbs_certificate_bytes,
                                __import__("cryptography.hazmat.primitives.asymmetric.ec", fromlist=["ECDSA"])
                                .ECDSA(cert.signature_hash_algorithm))
     with pytest.raises(ValueError, match="agent-9"):
-        credentials.tls(out, "agent-9")
+        credentials.tls(out / "agent-2", "agent-9")
+    credentials.tls(out / "agent-2", "agent-2")  # its own folder: accepted
+    with pytest.raises(ValueError, match="its own folder"):  # the run's whole set is nobody's to hold
+        credentials.tls(out, "agent-2")
+    (out / "agent-2" / "plant.key").write_bytes((out / "plant" / "plant.key").read_bytes())
+    with pytest.raises(ValueError, match="other identities' keys"):  # nor a folder with another's key in it
+        credentials.tls(out / "agent-2", "agent-2")
 
 
 # ----------------------------------------------------------------------------- real secure launches
@@ -170,13 +181,13 @@ def _forgeries(session, run_id, k):
     session.put(keys.control(run_id), wire.encode("stop", 0, 0, 0, reason="forged"))
 
 
-def _equal_to_simulate(out, duration):
+def _equal_to_simulate(out, duration, rejected=None):
     summary, ts = e2e.load_run(out)
     assert summary["complete"] is True, summary.get("error")
     res = batch.simulate(scenario.load(e2e.THESIS, overrides=[f"duration={duration}"]))
     np.testing.assert_array_equal(ts["fired"], res.fired)
     np.testing.assert_allclose(ts["x"], res.x, atol=1e-9, rtol=0)
-    assert summary["rejected"] == {}  # nothing forged got as far as the application
+    assert summary["rejected"] == (rejected or {})  # nothing forged got as far as the application
     return summary
 
 
@@ -194,7 +205,7 @@ def test_outsiders_cannot_connect_read_or_write(tmp_path, run_id):
     try:
         other = credentials.issue(tmp_path / "other", ["agent-2"])  # a real certificate, wrong authority
         plain = _peer("tcp/" + launch.plant_endpoint.split("/", 1)[1])
-        foreign = _peer(launch.plant_endpoint, credentials.tls(other, "agent-2"))
+        foreign = _peer(launch.plant_endpoint, credentials.tls(other / "agent-2", "agent-2"))
         peers = [plain, foreign]
         seen = [Seen(p, "etswarm/**") for p in peers]
         time.sleep(1.5)
@@ -211,25 +222,65 @@ def test_outsiders_cannot_connect_read_or_write(tmp_path, run_id):
     e2e.assert_no_process_left(run_id)
 
 
+def _credential_folders(run_id) -> dict:
+    """The ``--credentials`` folder each process of run ``run_id`` was started with, by its role."""
+    out = {}
+    for p in e2e.project_processes(run_id):
+        try:
+            cmd = p.cmdline()
+        except Exception:
+            continue
+        if "--credentials" in cmd and ("sim_server" in cmd or "agent" in cmd):
+            role = "plant" if "sim_server" in cmd else f"agent-{cmd[cmd.index('--id') + 1]}"
+            out[role] = Path(cmd[cmd.index("--credentials") + 1])
+    return out
+
+
+def _every_folder(run_id) -> dict:
+    held = {}
+    deadline = time.monotonic() + 30
+    while len(held) < 5 and time.monotonic() < deadline:  # every process, each with its own folder
+        held = _credential_folders(run_id)
+        time.sleep(0.1)
+    assert sorted(held) == ["agent-1", "agent-2", "agent-3", "agent-4", "plant"]
+    return held
+
+
 def test_an_insider_with_agent_2s_identity_is_held_to_agent_2s_rights(tmp_path, run_id):
     launch = e2e.SecureLaunch(tmp_path, run_id, 3.0)
-    insider = None
+    insider = quiet = None
     try:
-        insider = _peer(launch.plant_endpoint, credentials.tls(launch.cred, "agent-2"))
+        held = _every_folder(run_id)
+        for role, folder in held.items():
+            assert sorted(p.name for p in folder.rglob("*.key")) == [f"{role}.key"], role  # its key alone
+        own = held["agent-2"]  # the insider holds what agent 2's process holds, nothing more
+        insider = _peer(launch.plant_endpoint, credentials.tls(own, "agent-2"))
+        # it says it is robot 2 (a second session of that identity); another of its sessions says nothing
+        token = insider.liveliness().declare_token(keys.session(run_id, 2, str(insider.info.zid())))
+        quiet = _peer(launch.plant_endpoint, credentials.tls(own, "agent-2"))
         hears_1 = Seen(insider, keys.estimate(run_id, 1))  # 1 -> 2 is a link: agent 2 may read robot 1
         hears_4 = Seen(insider, keys.estimate(run_id, 4))  # 4 -> 1 only: not agent 2's to read
         states = Seen(insider, keys.state(run_id, 1))  # robot 1's true position: the plant's to robot 1 only
+        inputs = [Seen(insider, keys.input_(run_id, i)) for i in (1, 3, 4)]  # the others' inputs: the plant's
         time.sleep(1.5)
         for k in (200, 400, 600):
-            _forgeries(insider, run_id, k)
+            _forgeries(insider, run_id, k)  # (a stop on the control key among them)
             time.sleep(0.2)
         assert launch.wait() == 0, "".join(launch.err)
         assert hears_1.count() > 0  # connected, and let through where the graph says
         assert hears_4.count() == 0 and states.count() == 0
-        _equal_to_simulate(launch.out, 3.0)
+        assert [s.count() for s in inputs] == [0, 0, 0]
+        summary = _equal_to_simulate(launch.out, 3.0)  # (complete: the forged stop ended nothing)
+        ids = summary["identities"]
+        assert [d["robot"] for d in ids["duplicates"]] == ["2"]
+        assert str(insider.info.zid()) in ids["duplicates"][0]["sessions"]
+        assert [u["session"] for u in ids["unknown_sessions"]] == [str(quiet.info.zid())]
+        assert "identity is held by 2 sessions" in "".join(launch.err)
+        del token
     finally:
-        if insider is not None:
-            insider.close()
+        for p in (insider, quiet):
+            if p is not None:
+                p.close()
         launch.kill()
     e2e.assert_no_process_left(run_id)
 
@@ -255,4 +306,97 @@ def test_the_observer_credential_reads_the_mirror_and_cannot_write(tmp_path, run
         if obs is not None:
             obs.close()
         launch.kill()
+    e2e.assert_no_process_left(run_id)
+
+
+def test_an_insiders_flood_of_huge_messages_on_its_own_keys_changes_nothing(tmp_path, run_id):
+    """100 MB payloads on agent 2's own estimate and input keys, from a peer holding agent 2's identity: Zenoh
+    drops them while it reassembles them (every process takes at most its run's largest message); 60 kB ones,
+    which arrive whole, are refused before decoding, counted as robot 2's and make it a suspect. The run
+    completes equal to simulate."""
+    import zenoh
+
+    launch = e2e.SecureLaunch(tmp_path, run_id, 5.0)
+    insider = None
+    n_big = 12
+    try:
+        own = _every_folder(run_id)["agent-2"]
+        insider = _peer(launch.plant_endpoint, credentials.tls(own, "agent-2"))
+        started = Seen(insider, keys.estimate(run_id, 1))
+        deadline = time.monotonic() + 60
+        while started.count() < 3:  # the run is on
+            assert time.monotonic() < deadline and launch.proc.poll() is None, "".join(launch.err)
+            time.sleep(0.05)
+        pubs = [insider.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                          reliability=zenoh.Reliability.RELIABLE)
+                for k in (keys.estimate(run_id, 2), keys.input_(run_id, 2))]
+        huge, big = bytes(100_000_000), bytes(60_000)
+        for _ in range(2):
+            for p in pubs:
+                p.put(huge)
+        for _ in range(n_big):
+            for p in pubs:
+                p.put(big)
+        assert launch.wait() == 0, "".join(launch.err)
+        # robot 3 (robot 2's only out-neighbour) and the plant each refused every 60 kB one, nothing else
+        summary = _equal_to_simulate(launch.out, 5.0, rejected={"2": {"oversize": 2 * n_big}})
+        assert summary["rejected_by_receiver"] == {"plant": {"2": {"oversize": n_big}},
+                                                   "3": {"2": {"oversize": n_big}}}
+        assert [s["sender"] for s in summary["suspects"]] == ["2"]
+        assert summary["suspects"][0]["reported_by"] == ["plant", "3"]
+        err = "".join(launch.err)
+        assert "rejected a message from robot 2 on etswarm/" in err and "/agent/2/input: oversize" in err
+        assert "robot 3 rejected a message from robot 2 on etswarm/" in err and "robot 2 is suspect" in err
+    finally:
+        if insider is not None:
+            insider.close()
+        launch.kill()
+    e2e.assert_no_process_left(run_id)
+
+
+@pytest.mark.parametrize("when", ["starting", "running"])
+def test_a_launcher_killed_with_sigkill_leaves_no_process_and_no_key(tmp_path, run_id, when):
+    import zenoh
+
+    launch = e2e.SecureLaunch(tmp_path, run_id, 60.0)
+    obs = None
+    try:
+        held = _every_folder(run_id)  # (the processes are born: still importing)
+        assert all(f.exists() for f in held.values())
+        if when == "running":
+            obs = zenoh.open(zenoh.Config.from_file(str(launch.observer_file)))
+            ticks = Seen(obs, f"etswarm/{run_id}/mirror/plant/1/state")
+            deadline = time.monotonic() + 60
+            while ticks.count() < 200:
+                assert time.monotonic() < deadline, "".join(launch.err)
+                time.sleep(0.05)
+        os.kill(launch.proc.pid, 9)  # the launcher alone: it can tell nobody
+        launch.proc.wait()
+        e2e.assert_no_process_left(run_id, within=5.0)
+        deadline = time.monotonic() + 5.0
+        while launch.cred.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not launch.cred.exists()  # every key gone, removed by the processes themselves
+        if when == "running":
+            summary, ts = e2e.load_run(launch.out)  # and what the plant had, written
+            assert summary["complete"] is False and "started the plant is gone" in summary["error"]
+            assert summary["steps_done"] >= 200 and ts["x"].shape[0] == summary["steps_done"]  # (samples)
+    finally:
+        if obs is not None:
+            obs.close()
+        launch.kill()
+
+
+def test_a_launch_on_an_empty_kernel_cache_completes(tmp_path, run_id):
+    """A fresh install: every process compiles its kernels while the others wait (a compiling agent is on its
+    way, not dead)."""
+    cache = tmp_path / "numba-cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    proc = subprocess.run(e2e.launch_cmd(tmp_path / "run", run_id, e2e.free_port(), "--set", "duration=1",
+                                         "--no-rerun"), capture_output=True, text=True, timeout=400, env=env,
+                          start_new_session=True)
+    assert proc.returncode == 0, proc.stderr
+    assert len(list(cache.rglob("*.nbi"))) > 5  # it did compile, into the empty cache
+    summary, _ = e2e.load_run(tmp_path / "run")
+    assert summary["complete"] is True
     e2e.assert_no_process_left(run_id)

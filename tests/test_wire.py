@@ -315,3 +315,39 @@ def test_a_minimal_encoding_of_the_same_message_is_decoded_the_general_way():
     assert layout.match(payload) is None
     m = wire.decode(payload, layouts=(layout,))
     assert (m.kind, m.sender, m.step, m.seq) == ("estimate", 2, 8, 0) and np.array_equal(m.arrays["xhat"], np.ones((4, 2)))
+
+
+@pytest.mark.parametrize("config", ["thesis", "fdi-bias"])
+def test_a_realtime_final_report_at_its_longest_is_within_the_input_keys_bound(config):
+    """The longest final report a realtime agent writes (every latency and age sample its run can hold) fits
+    the bound the plant refuses beyond, and the plant's intake takes it."""
+    from agent import robot as robot_mod
+    from etswarm import scenario
+    from etswarm.maths.analysis import design
+    from etswarm.wire import sizes
+    from sim_server.intake import Intake
+
+    scn = scenario.load(config, overrides=["duration=0.2", "faults=[]"])
+    sent = []
+
+    class Port:
+        def put_input(self, payload):
+            sent.append(payload)
+
+        def put_estimate(self, payload):
+            pass
+
+    args = robot_mod.parse_args([config, "--id", "2", "--run", "w", "--mode", "realtime"])
+    r = robot_mod.Robot(robot_mod.Options.of(args), scn, design(scn), port=Port())
+    deg = len(r.in_nb)
+    for j in r.in_nb:
+        r.latency_ms[j].extend([1e300] * sizes.max_latency_samples(scn.steps))
+    r.age_ms.extend([1e300] * sizes.max_age_samples(deg, scn.steps))
+    for reason in wire.REASONS:  # every reason, from every sender it hears, counted to the widest
+        for sender in ["plant", *r.in_nb]:
+            r.rejected[sender, reason] = 2**62
+    r._bye(scn.steps)
+    bound = sizes.of_run(scn, realtime=True)
+    assert len(sent[-1]) <= bound.input
+    intake = Intake(scn, np.zeros(scn.n_robots, dtype=np.int64), realtime=True)
+    assert intake.read(2, sent[-1])[0] == "bye", intake.rejected

@@ -245,9 +245,11 @@ def credentials(args) -> int:
         raise EtswarmError(f"--out {out}: not empty (credentials are issued into a fresh directory)")
     hosts = list(creds.DEFAULT_HOSTS) + list(args.host)
     creds.issue(out, acl.roles(scn.n_robots), hosts=hosts)
-    print(f"credentials of a run of {scn.n_robots} robots in {out} (mode 0700): ca.pem and "
-          f"{', '.join(f'{r}.pem/.key' for r in acl.roles(scn.n_robots))}; valid for {', '.join(hosts)}, "
-          f"{creds.VALID_DAYS} days")
+    roles = acl.roles(scn.n_robots)
+    shown = ", ".join(f"{r}/" for r in (roles if len(roles) <= 6 else [*roles[:3], "...", *roles[-2:]]))
+    print(f"credentials of a run of {scn.n_robots} robots in {out}, one folder per process (mode 0700: "
+          f"the authority's certificate and its own key pair): {shown}; give each process its own "
+          f"(--credentials {out / 'agent-1'}); valid for {', '.join(hosts)}, {creds.VALID_DAYS} days")
     return 0
 
 

@@ -20,6 +20,16 @@ def child_env(base=None) -> dict:
     return dict(os.environ if base is None else base)
 
 
+def arg_value(argv, flag: str) -> str | None:
+    """The value of ``flag`` in a command line (``--flag V`` or ``--flag=V``), without parsing the rest."""
+    for k, a in enumerate(argv):
+        if a == flag and k + 1 < len(argv):
+            return argv[k + 1]
+        if a.startswith(flag + "="):
+            return a[len(flag) + 1:]
+    return None
+
+
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2: ``PROG: error: MESSAGE (see PROG --help)``."""
 
@@ -70,7 +80,8 @@ def add_format(p: argparse.ArgumentParser) -> None:
 
 def add_scenario(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="scenario TOML file")
-    p.add_argument("--trigger", choices=["always", "periodic", "estimation_error", "lyapunov"])
+    p.add_argument("--trigger", metavar="KIND", help="override trigger.kind: always, periodic, estimation_error, "
+                                                   "lyapunov, or a plug-in module:function")
     p.add_argument("--tasks", choices=["both", "centroid", "formation"])
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 

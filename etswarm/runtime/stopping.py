@@ -23,7 +23,12 @@ import time
 
 STOPS = {signal.SIGINT, signal.SIGTERM}
 requested = threading.Event()
+parent_gone = threading.Event()  # the stop came from the parent's death (watch_parent)
 _stop_with: list = []  # what check() raises: the first stop signal's exception
+#: The pid of the process that started this one, set by the spawner (the launcher, or the plant for a fresh
+#: agent): a child that finds another parent at its start knows it was orphaned while it started.
+PARENT_ENV = "ETSWARM_PARENT_PID"
+PARENT_CHECK_S = 0.25  # how often a run process looks whether its parent is still there [s]
 
 
 def install(*, sigterm_exit: int | None = None) -> None:
@@ -31,14 +36,70 @@ def install(*, sigterm_exit: int | None = None) -> None:
     ``sigterm_exit`` given, ``SystemExit(sigterm_exit)``."""
 
     def on_signal(signum, _frame):
-        if not requested.is_set():
-            sigterm = signum == signal.SIGTERM and sigterm_exit is not None
-            _stop_with.append(SystemExit(sigterm_exit) if sigterm else KeyboardInterrupt())
-            requested.set()
+        _request(SystemExit(sigterm_exit) if signum == signal.SIGTERM and sigterm_exit is not None
+                 else KeyboardInterrupt())
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)  # a stop that came while held (held_stops) arrives now
+
+
+def _request(exc: BaseException) -> None:
+    if not requested.is_set():
+        _stop_with.append(exc)
+        requested.set()
+
+
+def watch_parent(*, sigterm_exit: int | None = None, on_orphan=None, hard_after: float | None = None,
+                 name: str = "process") -> None:
+    """Act once the process that started this one is gone (killed, even with SIGKILL, which it cannot pass
+    on), within :data:`PARENT_CHECK_S`: ``on_orphan()`` (remove what must not outlive the run: its keys), then a
+    stop as SIGTERM would request. A process still importing has nothing of its own yet and leaves at once;
+    with ``hard_after`` [s] (an agent: nothing of its own to write) it leaves that long after the request
+    even if its main thread has not come to a stop. The parent is :data:`PARENT_ENV`'s pid when the spawner
+    set it, else the parent at this call."""
+    given = os.environ.get(PARENT_ENV, "")
+    parent = _parent[0] = int(given) if given.isdigit() else os.getppid()
+    code = 130 if sigterm_exit is None else sigterm_exit
+
+    def leave(why):
+        print(f"{name}: the process that started it is gone; {why}", file=sys.stderr, flush=True)
+        os._exit(code)
+
+    def look():
+        while not requested.is_set():
+            if os.getppid() != parent:  # (the kernel gave this process a new parent: the old one is gone)
+                parent_gone.set()
+                try:
+                    if on_orphan is not None:
+                        on_orphan()
+                finally:
+                    if not _running.is_set():
+                        leave("leaving (nothing had started)")
+                    _request(SystemExit(sigterm_exit) if sigterm_exit is not None else KeyboardInterrupt())
+                if hard_after is not None:
+                    time.sleep(hard_after)
+                    leave("leaving")
+                return
+            time.sleep(PARENT_CHECK_S)
+
+    threading.Thread(target=look, name="parent-watch", daemon=True).start()
+
+
+_running = threading.Event()  # run_main's main has started (its imports are done)
+_parent: list = [None]  # the pid watch_parent watches
+
+
+def orphaned() -> bool:
+    """Whether the process that started this one is gone (now, not at the watcher's next look)."""
+    return parent_gone.is_set() or (_parent[0] is not None and os.getppid() != _parent[0])
+
+
+def child_env(env=None) -> dict:
+    """The environment of a run process this one starts: this one named as its parent (:func:`watch_parent`)."""
+    env = dict(os.environ if env is None else env)
+    env[PARENT_ENV] = str(os.getpid())
+    return env
 
 
 @contextlib.contextmanager
@@ -74,10 +135,12 @@ def wait(event: threading.Event, timeout: float, *, step: float = 0.1) -> bool:
             return True
 
 
-def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str = "") -> None:
+def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str = "", on_orphan=None,
+             hard_after: float | None = None) -> None:
     """The ``python -m`` entry of a process: :func:`install` first (a stop during the imports is kept for
-    later), then ``load_main()()`` and exit with its status. A stop that arrives before ``main`` handles it
-    (while importing or loading) ends the process with one line and status 130.
+    later) and :func:`watch_parent` (``on_orphan``, ``hard_after``), then ``load_main()()`` and exit with its
+    status. A stop that arrives before ``main`` handles it (while importing or loading) ends the process with
+    one line and status 130.
 
     Before the imports, the maths libraries are held to one thread each (unless the environment says
     otherwise): a process is one robot's small matrices, several of them share a few cores, and a BLAS
@@ -85,8 +148,11 @@ def run_main(load_main, name: str, *, sigterm_exit: int | None = None, note: str
     single_threaded_maths()
     arm_fast_exit()
     install(sigterm_exit=sigterm_exit)
+    watch_parent(sigterm_exit=sigterm_exit, on_orphan=on_orphan, hard_after=hard_after, name=name)
     try:
-        code = load_main()()
+        main = load_main()
+        _running.set()
+        code = main()
     except KeyboardInterrupt:
         print(f"{name}: interrupted while starting{note}", file=sys.stderr, flush=True)
         os._exit(130)  # now: a half-done import must not turn the exit into a re-raised SIGINT

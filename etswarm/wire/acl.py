@@ -35,6 +35,11 @@ def agent_role(robot: int) -> str:
     return f"agent-{robot}"
 
 
+def role_of(who) -> str:
+    """The common name of ``"plant"``, ``"observer"`` or 1-based robot ``who``."""
+    return who if who in (PLANT, OBSERVER) else agent_role(int(who))
+
+
 def roles(n_robots: int) -> list[str]:
     """Every identity of a run of N robots."""
     return [PLANT, *(agent_role(i) for i in range(1, n_robots + 1)), OBSERVER]
@@ -71,8 +76,10 @@ def for_process(scn, run: str, role: str) -> dict:
             b.allow(a, "egress", ["declare_subscriber"], [keys.input_(run, i)])
             b.allow(a, "egress", ["put"], [keys.state(run, i), keys.control(run)])
             b.allow(a, "ingress", ["declare_subscriber"], [keys.state(run, i), keys.control(run)])
-            b.allow(a, "ingress", LIVELINESS, [keys.alive(run, i), keys.starting(run, i), keys.alive(run, "plant")])
-            b.allow(a, "egress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run)])
+            b.allow(a, "ingress", LIVELINESS, [keys.alive(run, i), keys.starting(run, i), keys.alive(run, "plant"),
+                                               keys.sessions_of(run, i)])
+            b.allow(a, "egress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run),
+                                              keys.all_sessions(run)])
         return b.config()
     if role == OBSERVER:
         return b.config()  # (an observer's own session: it takes part in nothing of the run)
@@ -84,8 +91,10 @@ def for_process(scn, run: str, role: str) -> dict:
     b.allow(PLANT, "egress", ["declare_subscriber"], [keys.state(run, me), keys.control(run)])
     b.allow(PLANT, "egress", ["put"], [keys.input_(run, me)])
     b.allow(PLANT, "ingress", ["declare_subscriber"], [keys.input_(run, me)])
-    b.allow(PLANT, "egress", LIVELINESS, [keys.alive(run, me), keys.starting(run, me), keys.alive(run, "plant")])
-    b.allow(PLANT, "ingress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run)])
+    b.allow(PLANT, "egress", LIVELINESS, [keys.alive(run, me), keys.starting(run, me), keys.alive(run, "plant"),
+                                          keys.sessions_of(run, me)])
+    b.allow(PLANT, "ingress", LIVELINESS, [keys.alive(run, "plant"), keys.all_alive(run), keys.all_starting(run),
+                                           keys.all_sessions(run)])
     for j in graphs.in_neighbours(scn.adjacency, me - 1) + 1:
         b.allow(agent_role(int(j)), "ingress", ["put"], [keys.estimate(run, int(j))])
         b.allow(agent_role(int(j)), "egress", ["declare_subscriber"], [keys.estimate(run, int(j))])

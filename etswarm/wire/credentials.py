@@ -2,17 +2,22 @@
 
 :func:`issue` makes, with ``cryptography``, a fresh authority and one
 certificate per role (``plant``, ``agent-<i>``, ``observer``; the common name
-says the role, which :mod:`etswarm.wire.acl` matches) in one directory, private to
-its owner (mode 0700, keys 0600)::
+says the role, which :mod:`etswarm.wire.acl` matches), one folder per role, each
+private to its owner (folders 0700, files 0600)::
 
-    DIR/ca.pem                 the authority's certificate (its key is never written)
-    DIR/<role>.pem DIR/<role>.key
+    DIR/<role>/ca.pem                       the authority's certificate (its key is never written)
+    DIR/<role>/<role>.pem DIR/<role>/<role>.key
 
-A process takes ``--credentials DIR`` and uses ``ca.pem`` and its role's
-pair; :func:`tls` is the Zenoh configuration of its links (TLS with mutual
-authentication, the peer's name not checked against the endpoint: a peer is
-known by its certificate's common name). :func:`observer_session` writes the
-JSON5 session file an observer opens with ``zenoh.Config.from_file``.
+A process takes ``--credentials DIR/<role>``, its own folder, which must hold
+its own pair and no other private key (:func:`check`): a process never holds
+another's identity. :func:`tls` is the Zenoh configuration of its links (TLS
+with mutual authentication, the peer's name not checked against the endpoint:
+a peer is known by its certificate's common name). :func:`observer_session`
+writes the JSON5 session file an observer opens with ``zenoh.Config.from_file``.
+
+A launch's credentials live in a private directory (:func:`private_dir`) whose
+``.owner`` names the launcher; a process whose launcher died removes the
+launch's directory on the way out (:func:`orphaned`, :func:`remove_own`).
 """
 
 from __future__ import annotations
@@ -38,12 +43,53 @@ def _base() -> Path:
     return Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
 
 
-def private_dir(prefix: str = PRIVATE_PREFIX) -> Path:
-    """A fresh directory only its owner can enter (0700), outside any run folder, naming this process as the
-    one that removes it (:func:`cleanup` removes it if that process is gone without doing so)."""
+def private_dir(prefix: str = PRIVATE_PREFIX, *, owned: bool = True) -> Path:
+    """A fresh directory only its owner can enter (0700), outside any run folder; ``owned``: naming this
+    process as the one that removes it (:func:`cleanup`, or the run's processes, remove it if that process is
+    gone without doing so). Credentials the user keeps are not owned."""
     d = Path(tempfile.mkdtemp(prefix=prefix, dir=_base()))
-    (d / OWNER).write_text(str(os.getpid()))
+    if owned:
+        (d / OWNER).write_text(str(os.getpid()))
     return d
+
+
+def _owner_gone(run_dir: Path) -> bool:
+    try:
+        pid = int((run_dir / OWNER).read_text())
+    except (OSError, ValueError):
+        return False  # no owner: kept credentials, or the user's own
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return _zombie(pid)  # killed, not yet reaped by its parent: gone all the same
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        stat_line = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat_line.rsplit(")", 1)[-1].split()[:1] == ["Z"]
+
+
+def orphaned(role_dir) -> bool:
+    """Whether ``role_dir`` (a process's own folder) belongs to a launch whose launcher is gone without
+    removing it: then the process removes it as it leaves (:func:`remove_own`)."""
+    return _owner_gone(Path(role_dir).resolve().parent)
+
+
+def remove_own(role_dir, *, whole_run: bool = False) -> bool:
+    """A process of an orphaned launch removes its own folder (``whole_run``: the launch's whole directory,
+    every role's folder in it: the processes that still run hold their keys in their sessions already);
+    False, and nothing removed, when the launch is not orphaned."""
+    d = Path(role_dir).resolve()
+    if not _owner_gone(d.parent):
+        return False
+    shutil.rmtree(d.parent if whole_run else d, ignore_errors=True)
+    return True
 
 
 def keep(cred_dir) -> None:
@@ -56,24 +102,15 @@ def cleanup() -> list[str]:
     returns their paths. Directories without an owner (kept ones) are left alone."""
     removed = []
     for d in _base().glob(PRIVATE_PREFIX + "*"):
-        try:
-            pid = int((d / OWNER).read_text())
-        except (OSError, ValueError):
-            continue
-        try:
-            os.kill(pid, 0)
-            continue  # its launcher still runs
-        except ProcessLookupError:
-            pass
-        except PermissionError:
-            continue
-        shutil.rmtree(d, ignore_errors=True)
-        removed.append(str(d))
+        if _owner_gone(d):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(str(d))
     return removed
 
 
 def issue(out_dir, roles, *, hosts=DEFAULT_HOSTS) -> Path:
-    """Write a fresh authority's certificate and a certificate and key for each role into ``out_dir``.
+    """Write a fresh authority's certificate and a certificate and key for each role into ``out_dir``, one
+    folder per role (``out_dir/<role>/``, see the module's docstring).
 
     ``hosts``: names and addresses the certificates are also valid for (their subject alternative names).
     """
@@ -101,7 +138,7 @@ def issue(out_dir, roles, *, hosts=DEFAULT_HOSTS) -> Path:
                                        content_commitment=False, key_encipherment=False, data_encipherment=False,
                                        key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
           .sign(ca_key, hashes.SHA256()))
-    _write(out / "ca.pem", ca.public_bytes(serialization.Encoding.PEM))
+    ca_pem = ca.public_bytes(serialization.Encoding.PEM)
     alt = [x509.IPAddress(ipaddress.ip_address(h)) if _is_ip(h) else x509.DNSName(h) for h in hosts]
     for role in roles:
         key = ec.generate_private_key(ec.SECP256R1())
@@ -113,8 +150,12 @@ def issue(out_dir, roles, *, hosts=DEFAULT_HOSTS) -> Path:
                 .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
                                critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        _write(out / f"{role}.pem", cert.public_bytes(serialization.Encoding.PEM))
-        _write(out / f"{role}.key", key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+        own = out / role
+        own.mkdir(exist_ok=True)
+        os.chmod(own, stat.S_IRWXU)
+        _write(own / "ca.pem", ca_pem)
+        _write(own / f"{role}.pem", cert.public_bytes(serialization.Encoding.PEM))
+        _write(own / f"{role}.key", key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                                      serialization.NoEncryption()))
     return out
 
@@ -134,11 +175,20 @@ def _write(path: Path, data: bytes) -> None:
 
 
 def check(cred_dir, role: str) -> Path:
-    """``cred_dir`` as a credentials directory holding ``role``'s identity; ValueError naming what is missing."""
+    """``cred_dir`` as ``role``'s own credentials folder: the authority's certificate and ``role``'s pair, and
+    no other private key (a process holds its own identity alone); ValueError naming what is wrong."""
     d = Path(cred_dir)
+    if not d.is_dir():
+        raise ValueError(f"credentials {d}: no such folder (issue them with etswarm credentials)")
+    if (d / role).is_dir() and not (d / f"{role}.key").exists():
+        raise ValueError(f"credentials {d}: a run's credentials; give this process its own folder, {d / role}")
     missing = [p.name for p in (d / "ca.pem", d / f"{role}.pem", d / f"{role}.key") if not p.is_file()]
     if missing:
         raise ValueError(f"credentials {d}: no {', '.join(missing)} (issue them with etswarm credentials)")
+    others = sorted(str(p.relative_to(d)) for p in d.rglob("*.key") if p.name != f"{role}.key" or p.parent != d)
+    if others:
+        raise ValueError(f"credentials {d}: holds other identities' keys ({', '.join(others[:3])}); a process "
+                         f"is given its own folder only")
     return d
 
 
@@ -167,13 +217,19 @@ def observer_session(cred_dir, endpoint: str, path) -> Path:
     return path
 
 
+def role_dir(run_dir, role: str) -> Path:
+    """``role``'s own folder in a run's credentials (what its process is given)."""
+    return Path(run_dir) / role
+
+
 def copy_role(src, dst, role: str) -> Path:
-    """Copy ``ca.pem`` and ``role``'s pair from ``src`` to the private directory ``dst``."""
+    """Copy ``role``'s own folder of the run's credentials ``src`` to the private directory ``dst``."""
     dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
     os.chmod(dst, stat.S_IRWXU)
     for name in ("ca.pem", f"{role}.pem", f"{role}.key"):
-        shutil.copy2(Path(src) / name, dst / name)
+        if (Path(dst) / name).resolve() != (role_dir(src, role) / name).resolve():
+            shutil.copy2(role_dir(src, role) / name, dst / name)
         os.chmod(dst / name, 0o600)
     return dst
 

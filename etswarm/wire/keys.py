@@ -63,6 +63,20 @@ def all_starting(run: str) -> str:
     return f"{PREFIX}/{run}/starting/*"
 
 
+def session(run: str, who: str | int, zid: str) -> str:
+    """Liveliness token of the Zenoh session ``zid`` of the plant (``"plant"``) or of agent ``who``: one per
+    process, so two sessions holding one identity show (:mod:`sim_server.identities`)."""
+    return f"{PREFIX}/{run}/session/{who}/{zid}"
+
+
+def sessions_of(run: str, who: str | int) -> str:
+    return f"{PREFIX}/{run}/session/{who}/*"
+
+
+def all_sessions(run: str) -> str:
+    return f"{PREFIX}/{run}/session/**"
+
+
 def mirror(run: str, key: str) -> str:
     """The observers' copy of run key ``key`` (``etswarm/<run>/...``): ``etswarm/<run>/mirror/...``."""
     prefix = f"{PREFIX}/{run}/"

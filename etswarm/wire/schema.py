@@ -26,7 +26,7 @@ from etswarm.errors import WireError
 SCHEMA_VERSION = 1
 KINDS = ("hello", "estimate", "init", "state", "input", "stop", "bye", "status")
 REASONS = ("malformed", "version", "kind", "shape", "nonfinite", "foreign_sender", "sender_mismatch",
-           "stale", "duplicate", "gap", "out_of_range", "future", "bad_time", "overflow")
+           "stale", "duplicate", "gap", "out_of_range", "future", "bad_time", "overflow", "oversize")
 #: Why a message is rejected, in words (the docs' reference table).
 REASON_WORDS = {
     "malformed": "not msgpack, not a map, a field of the wrong type, a meta value that is not what it should be (a "
@@ -47,6 +47,8 @@ REASON_WORDS = {
     "bad_time": "(realtime) a send time that is not a finite number within an hour of the receiver's clock: the "
                 "estimate is used, its time is not",
     "overflow": "more estimates before an agent's start than it keeps (256): the oldest are dropped",
+    "oversize": "longer than the largest message the run can send on the key (etswarm.wire.sizes): dropped before "
+                "it is decoded",
 }
 F64 = np.dtype("<f8")  # every array on the wire
 

@@ -45,14 +45,16 @@ def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bo
     return Endpoints(scheme, tls, listen, connect, rules, zenoh_config)
 
 
-def open_session(ep: Endpoints, scn):
-    """Open the process's Zenoh session; SessionFailed if it cannot."""
+def open_session(ep: Endpoints, scn, *, max_message_bytes: int | None = None):
+    """Open the process's Zenoh session, taking messages up to ``max_message_bytes`` (the largest its run
+    sends it, :mod:`etswarm.wire.sizes`); SessionFailed if it cannot."""
     from etswarm.wire import transport
 
     dep = scn.model.deployment
     try:
         return transport.open_session(ep.zenoh_config, listen=ep.listen, connect=ep.connect, tls=ep.tls,
-                                      access_control=ep.rules, lease_s=dep.lease_s, keep_alive=dep.keep_alive)
+                                      access_control=ep.rules, lease_s=dep.lease_s, keep_alive=dep.keep_alive,
+                                      max_message_bytes=max_message_bytes)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
         taken = transport.port_taken(exc)
         where = ep.listen[0] if ep.listen else "?"

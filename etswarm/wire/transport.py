@@ -11,11 +11,14 @@ from threading import get_ident
 
 
 def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
-                   access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None):
+                   access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None,
+                   max_message_bytes: int | None = None):
     """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides, and for
     a secure run its TLS links (:func:`etswarm.wire.credentials.tls`) and access control (:mod:`etswarm.wire.acl`);
     ``lease_s``/``keep_alive``: how long a silent link lives and how many keep-alives a lease holds
-    (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing)."""
+    (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing);
+    ``max_message_bytes``: the largest message the process takes (:mod:`etswarm.wire.sizes`), Zenoh's
+    defragmentation limit (a longer message is dropped while it is reassembled, before it costs its memory)."""
     import json
 
     import zenoh
@@ -25,6 +28,8 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
         conf.insert_json5("transport/link/tx/lease", json.dumps(int(round(lease_s * 1000))))
     if keep_alive is not None:
         conf.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
+    if max_message_bytes is not None:
+        conf.insert_json5("transport/link/rx/max_message_size", json.dumps(int(max_message_bytes)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
@@ -40,7 +45,8 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
 
 
 def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
-                 access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None):
+                 access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None,
+                 max_message_bytes: int | None = None):
     """Open a Zenoh session (peer, loopback, multicast scouting off by the session file).
 
     Zenoh's receiving runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment sets it):
@@ -53,13 +59,16 @@ def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | 
     import zenoh
 
     return zenoh.open(session_config(config_path, listen=listen, connect=connect, tls=tls,
-                                     access_control=access_control, lease_s=lease_s, keep_alive=keep_alive))
+                                     access_control=access_control, lease_s=lease_s, keep_alive=keep_alive,
+                                     max_message_bytes=max_message_bytes))
 
 
-RUNTIME = "(rx: (worker_threads: 1))"
+RUNTIME = "(rx: (worker_threads: 1))"  # Zenoh's runtime settings (RON), see open_session
 #: How long a put to observers waits for room before it drops [µs]: an observer that stops reading costs the
 #: run at most this per message.
 OBSERVER_DROP_WAIT_US = 10
+#: The observer session's defragmentation limit [bytes]: observers send nothing the plant takes.
+OBSERVER_MAX_MESSAGE = 4096
 
 
 def open_observer_session(config_path: str | None, *, listen, tls: dict | None = None,
@@ -72,7 +81,8 @@ def open_observer_session(config_path: str | None, *, listen, tls: dict | None =
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     import zenoh
 
-    conf = session_config(config_path, listen=listen, tls=tls, access_control=access_control)
+    conf = session_config(config_path, listen=listen, tls=tls, access_control=access_control,
+                          max_message_bytes=OBSERVER_MAX_MESSAGE)  # (observers send nothing the plant takes)
     conf.insert_json5("connect/endpoints", "[]")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -91,7 +101,7 @@ def dropping_publisher(session, key: str):
 def port_taken(exc: Exception) -> bool:
     """Whether a session failed to open because its listen port is taken."""
     text = str(exc).lower()
-    return "address already in use" in text or "already in use" in text or "addrinuse" in text  # Zenoh's runtime settings (RON), see open_session
+    return "address already in use" in text or "already in use" in text or "addrinuse" in text
 
 
 def reliable_publisher(session, key: str):

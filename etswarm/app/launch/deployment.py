@@ -49,8 +49,8 @@ def deployment_guide(config, scn, hosts_spec, plan_kw: dict, *, insecure: bool =
         lines += ["# 1. on one machine: the run's identities, valid for every host's address",
                   f"etswarm credentials {q(str(config))} --out creds "
                   + " ".join(f"--host ${v}" for v in variables),
-                  "# 2. copy to each machine its own set only: creds/ca.pem and, for the plant, creds/plant.pem and",
-                  "#    creds/plant.key; for agent i, creds/agent-i.pem and creds/agent-i.key (and the scenario file)"]
+                  "# 2. copy to each machine its own folders only (each process refuses a folder holding another's",
+                  "#    key): creds/plant/ to the plant's, creds/agent-i/ to agent i's (and the scenario file)"]
     ports = f"{plan.port} (plant), {plan.port + 1}..{plan.port + scn.n_robots} (agent i: {plan.port}+i), "             f"{plan.port + scn.n_robots + 1} (observers)"
     lines += ["# 3. clocks: run chrony or PTP on every machine; realtime latency and information age compare send",
               "#    and receive times of different machines (lockstep needs no common clock)",

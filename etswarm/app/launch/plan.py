@@ -17,7 +17,7 @@ from etswarm.app import procargs
 from etswarm.app.launch.ports import pick_ports, ports_needed
 from etswarm.maths.analysis import design
 from etswarm.outputs import runfolder
-from etswarm.wire import keys
+from etswarm.wire import acl, keys
 
 @dataclass
 class Plan:
@@ -58,8 +58,11 @@ class Plan:
         """The links' protocol: TLS with the run's identities, or plain TCP (``--insecure``)."""
         return "tls" if self.credentials else "tcp"
 
-    def _security(self) -> list[str]:
-        return ["--credentials", self.credentials] if self.credentials else ["--insecure"]
+    def _security(self, who) -> list[str]:
+        """``who``'s (``"plant"`` or a 1-based robot) own credentials folder, never the run's whole set."""
+        if not self.credentials:
+            return ["--insecure"]
+        return ["--credentials", str(Path(self.credentials) / acl.role_of(who))]
 
     @property
     def rerun_parts(self) -> dict:
@@ -104,7 +107,7 @@ class Plan:
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "sim_server", self.config, *self.scenario_args, "--run", self.run_id,
                "--listen", f"{self.scheme}/{self.address('plant')}:{self.port}", "--out", self.out, "--mode", self.mode,
-               *self._security(), *self.plant_args, "--observe", self.observe_endpoint, *self._viz_args("plant")]
+               *self._security("plant"), *self.plant_args, "--observe", self.observe_endpoint, *self._viz_args("plant")]
         if self.parts_closed:
             cmd += ["--parts-closed", self.parts_closed]
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
@@ -124,7 +127,7 @@ class Plan:
         cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
                "--run", self.run_id, "--listen", f"{self.scheme}/{self.address(robot)}:{self.port + robot}",
                "--connect", f"{self.scheme}/{self.address('plant')}:{self.port}", "--mode", self.mode,
-               *self._security(),
+               *self._security(robot),
                "--lambda-m", repr(self.lambda_m),
                *self.agent_args,
                *self._viz_args(robot)]

@@ -44,7 +44,7 @@ def run(plan: Plan, *, env=None) -> int:
     another block); a plant that dies without writing its run folder (``kill -9``) leaves one written here,
     marked incomplete, and the status 1.
     """
-    env = procargs.child_env(env)
+    env = stopping.child_env(procargs.child_env(env))  # (each stops once this launcher is gone, even killed)
     with stopping.held_stops():  # (a stop while a process starts is taken once it can: stopping.held_stops)
         plant = subprocess.Popen(plan.on_host("plant", plan.plant_cmd()), env=env, start_new_session=True)
     agents = []
