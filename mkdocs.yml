@@ -43,6 +43,8 @@ nav:
       - Fault detection: guide/detection.md
       - Noise, seeds and ensembles: guide/noise.md
       - Sweeps: guide/sweeps.md
+      - Your own trigger: guide/plugins.md
+      - Robots that are not points: guide/robots.md
       - The live view: guide/live-view.md
   - Reference:
       - Scenario keys: reference/scenario.md

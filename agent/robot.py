@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etswarm.wire import acl, inbox, keys, layout, startup, transport, schema as wire
+from etswarm.wire import acl, inbox, keys, layout, sizes, startup, transport, schema as wire
 from etswarm.app import procargs
 from etswarm import scenario
 from etswarm.runtime import scheduling, stopping
@@ -112,11 +112,15 @@ class Robot:
         self.realtime = opts.mode == "realtime"
         ahead = int(opts.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
         self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims), steps=scn.steps, ahead=ahead)
+        own = self.local.own_robot
         self.plant_inbox = inbox.PlantInbox(dims=scn.dims, in_degree=len(self.in_nb), steps=scn.steps,
-                                            realtime=self.realtime, down_row=scn.network.down[self.rid - 1])
+                                            realtime=self.realtime, down_row=scn.network.down[self.rid - 1],
+                                            robot_state=own.z.shape[1] if own is not None else 0)
         self.heard = set()
         self.early = collections.deque(maxlen=EARLY_KEPT)  # estimate-key messages before init
-        self.rejected = Counter()
+        self.rejected = Counter()  # (sender, reason) -> messages dropped; sender "plant" or a robot (1-based)
+        self.received = Counter()  # (sender, kind) -> messages taken
+        self.sizes = sizes.of_run(scn, realtime=self.realtime)  # the largest message of each key [bytes]
         self.lock = threading.Lock()
         self.state = None  # the plant message waiting to be processed
         self.step = -1  # the last step this agent computed (-1: not started)
@@ -152,13 +156,16 @@ class Robot:
             self.last_activity = time.monotonic()
             busy = self.state is not None and not self.realtime  # a tick waits for a neighbour's broadcast
             try:
+                if len(payload) > self.sizes.state:
+                    raise _oversize(payload, self.sizes.state)
                 state = self.plant_inbox.accept(payload, commit=not busy)
                 if busy and state[0] != "hello":
                     raise wire.WireError("future", f"a plant {state[0]} of step {state[1]} while step "
                                          f"{self.state[1]} waits")
             except wire.WireError as exc:
-                self._reject(exc, "the plant")
+                self._reject(exc, "plant", keys.state(self.run, self.rid))
                 return
+            self.received["plant", state[0]] += 1
             if state[0] == "hello":  # the plant asks: a fresh neighbour wants to hear from us
                 self.port.put_estimate(wire.encode("hello", self.rid, state[1], 0))
                 return
@@ -169,18 +176,24 @@ class Robot:
         """A message on in-neighbour ``sender``'s (1-based) estimate key."""
         t_recv = time.time() if t_recv is None else t_recv
         with self.lock:
+            if len(payload) > self.sizes.estimate:  # before any decoding: its cost is bounded by the run's
+                self._reject(_oversize(payload, self.sizes.estimate), sender, keys.estimate(self.run, sender))
+                return
             if not self.started.is_set():  # estimates kept until init says from which broadcast on it listens
                 try:
                     msg = wire.decode(payload, kinds=("hello", "estimate"))
                 except wire.WireError as exc:
-                    self._reject(exc, f"robot {sender}'s key")
+                    self._reject(exc, sender, keys.estimate(self.run, sender))
                     return
                 if msg.kind == "estimate":
-                    if len(self.early) == self.early.maxlen:  # the oldest goes: counted
-                        self._reject(wire.WireError("overflow", "too many estimates before init"), "an estimate key")
+                    if len(self.early) == self.early.maxlen:  # the oldest goes: counted, on whom it crowds out
+                        self._reject(wire.WireError("overflow", "too many estimates before init"), sender,
+                                     keys.estimate(self.run, sender))
                     self.early.append((sender, payload, t_recv))
-                elif msg.sender == sender and sender in self.inbox.allowed:
-                    self.heard.add(sender)
+                else:
+                    self.received[sender, "hello"] += 1
+                    if msg.sender == sender and sender in self.inbox.allowed:
+                        self.heard.add(sender)
                 return
             self._estimate(sender, payload, t_recv)
             if self.state is not None:
@@ -190,8 +203,9 @@ class Robot:
         try:
             msg = self.inbox.accept(sender, payload, self.step)
         except wire.WireError as exc:
-            self._reject(exc, f"robot {sender}'s key")
+            self._reject(exc, sender, keys.estimate(self.run, sender))
             return
+        self.received[sender, msg.kind] += 1
         if msg.kind == "hello":
             self.heard.add(msg.sender)
             return
@@ -216,11 +230,15 @@ class Robot:
     def on_control(self, payload: bytes) -> None:
         """A message on the run's control key: the plant's stop."""
         try:
+            if len(payload) > self.sizes.control:
+                raise _oversize(payload, self.sizes.control)
             reason = inbox.control_reason(wire.decode(payload, kinds=("stop",)))
         except wire.WireError as exc:
             with self.lock:
-                self._reject(exc, "the control key")
+                self._reject(exc, "plant", keys.control(self.run))
             return
+        with self.lock:
+            self.received["plant", "stop"] += 1
         self._end(EXIT_PLANT_GONE, f"the plant stopped the run: {reason}")
 
     def plant_vanished(self) -> None:
@@ -238,15 +256,26 @@ class Robot:
             return
         if not inbox.finite_float(t_sent) or abs(t_recv - t_sent) > CLOCK_SKEW_S:
             self._reject(wire.WireError("bad_time", f"robot {msg.sender}'s send time {t_sent!r}: used, untimed"),
-                         f"robot {msg.sender}'s key")
+                         msg.sender, keys.estimate(self.run, msg.sender))
             return
         self.latency_ms[msg.sender].append((t_recv - t_sent) * 1e3)
         self.sent_t[self.local.slot[msg.sender - 1], msg.step] = t_sent
 
-    def _reject(self, exc, where):
-        self.rejected[exc.reason] += 1
-        if self.rejected[exc.reason] <= 5:
-            logger.warning("robot %d rejected a message on %s: %s", self.rid, where, exc)
+    def _reject(self, exc, sender, key: str):
+        """Count (and log, the first few of each sender and reason) a message dropped from ``sender`` (the
+        plant, or the robot whose key carried it: in a secure run, the only identity that may write there)."""
+        self.rejected[sender, exc.reason] += 1
+        if self.rejected[sender, exc.reason] <= 5:
+            who = "the plant" if sender == "plant" else f"robot {sender}"
+            logger.warning("robot %d rejected a message from %s on %s: %s", self.rid, who, key, str(exc)[:300])
+
+    def rejections(self) -> dict:
+        """What this agent rejected, by sender and reason: ``{"plant": {"stale": 1}, "2": {"oversize": 17}}``."""
+        return _nested(self.rejected)
+
+    def receipts(self) -> dict:
+        """What this agent took, by sender and kind: ``{"2": {"estimate": 812, "hello": 40}, "plant": {...}}``."""
+        return _nested(self.received)
 
     def _end(self, code, reason):
         if not self.finished.is_set():
@@ -289,6 +318,8 @@ class Robot:
             self.cpu0 = time.process_time()
             self.started.set()
             self.local.broadcasts = int(meta.get("count", 0))
+            if "z" in meta:  # its robot's own state, from the plant (a robot model that is not a point)
+                self.local.place_robot(meta["z"], x)
             # a fresh agent never sees what its neighbours broadcast before it joined: count from here
             for j, c in zip(self.in_nb, counts):
                 self.inbox.resume(j, c)
@@ -304,7 +335,7 @@ class Robot:
             self._report("input", k, u, False)
             self.port.put_input(wire.encode("bye", self.rid, k, self.seq_input, self._samples(), crash=True,
                                             links=self.local.link_report(in_flight="dropped"),
-                                            rejected=dict(self.rejected)))
+                                            rejected=self.rejections(), received=self.receipts()))
             if self.viz is not None:
                 self.viz.close()
             self._end(0, None)
@@ -386,7 +417,8 @@ class Robot:
             self.viz.close()
         self.port.put_input(wire.encode("bye", self.rid, step, self.seq_input, self._samples(), delivered=delivered,
                                         links=self.local.link_report(),
-                                        rejected=dict(self.rejected), startup_s=self.startup_s,
+                                        rejected=self.rejections(), received=self.receipts(),
+                                        startup_s=self.startup_s,
                                         estimate_published=self.local.broadcasts, waited_ticks=self.waited_ticks,
                                         wait_s=self.wait_s, cpu_s=time.process_time() - getattr(self, "cpu0", 0.0),
                                         **self._last_detection()))
@@ -402,7 +434,7 @@ class Robot:
         """The agent's status for the plant while the run goes on, if there is news: its rejection counts, and
         the neighbour broadcast it has been waiting for (lockstep). None if nothing changed (lock held)."""
         now = time.perf_counter() if now is None else now
-        meta = {"rejected": dict(self.rejected)}
+        meta = {"rejected": self.rejections()}
         if self.waiting and now - self.wait_t0 > WAIT_REPORT_S and self.state is not None:
             kind, k, _, counts, _ = self.state
             late = [(j, c) for j, c in zip(self.in_nb, counts) if self.inbox.heard(j) < c]
@@ -419,6 +451,8 @@ class Robot:
     def open(self, session):
         run, rid = self.run, self.rid
         self.session = session
+        # this session holds robot rid's identity: the plant sees a second one that does (sim_server.identities)
+        self.session_token = session.liveliness().declare_token(keys.session(run, rid, str(session.info.zid())))
         self.port.open(session, run, rid)
         self.subs = [transport.subscribe(session, keys.estimate(run, j),
                                          lambda s, j=j: self.on_estimate(j, s.payload.to_bytes()))
@@ -472,6 +506,19 @@ class Robot:
         return self.exit_code
 
 
+def _oversize(payload: bytes, limit: int) -> wire.WireError:
+    return wire.WireError("oversize", f"{len(payload)} bytes, more than the {limit} the run's largest message on "
+                                      "the key takes (not decoded)")
+
+
+def _nested(counter) -> dict:
+    """``{(sender, what): n}`` as ``{"sender": {"what": n}}`` (a report's form: msgpack and JSON keys are text)."""
+    out: dict = {}
+    for (sender, what), n in sorted(counter.items(), key=lambda kv: (str(kv[0][0]), kv[0][1])):
+        out.setdefault(str(sender), {})[what] = n
+    return out
+
+
 def realtime_priority() -> str:
     """Realtime mode, once the links are up: the threads that receive this agent's messages and run its ticks
     (Zenoh's) at a realtime priority, and quick hand-overs of the interpreter between threads."""
@@ -511,7 +558,8 @@ def main(argv=None) -> int:
         robot = Robot(Options.of(args), scn, dsg)
         from viz import rerun_log
 
-        if args.standby:  # ready: sleep until the plant needs this agent (its robot's crash)
+        if args.standby:  # ready: say so (the plant starts the run once it is), sleep until its robot's crash
+            print("ready", flush=True)
             if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robot.t_start = time.monotonic()
@@ -523,7 +571,7 @@ def main(argv=None) -> int:
                                listen=args.listen or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"],
                                connect=args.connect or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"],
                                zenoh_config=args.zenoh_config)
-        session = startup.open_session(ep, scn)
+        session = startup.open_session(ep, scn, max_message_bytes=sizes.process_limit(robot.sizes.agent()))
     except startup.SessionFailed as exc:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr)
         return procargs.EXIT_PORT_TAKEN if exc.taken else 2
@@ -547,3 +595,7 @@ def main(argv=None) -> int:
         return 130
     finally:
         session.close()
+        if args.credentials:  # a run whose launcher is gone (killed): its credentials go with its processes
+            from etswarm.wire import credentials
+
+            credentials.remove_own(args.credentials, whole_run=True)

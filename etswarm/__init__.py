@@ -16,6 +16,11 @@ The Python API (the command line ``etswarm`` calls the same functions)::
     live = etswarm.launch(scn)              # plant + one agent process per robot over Zenoh, lockstep
     etswarm.examples()                      # the bundled scenarios' names
 
+    @etswarm.trigger(params={"level": 0.05})   # your own trigger: trigger.kind = "mymodule:mine"
+    def mine(k, t, xhat, last, x_own, i, params, state):
+        ...                                     # return (fire, level); docs/guide/plugins.md
+    etswarm.load("thesis", robots={"model": "unicycle"})   # robots that are not points: docs/guide/robots.md
+
 Shapes are numpy's: N robots in n dimensions, K + 1 samples; units are SI (m, s, m/s). Robots are numbered
 1..N in files, messages and figures, and 0-based in arrays. Every error a user can cause is an
 :class:`EtswarmError` (a :class:`ScenarioError` for a scenario) with a one-line message.
@@ -23,10 +28,10 @@ Shapes are numpy's: N robots in n dimensions, K + 1 samples; units are SI (m, s,
 The names below are loaded on first use, so ``import etswarm`` is quick and loads neither numba nor zenoh.
 """
 
-from etswarm.errors import EtswarmError, ScenarioError
+from etswarm.errors import EtswarmError, PluginError, ScenarioError
 
 __all__ = ["load", "simulate", "open_run", "analyze", "sweep", "ensemble", "launch", "examples", "Run", "Table",
-           "Scenario", "EtswarmError", "ScenarioError", "__version__"]
+           "Scenario", "trigger", "TriggerPlugin", "robot", "RobotModel", "EtswarmError", "ScenarioError", "PluginError", "__version__"]
 
 _API = {"load", "simulate", "analyze", "sweep", "ensemble", "launch", "examples"}
 _RESULTS = {"open_run", "Run", "Table"}
@@ -41,6 +46,14 @@ def __getattr__(name):
         from etswarm.outputs import results
 
         return getattr(results, name)
+    if name in ("trigger", "TriggerPlugin"):  # the plug-in interface (etswarm.maths.trigger)
+        from etswarm.maths import trigger
+
+        return trigger.plugin if name == "trigger" else trigger.Plugin
+    if name in ("robot", "RobotModel"):  # the robot-model interface (etswarm.maths.robots)
+        from etswarm.maths import robots
+
+        return robots.robot if name == "robot" else robots.Model
     if name == "Scenario":
         from etswarm.scenario import Scenario
 

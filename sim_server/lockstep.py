@@ -78,7 +78,7 @@ class LockstepClock:
             if self.faults is not None:  # and what their actuators make of them (etswarm.maths.actuator)
                 u = u.copy() if u is rep.u else u
                 actuator.apply(run.step, self.ids, u, *self.faults)
-            run.x += self.scn.dt * u
+            run.integrate(run.step, u)
             run.step = k = run.step + 1
             if run.left_bound(k):
                 return

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from etswarm.wire import acl, keys, startup, transport
+from etswarm.wire import acl, keys, sizes, startup, transport
 from etswarm.app import procargs
 from etswarm.engine import realtime, record
 from etswarm.outputs import runfolder
@@ -36,6 +36,7 @@ from etswarm.maths.analysis import design
 from etswarm.errors import EtswarmError, RunAborted
 from etswarm.app.progress import Progress
 from sim_server import realfaults, summary
+from sim_server.identities import Identities
 from sim_server.intake import Intake
 from sim_server.lockstep import LockstepClock
 from sim_server.mirror import Mirror
@@ -44,6 +45,7 @@ from sim_server.steps import RunState, StepRecorder, TickReports
 from sim_server.supervisor import Presence, Supervisor
 from sim_server.wallclock import RealtimeClock
 
+LOOK_EVERY_S = 1.0  # how often the plant looks for suspects and duplicate identities during a run [s]
 logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
@@ -140,11 +142,12 @@ class Plant:
         self.recorder = record.Recorder(scn, dsg)
         self.reports = TickReports(scn.n_robots, scn.dims, self.recorder)
         self.viz = viz
-        self.steps = StepRecorder(scn, self.recorder, self.reports, viz)
-        self.intake = Intake(scn, self.reports.counts)
+        self.steps = StepRecorder(scn, self.recorder, self.reports, viz, bodies=self.run.bodies)
+        self.intake = Intake(scn, self.reports.counts, realtime=self.realtime, run=self.run_id)
         self.presence = Presence(scn)
         self.mirror = Mirror(scn, self.run_id)
-        self.outbox = Outbox(scn, self.port, realtime=self.realtime, presence=self.presence, mirror=self.mirror)
+        self.outbox = Outbox(scn, self.port, realtime=self.realtime, presence=self.presence, mirror=self.mirror,
+                             bodies=self.run.bodies)
         self.sup = Supervisor(scn, self.run, self.presence, self.outbox, self.reports.counts,
                               agent_timeout=opts.agent_timeout, startup_timeout=opts.startup_timeout,
                               commands=opts.agent_commands, evidence=self.intake.evidence)
@@ -156,6 +159,10 @@ class Plant:
         self.t0 = time.monotonic()
         self.starting: set = set()  # agents whose start-up token is there: on their way (etswarm.wire.keys.starting)
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
+        self.identities = Identities()  # the sessions of each identity, and sessions nobody owns
+        self.suspected: set = set()  # senders already reported as suspect during the run
+        self.session = None
+        self.next_look = 0.0  # when the main thread next looks at identities and suspects (monotonic) [s]
         if viz is not None:
             self.sup.on_event = viz.event
         self.real = realfaults.RealFaults(opts.host_faults, self.run,
@@ -170,6 +177,15 @@ class Plant:
         if who.isdigit():
             with self.run.lock:
                 self.sup.on_alive(int(who), sample.kind == zenoh.SampleKind.PUT)
+
+    def on_session(self, sample):
+        """A session token (``etswarm/<run>/session/<robot>/<zid>``): which session holds which identity."""
+        import zenoh
+
+        parts = str(sample.key_expr).split("/")
+        if len(parts) == 5 and parts[3].isdigit():
+            with self.run.lock:
+                self.identities.on_token(parts[3], parts[4], sample.kind == zenoh.SampleKind.PUT, time.monotonic())
 
     def on_starting(self, sample):
         """An agent's start-up token: it is loading (or compiling) its kernels, on its way to join."""
@@ -208,6 +224,8 @@ class Plant:
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_alive(run), self.on_alive, history=True)
         self.sub_starting = session.liveliness().declare_subscriber(keys.all_starting(run), self.on_starting,
                                                                     history=True)
+        self.sub_sessions = session.liveliness().declare_subscriber(keys.all_sessions(run), self.on_session,
+                                                                    history=True)
         self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
 
     def start(self):
@@ -219,19 +237,24 @@ class Plant:
         while True:
             with run.lock:
                 ready = sup.all_present()
-            if ready and all(self.port.reaches(i) for i in range(self.scn.n_robots)):
+            if ready and all(self.port.reaches(i) for i in range(self.scn.n_robots)) and sup.standbys_ready():
                 break
             now = time.monotonic()
             if now - t0 > self.opts.startup_timeout:
                 with run.lock:
                     missing = sup.never_joined()
                     on_the_way = sorted(set(missing) & self.starting)
+                    sleepy = sorted(r for r in sup.sleeping if r not in sup.ready)
+                if not missing and sleepy:
+                    raise RunAborted(f"start-up timed out: the agents started ahead of the crashes of robots {sleepy} "
+                                     f"were not ready after {now - t0:.0f} s", sleepy)
                 if not on_the_way or now - t0 > STARTING_WAIT_S:
                     why = (f"agents {on_the_way} were still starting (loading their kernels) after {now - t0:.0f} s"
                            if on_the_way else f"agents {missing} never joined")
                     raise RunAborted(f"start-up timed out: {why}", missing)
             time.sleep(0.01)
             stopping.check()
+            self.look(now)
         run.startup_s = time.monotonic() - self.t0
         with run.lock:
             run.phase = "init"
@@ -252,8 +275,33 @@ class Plant:
                     continue
             with run.lock:
                 self.sup.check_lockstep(time.monotonic(), self.reports.got, self.intake.finals)
+            self.look()
         if run.error:
             raise RunAborted(run.error, run.missing)
+
+    def look(self, now: float | None = None) -> None:
+        """Once a second: say (log and event log) what is newly suspect, a sender whose messages are rejected
+        beyond an honest run's rate, and a session that holds an identity twice or none."""
+        now = time.monotonic() if now is None else now
+        if now < self.next_look:
+            return
+        self.next_look = now + LOOK_EVERY_S
+        peers = list(self.session.info.peers_zid()) if self.session is not None else []
+        with self.run.lock:
+            step = self.run.step
+            found = self.identities.check(peers, now, step)
+            rejected = summary.rejections(self.intake)
+            for s in summary.suspects(rejected, self.scn.dt * max(step, 1)):
+                if s["sender"] not in self.suspected:
+                    self.suspected.add(s["sender"])
+                    who = "the plant" if s["sender"] == "plant" else f"robot {s['sender']}"
+                    found.append(f"{who} is suspect: {s['rejected']} of its messages rejected ("
+                                 + ", ".join(f"{r} {n}" for r, n in s["reasons"].items())
+                                 + f"), reported by {', '.join(s['reported_by'])}")
+        for text in found:
+            logger.warning("%s", text)
+            if self.viz is not None:
+                self.viz.event(step, "WARN", text)
 
     def warm_up(self) -> None:
         """Load (on a fresh install: compile) every kernel the plant runs, before the run starts: compiled at its
@@ -306,10 +354,13 @@ class Plant:
             net = summary.link_summary(self.scn, self.intake, self.recorder, self.sup)
             res = self.recorder.result(complete=complete, wall_time_s=wall_s, network=net,
                                        missed=self.scn.network.active)
+            if run.bodies is not None:
+                res.robot = run.bodies.record(res.steps_done)
             extra = summary.extra_fields(mode=self.opts.mode, run_id=self.run_id, run=run, intake=self.intake,
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
             if run.diverged_at is not None:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
+            extra["identities"] = self.identities.summary()
             if self.real.faults:  # what the kernel was told to do to the hosts' links, and when (the launcher
                 extra["hosts"] = {"faults": self.real.applied}  # adds the layout and the kernel's counters)
         series = {}
@@ -331,6 +382,15 @@ def realtime_priority() -> dict:
             "transport": transport_got}
 
 
+def forget_orphaned(cred_dir) -> None:
+    """A run whose launcher is gone (killed): its credentials go with the processes that hold them."""
+    if cred_dir:
+        from etswarm.wire import credentials
+
+        if credentials.remove_own(cred_dir, whole_run=True):
+            print("sim_server: the launcher is gone; the run's credentials are removed", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="plant: %(levelname)s %(message)s")
@@ -347,7 +407,8 @@ def main(argv=None) -> int:
         if args.observe:
             transport.session_config(args.zenoh_config, listen=[args.observe], tls=ep.tls)
         out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")
-        session = startup.open_session(ep, scn)
+        largest = sizes.of_run(scn, realtime=args.mode == "realtime").plant()
+        session = startup.open_session(ep, scn, max_message_bytes=sizes.process_limit(largest))
     except startup.SessionFailed as exc:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return EXIT_PORT_TAKEN if exc.taken else 2
@@ -378,10 +439,14 @@ def main(argv=None) -> int:
         plant.real.start()
         plant.execute()
     except RunAborted as exc:
-        status, error, missing = EXIT_FAILED, str(exc), exc.missing
+        if stopping.orphaned():  # the agents leave as the plant does: the launcher's death is the cause
+            status, error = 130, f"interrupted: the process that started the plant is gone (then: {exc})"
+        else:
+            status, error, missing = EXIT_FAILED, str(exc), exc.missing
         plant.outbox.abort(error)
     except KeyboardInterrupt:
-        status, error = 130, "interrupted"
+        status, error = 130, ("interrupted: the process that started the plant is gone"
+                              if stopping.parent_gone.is_set() else "interrupted")
         plant.outbox.abort(error)
     finally:
         # from here on the run folder is being written: a second Ctrl-C or SIGTERM must not cut it short
@@ -406,6 +471,7 @@ def main(argv=None) -> int:
         finally:
             plant.mirror.close()
             session.close()
+            forget_orphaned(args.credentials)
     if error and status != 130:  # (an interrupt is the user's own doing: the headline says INCOMPLETE)
         print(f"sim_server: run ended early: {error}", file=sys.stderr)
     return status

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from etswarm.wire import layout
-from etswarm.engine import record
+from etswarm.engine import record, robots as robot_setup
 from etswarm.network import links as netlinks
 
 logger = logging.getLogger(__name__)
@@ -37,7 +37,8 @@ class RunState:
         self.lock = threading.Lock()
         self.phase = "startup"
         self.step = 0
-        self.x = scn.x0.copy()  # true positions [m]
+        self.x = scn.x0.copy()  # true positions [m] (robots that are not points: their controlled points)
+        self.bodies = robot_setup.bodies(scn)  # their own model (etswarm.engine.robots), or None
         self.done = threading.Event()
         self.wake = threading.Event()  # the main thread has something to do
         self.error: str | None = None
@@ -51,6 +52,13 @@ class RunState:
         self.loop_cpu_s = None
         self.bound = scn.divergence_bound_m
         self.diverged_at: int | None = None
+
+    def integrate(self, k: int, u) -> None:
+        """The robots' step from k to k+1 under the applied inputs ``u`` (N, n) [m/s] (lock held)."""
+        if self.bodies is None:
+            self.x += self.scn.dt * u
+        else:
+            self.bodies.step(k, u, self.x)
 
     def fail(self, reason: str, missing) -> None:
         """End the run as failed (the first reason wins), naming the agents to blame (lock held)."""
@@ -150,8 +158,9 @@ class StepRecorder:
     step and before a frame of the live recording.
     """
 
-    def __init__(self, scn, recorder, reports: TickReports, viz=None):
+    def __init__(self, scn, recorder, reports: TickReports, viz=None, bodies=None):
         self.scn, self.rec, self.reports, self.viz = scn, recorder, reports, viz
+        self.bodies = bodies  # robots that are not points (etswarm.engine.robots.Bodies), or None
         n, dims = scn.n_robots, scn.dims
         self.xs = np.zeros((REC_CHUNK, n, dims))
         self.xhats = np.zeros((REC_CHUNK, n, n, dims))
@@ -189,12 +198,20 @@ class StepRecorder:
             # the broadcasts of every step since the last frame: the recording shows each one on its links
             since = slice(self.viz_k + 1, k + 1)
             self.viz.plant_frame(k, x, self.rec.s1d[k], cen, form, est, self.rec.fired_hist[since], rep.counts,
-                                 xhat=rep.xhat, dn_since=self.rec.dn_hist[since], thr_since=self.rec.thr_hist[since])
+                                 xhat=rep.xhat, dn_since=self.rec.dn_hist[since], thr_since=self.rec.thr_hist[since],
+                                 heading=self._heading(k))
             if self.rec.detect and k > 0:  # (an agent's residual of step k comes with its report of k: the next)
                 done = slice(self.viz_k, k)
                 self.viz.detection_frame(k - 1, self.rec.res_hist[k - 1], self.rec.alarm_hist[done],
                                          max(self.viz_k, 0))
             self.viz_k = k
+
+    def _heading(self, k: int):
+        """(N,) each robot's heading at step k [rad], if its model has one."""
+        b = self.bodies
+        if b is None or b.setup.heading is None:
+            return None
+        return b.state[k, :, b.setup.heading]
 
     def flush(self) -> None:
         """Hand the kept steps to the compiled recorder."""

@@ -88,6 +88,7 @@ class Supervisor:
         self.standby: dict = {}  # robot -> its fresh agent's process, woken or started for the restart
         self.standby_t: dict = {}  # robot -> monotonic time that agent was woken or started
         self.sleeping: dict = {}  # robot -> an agent started ahead of its crash, waiting on stdin
+        self.ready: set = set()  # robots whose sleeping agent said it is ready
         self.children: list = []  # every agent process this plant started
 
     # ------------------------------------------------------------------ presence (lock held)
@@ -195,9 +196,26 @@ class Supervisor:
             cmd = self.commands.get(str(i + 1))
             if cmd is not None and self.presence.restart_at[i].any():
                 with stopping.held_stops():  # (a stop while it starts waits for its handler)
-                    proc = self.popen([*cmd, "--standby"], stdin=subprocess.PIPE, start_new_session=True)
+                    proc = self.popen([*cmd, "--standby"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      start_new_session=True, env=stopping.child_env())
                 self.sleeping[i + 1] = proc
                 self.children.append(proc)
+
+    def standbys_ready(self) -> bool:
+        """Every sleeping agent has said it is ready (imports and kernels loaded), or died (its robot's restart
+        then starts a fresh process); one look, no wait. Until then the run does not start: on a loaded machine
+        the restart would otherwise wait for a whole start-up."""
+        import select
+
+        for robot, proc in list(self.sleeping.items()):
+            if robot in self.ready or proc.poll() is not None:
+                continue
+            if proc.stdout is None or not select.select([proc.stdout], [], [], 0)[0]:
+                return False
+            line = proc.stdout.readline()
+            if (line.decode(errors="replace") if isinstance(line, bytes) else line).strip() == "ready":
+                self.ready.add(robot)
+        return all(r in self.ready or p.poll() is not None for r, p in self.sleeping.items())
 
     def spawn(self, robot: int) -> None:
         """Start the fresh agent of ``robot`` (wake its sleeping one): it joins when the plant sends init."""
@@ -215,7 +233,7 @@ class Supervisor:
             proc = None
         if proc is None:  # none sleeping (or it died): a fresh process, which takes longer
             with stopping.held_stops():
-                proc = self.popen(cmd, start_new_session=True)
+                proc = self.popen(cmd, start_new_session=True, env=stopping.child_env())
             self.children.append(proc)
         self.standby[robot] = proc
         self.standby_t[robot] = time.monotonic()
@@ -238,9 +256,21 @@ class Supervisor:
                 self.no_command(robot, k)
             return False
         t_spawn = time.monotonic()
+        deadline = time.monotonic() + self.startup_timeout
+        # the crashed agent leaves first: until its token is gone it may still hold the robot's port and state
+        # key, and its subscriber would make the fresh agent look ready before it listens
+        while robot not in self.standby:
+            with run.lock:
+                if robot not in self.alive:
+                    break
+                if time.monotonic() > deadline:
+                    run.fail(f"the crashed agent of robot {robot} never left (its liveliness token is still up "
+                             f"{self.startup_timeout:g} s after its crash)", [robot])
+                    return False
+            time.sleep(0.01)
+            stopping.check()
         if robot not in self.standby:
             self.spawn(robot)
-        deadline = time.monotonic() + self.startup_timeout
         while True:  # its in-neighbours say hello until the fresh agent has heard each (per-link confirmation)
             with run.lock:
                 if self.ready_to_join(robot):

@@ -111,7 +111,7 @@ class RealtimeClock:
                     noise.actuate(u, self.act[k - 1], gone)
                 if self.faults is not None:  # what the robots' actuators make of it (etswarm.maths.actuator)
                     actuator.apply(k - 1, self.ids, u, *self.faults)
-                run.x += scn.dt * u
+                run.integrate(k - 1, u)
                 run.step = k
                 if run.left_bound(k):
                     break

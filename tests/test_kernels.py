@@ -52,7 +52,7 @@ def _eval(kind, k, t, xhat, last, x_own, params, ids=None):
     dn, thr = np.zeros(m), np.zeros(m)
     ids = np.arange(m) if ids is None else ids
     trigger.evaluate(trigger.builtin(kind), 1, k, t, xhat, last, ids, x_own, params, np.zeros((m, 0)), fired, dn,
-                     thr)
+                     thr, None)
     return fired, dn, thr
 
 

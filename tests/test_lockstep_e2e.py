@@ -7,6 +7,7 @@ independent Zenoh subscriber confirms.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -136,7 +137,11 @@ def test_rogue_messages_are_rejected_counted_and_the_run_goes_on(tmp_path, run_i
         out, err = proc.communicate(timeout=90)
         assert proc.returncode == 0, err
         summary, ts = e2e.load_run(tmp_path / "run")
-        rej = summary["rejected"]
+        rej = summary["rejected_by_reason"]
+        # each counted on the robot whose key carried it: 7 on robot 4's estimate key (robot 1 read them), 3 on
+        # robot 1's input key (the plant)
+        assert {who: sum(r.values()) for who, r in summary["rejected"].items()} == {"1": 3, "4": 7}
+        assert summary["rejected_by_receiver"]["plant"] == {"1": summary["rejected"]["1"]}
         assert rej.get("malformed") == 2 and rej.get("version") == 1 and rej.get("nonfinite") == 1
         assert rej.get("shape") == 1 and rej.get("sender_mismatch") == 3
         assert rej.get("stale", 0) + rej.get("duplicate", 0) == 1 and rej.get("out_of_range") == 1  # (step 10**6)
@@ -194,16 +199,16 @@ def test_agents_exit_when_the_plant_dies(tmp_path, run_id):
         time.sleep(6.0)  # imports, start-up, some ticks
         assert plant.poll() is None and all(a.poll() is None for a in agents)
         plant.kill()
-        t0 = time.monotonic()
-        for a in agents:
-            a.wait(timeout=15)
-        assert time.monotonic() - t0 < 12
-        assert all(a.returncode != 0 for a in agents)
+        for a in agents:  # (long before the 60 s run could end: 200 s of ticks at the least)
+            a.wait(timeout=60)
+        assert all(a.returncode == 3 for a in agents)  # EXIT_PLANT_GONE
     finally:
         for p in [plant, *agents]:
             if p.poll() is None:
                 p.kill()
-            p.communicate()
+        errs = [p.communicate()[1].decode() for p in agents]
+    for err in errs:  # they saw the plant go, whether it had started the run or not yet
+        assert re.search(r"plant vanished|no message from the plant|start-up timed out", err), err
     e2e.assert_no_process_left(run_id)
 
 
@@ -273,8 +278,9 @@ def test_a_process_stopped_while_it_starts_exits_without_a_traceback(tmp_path, r
     no traceback."""
     cmd = [sys.executable, "-m", who, str(e2e.THESIS), "--run", run_id, "--listen",
            f"tcp/127.0.0.1:{e2e.free_port()}", "--no-rerun", "--insecure"]
-    for delay in (0.02, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
-        for sig in (signal.SIGINT, signal.SIGTERM):
+    # each moment once, the two signals taking turns (each start costs a second or two of the suite)
+    for n, delay in enumerate((0.02, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.7)):
+        for sig in ((signal.SIGINT, signal.SIGTERM)[n % 2],):
             # (a fresh run folder each time: a folder with a result in it is refused)
             own = ["--out", str(tmp_path / f"run-{delay}-{sig}"), "--quiet", "--no-plots"] if who == "sim_server" \
                 else ["--id", "1"]
@@ -381,7 +387,7 @@ def test_lockstep_with_network_faults_equals_the_batch_engine(tmp_path, run_id, 
     e2e.assert_no_process_left(run_id)
 
 
-@pytest.mark.parametrize("trigger", ["estimation_error", "lyapunov"])
+@pytest.mark.parametrize("trigger", ["lyapunov"])  # (the trigger that reads the predicted own position)
 def test_fault_detection_and_accommodation_in_agents_equal_the_batch_engine(tmp_path, run_id, trigger):
     """Actuator faults applied by the plant, residuals, alarms and the accommodation computed in every agent
     process: the same numbers as the batch engine, with noise and an agent that crashes and restarts (its

@@ -211,17 +211,17 @@ def test_a_failure_names_the_culprit_with_its_evidence():
     """What an agent told the plant while the run went on (its rejections, the broadcast it waits for) is in
     the error that names it."""
     plant, _ = _supervised(short_thesis(0.05), args=("--agent-timeout", "0.5"))
-    status = wire.encode("status", 3, 0, 0, rejected={"gap": 55, "stale": 2},
+    status = wire.encode("status", 3, 0, 0, rejected={"2": {"gap": 55}, "plant": {"stale": 2}},
                          waiting_for={"robot": 2, "broadcast": 7, "heard": 6, "step": 0, "for_s": 1.5})
     plant.on_input(3, status)
-    forged = wire.encode("status", 3, 0, 0, rejected={"not a reason": 1})
+    forged = wire.encode("status", 3, 0, 0, rejected={"2": {"not a reason": 1}})
     plant.on_input(3, forged)  # checked like any message: rejected, the first status stays
     assert plant.intake.rejected == {"malformed": 1}
     with plant.run.lock:
         plant.sup.check_lockstep(time.monotonic() + 1.0, plant.reports.got, plant.intake.finals)
     err = plant.run.error
     assert "agents [1, 2, 3, 4] stopped answering at step 0" in err
-    assert "agent 3: it had rejected 57 messages (gap 55, stale 2)" in err
+    assert "agent 3: it had rejected 57 messages (gap 55 from robot 2, stale 2 from the plant)" in err
     assert "waiting for robot 2's broadcast #7 at step 0 (it had heard 6 of them)" in err
     assert "the plant rejected 1 messages on its input key" in err
 

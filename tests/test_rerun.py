@@ -69,7 +69,9 @@ def read(path):
     return r.stores, r.rows, r.timelines, r.static
 
 
-def _check(path, steps, every, broadcasts, run_id=None):
+def _check(path, steps, every, broadcasts, run_id=None, late=0):
+    """``late``: broadcasts whose report reached a realtime plant after it had logged their step's frame (the
+    record has them, the log of broadcasts may not)."""
     rec = Recording(path)
     assert len(rec.stores) == 1 and rec.stores[0].application_id == "etswarm"
     if run_id:
@@ -86,7 +88,7 @@ def _check(path, steps, every, broadcasts, run_id=None):
     for e in SLOW:
         assert rec.rows[e] == (frames + 9) // 10, e
     for i, e in zip(ROBOTS, BROADCASTS):
-        assert rec.rows[e] == broadcasts[i - 1], e  # one entry per broadcast
+        assert broadcasts[i - 1] - late <= rec.rows[e] <= broadcasts[i - 1], e  # one entry per broadcast
     # every link drawn in every frame, between the robots' current positions
     assert rec.instances["world/network/links"] == 4 * frames
     assert "world/robots/1/true" in rec.static and set(rec.views.values()) >= {"2D", "TimeSeries", "TextLog"}

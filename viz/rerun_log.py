@@ -38,6 +38,7 @@ logger = logging.getLogger(__name__)
 APP_ID = "etswarm"
 FLUSH_FRAMES = 50  # frames buffered before a send_columns
 TRAIL_S = 1.0  # seconds of path in each trail
+HEADING_M = 0.3  # the length of a heading arrow in the view [m]
 SLOW_EVERY = 10  # trails and the formation polygon: every SLOW_EVERY-th frame
 FLUSH_TIMEOUT_S = 5.0  # a viewer that stopped reading never holds a process longer than this
 FATES = ("delivered", "delivered_late", "lost", "cut", "stale", "dropped")
@@ -395,39 +396,45 @@ class RunLogger:
 
     # --- the plant's (and a batch run's) frames
     def plant_frame(self, k, x, s1d, cen, form, est, fired_since, counts, *, xhat=None, dn_since=None,
-                    thr_since=None):
+                    thr_since=None, heading=None):
         """The plant's part at step k: true positions, the desired centroid and formation, the errors, each robot's
         broadcasts per second, the agents' estimates ``xhat`` (N, N, n) if given, and the network: links between
         the current positions, the fate of every message of the steps since the last frame (``fired_since``: who
         broadcast at each of them, with their ‖δ‖ and thresholds ``dn_since``, ``thr_since`` [m] for the log of
         broadcasts), crashed robots. The plant logs what the agents reported, so an agent needs no recording of
-        its own (a realtime agent adds its latency and information age). One frame of :meth:`plant_frames`."""
+        its own (a realtime agent adds its latency and information age); ``heading`` (N,) [rad]: robots that have
+        one (unicycles). One frame of :meth:`plant_frames`."""
         rows = (lambda a: None if a is None else np.array(a, dtype=float))
         self._run(self._plant_frames, np.array([int(k)]), np.array(x, dtype=float)[None],
                   np.array(s1d, dtype=float)[None], np.array([float(cen)]), np.array([float(form)]),
                   np.array(est, dtype=float)[None], np.array(counts, dtype=float)[None],
                   np.array(fired_since, dtype=np.bool_), rows(dn_since), rows(thr_since),
-                  None if xhat is None else [np.array(xhat, dtype=float)])
+                  None if xhat is None else [np.array(xhat, dtype=float)],
+                  None if heading is None else np.array(heading, dtype=float)[None])
 
-    def plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn=None, thr=None, xhat=None):
+    def plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn=None, thr=None, xhat=None, heading=None):
         """F frames at once, at steps ``ks`` (F,): positions ``x`` (F, N, n) [m], the desired centroid ``s1d``
         (F, n) [m], the tracking errors ``cen``, ``form`` (F,) [m], the estimation errors ``est`` (F, N) [m], the
         broadcasts so far ``counts`` (F, N); ``fired`` (R, N) who broadcast at every step from the one after the
         previous frame to ``ks[-1]`` (with ``dn``, ``thr`` (R, N) [m]); ``xhat``: per frame (N, N, n) estimates
-        [m] or None. What :meth:`plant_frame` logs, frame by frame."""
+        [m] or None; ``heading`` (F, N) [rad] or None. What :meth:`plant_frame` logs, frame by frame."""
         self._run(self._plant_frames, np.asarray(ks, dtype=np.int64), np.asarray(x, dtype=float),
                   np.asarray(s1d, dtype=float), np.asarray(cen, dtype=float), np.asarray(form, dtype=float),
                   np.asarray(est, dtype=float), np.asarray(counts, dtype=float), np.asarray(fired, dtype=np.bool_),
                   None if dn is None else np.asarray(dn, dtype=float),
-                  None if thr is None else np.asarray(thr, dtype=float), xhat)
+                  None if thr is None else np.asarray(thr, dtype=float), xhat,
+                  None if heading is None else np.asarray(heading, dtype=float))
 
-    def _plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn, thr, xhat):
+    def _plant_frames(self, ks, x, s1d, cen, form, est, counts, fired, dn, thr, xhat, heading=None):
         scn, dt, n, nf = self.scn, self.scn.dt, self.n, len(ks)
         p = self._p(x)  # (F, N, d)
         steps = ks.tolist()
         for i in range(n):
             self._bufs(f"world/robots/{i + 1}/true", "points", steps, [p[f, i:i + 1] for f in range(nf)])
             self._bufs(f"errors/estimation/{i + 1}", "scalar", steps, est[:, i].tolist())
+        if heading is not None:  # where each robot points (a unicycle's heading), an arrow of HEADING_M
+            vec = HEADING_M * np.stack([np.cos(heading), np.sin(heading)], axis=2)  # (F, N, 2)
+            self._bufs("world/robots/headings", "arrows", steps, [(p[f], vec[f]) for f in range(nf)])
         k_prev = np.concatenate([[self.rate_prev[0]], ks[:-1]])
         c_prev = np.concatenate([np.asarray(self.rate_prev[1], dtype=float)[None], counts[:-1]])
         span = (ks - k_prev) * dt
@@ -683,7 +690,8 @@ def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None) -> None
                 for k in ks.tolist()]  # (estimates are kept at ~100 Hz)
         lg.plant_frames(ks, ts["x"][ks], s1d[ks], ts["centroid_error"][ks], ts["formation_error"][ks],
                         ts["estimation_error"][ks], cum[ks], fired[rows], None if dn is None else dn[rows],
-                        None if thr is None else thr[rows], kept)
+                        None if thr is None else thr[rows], kept,
+                        ts["heading"][ks] if "heading" in ts else None)
         if detect:
             k_prev = prev
             for k in ks.tolist():

@@ -46,7 +46,7 @@ def load(source=None, /, *, trigger: str | None = None, tasks: str | None = None
         source = "thesis"
     raw, name = scenarios.raw_of(source)
     return scenarios.load(data=raw, source=name, overrides=list(overrides), values=flat, trigger=trigger,
-                          tasks=tasks)
+                          tasks=tasks, base_dir=scenarios.folder_of(source))
 
 
 def _scenario(scenario):

@@ -15,19 +15,20 @@ import sys
 
 from etswarm.app import procargs
 from etswarm.errors import EtswarmError
+from etswarm.scenario.model import TRIGGER_KINDS as TRIGGERS
 
 logger = logging.getLogger(__name__)
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141  # as a process killed by SIGPIPE
-TRIGGERS = ("always", "periodic", "estimation_error", "lyapunov")
 
 
 def _scenario_args(p: argparse.ArgumentParser, *, trigger: bool = True) -> None:
     p.add_argument("config", help="scenario TOML file, or a bundled scenario's name (etswarm examples lists them)")
     if trigger:
-        p.add_argument("--trigger", choices=TRIGGERS, help="override trigger.kind")
+        p.add_argument("--trigger", metavar="KIND", help="override trigger.kind: " + ", ".join(TRIGGERS)
+                       + ", or a plug-in module:function (docs/guide/plugins.md)")
     p.add_argument("--tasks", choices=["both", "centroid", "formation"], help="which tasks are active")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key; VALUE is read as TOML (a bare word is a string); repeatable")

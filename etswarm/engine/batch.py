@@ -28,13 +28,14 @@ from numba import njit
 
 from etswarm.maths import actuator, detection
 from etswarm.maths import graph as graphs
-from etswarm.maths import noise
+from etswarm.maths import noise, robots
 from etswarm.network import accounting, links as netlinks
 from etswarm.maths import trigger as triggers
 from etswarm.maths.analysis import Design, design
 from etswarm.maths.metrics import aggregate_step, finish_aggregates, record_step
 from etswarm.maths.observer import advance, residuals
-from etswarm.engine.record import Recorder, RunResult, diverged
+from etswarm.engine import robots as robot_setup, triggers as trigger_setup
+from etswarm.engine.record import Recorder, RobotRecord, RunResult, diverged
 
 logger = logging.getLogger(__name__)
 
@@ -47,14 +48,16 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 
 
 @njit(cache=True, error_model="numpy")
-def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_dot, offsets, ids,
-                topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det):
+def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, tstate0, dyn, gains, s1d, s1d_dot,
+                offsets, ids, topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det, robot, robot_hist):
     """Run steps ``k_begin .. k_end-1`` of docs/how-it-is-computed.md on the state arrays, in place.
 
     Every part a run may lack is an argument that is None then, so that its code is pruned before numba
     types it and a run compiles only what it uses:
 
-    - ``trig``, ``check_every``, ``tparams``, ``tstate``: the trigger (:func:`etswarm.maths.trigger.evaluate`);
+    - ``trig``, ``check_every``, ``tparams``, ``tstate``, ``dyn``: the trigger (:func:`etswarm.maths.trigger.evaluate`;
+      ``dyn`` None for a static one), ``tstate0`` the state a fresh agent starts from
+      (:mod:`etswarm.engine.triggers`);
     - ``gains`` (k_o, k1, k2, s1, s2), the desired centroid ``s1d``/``s1d_dot`` (K+1, n), ``offsets``, ``ids``,
       ``topo`` (in_ptr, link_src, out_ptr, out_links), ``xhat0``, ``bound`` [m];
     - ``st``: the engine's state (x, xhat, last, held, held_stamp, u_app, fired, dnorm, thr, u_last, x_meas,
@@ -70,6 +73,9 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
     - ``noise_k``: (measurement, actuation) noise (:func:`etswarm.maths.noise.arrays`), or None: each agent
       works from its true own position and each robot applies its input exactly;
     - ``act``: the actuator faults (:meth:`etswarm.scenario.faultspec.Faults.arrays`), or None;
+    - ``robot``: the robot model (:meth:`etswarm.engine.robots.Setup.kernel_args` and the saturated steps per
+      robot (N,)), or None: the thesis's single integrators, ``x += dt u``; ``robot_hist``: with history, the
+      model's state (K+1, N, S) and whether each step saturated (K+1, N), or None;
     - ``det``: the detectors (:mod:`etswarm.maths.detection`: params, r, norms, above, below, flagged, alarm,
       latched, bhat, then the records res_hist (rows like the error records) and alarm_hist (K+1 rows)), or
       None.
@@ -103,13 +109,17 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                 if down[i, k] and (k == 0 or not down[i, k - 1]):  # a crash: what was in flight to i is gone
                     netlinks.drop_in_flight(in_ptr[i], in_ptr[i + 1], pend_stamp, counters)
                 if restart[i, k]:  # a fresh process: initial estimate, initial held values, fresh link state
+                    for q in range(tstate.shape[1]):  # (and its trigger's initial state)
+                        tstate[i, q] = tstate0[i, q]
+                    if dyn is not None:
+                        dyn[1][i] = dyn[0][3]
                     copy_rows(xhat0, i, xhat, i)
                     copy_rows(xhat0, i, last, i)
                     netlinks.reset_links(in_ptr[i], in_ptr[i + 1], link_src, xhat0, held, held_stamp, ge_bad)
                     if det is not None:
                         detection.reset(i, det_above, det_below, det_flagged, det_alarm, det_latched, det_bhat)
         # 1. trigger
-        triggers.evaluate(trig, check_every, k, t, xhat, last, ids, xm, tparams, tstate, fired, dnorm, thr)
+        triggers.evaluate(trig, check_every, k, t, xhat, last, ids, xm, tparams, tstate, fired, dnorm, thr, dyn)
         if net is not None:
             netlinks.silence(down[:, k], fired, dnorm, thr)
         for i in range(n_agents):
@@ -148,6 +158,11 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                 missed_hist[h] = netlinks.missed(counters)
             record_step(k, h, t, x, xhat, fired, dnorm, thr, last_time, s1d, offsets, x_hist, est_err, cen_err,
                         form_err, fired_hist, last_hist, dn_hist, thr_hist, rec_every, xhat_rec, agg)
+            if robot_hist is not None:
+                z_hist = robot_hist[0]
+                for i in range(n_agents):
+                    for q in range(z_hist.shape[2]):
+                        z_hist[k, i, q] = robot[2][i, q]
         if k == n_steps:
             break
         # 3.-4. compute (2.43), (2.57) and integrate the estimates, then the plant
@@ -171,11 +186,24 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
         if act is not None:
             actuator.apply(k, ids, u_app, act[0], act[1], act[2], act[3], act[4])
         out_of_bound = False
-        for i in range(n_agents):
-            for d in range(dims):
-                x[i, d] += dt * u_app[i, d]
-                if not abs(x[i, d]) <= bound:  # (NaN too)
-                    out_of_bound = True
+        if robot is None:
+            for i in range(n_agents):
+                for d in range(dims):
+                    x[i, d] += dt * u_app[i, d]
+                    if not abs(x[i, d]) <= bound:  # (NaN too)
+                        out_of_bound = True
+        else:  # the robots' own model, driven at their controlled points (etswarm.maths.robots)
+            r_step, r_params, r_z, r_y, r_sat, r_count = robot
+            robots.advance(r_step, r_z, u_app, dt, r_params, r_y, r_sat)
+            for i in range(n_agents):
+                if r_sat[i]:
+                    r_count[i] += 1
+                if robot_hist is not None:
+                    robot_hist[1][k, i] = r_sat[i]
+                for d in range(dims):
+                    x[i, d] = r_y[i, d]
+                    if not abs(x[i, d]) <= bound:
+                        out_of_bound = True
         if out_of_bound and hist is not None:
             return k + 1
     return k_end
@@ -200,11 +228,15 @@ class BatchEngine:
         self.topo = graphs.topology(scn.adjacency)
         self.links = self.topo.links
         self.net = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, self.links)
-        self.trig = triggers.builtin(scn.trigger.kind)
-        self.params = triggers.parameters(scn.trigger, lambda_m=self.design.lambda_M, mu=self.design.mu,
-                                          n_robots=scn.n_robots)
-        self.check_every = 1
-        self.tstate = np.zeros((scn.n_robots, 0))
+        self.trigger = trigger_setup.setup(scn, self.design, scn.n_robots)
+        self.robots = robot_setup.setup(scn)  # None: single integrators
+        self.robot_args = self.robot_hist = None
+        if self.robots is not None:
+            self.saturated_steps = np.zeros(scn.n_robots, dtype=np.int64)
+            self.robot_args = (*self.robots.kernel_args(), self.saturated_steps)
+            if keep_history:
+                self.robot_hist = (np.zeros((scn.steps + 1, *self.robots.z.shape)),
+                                   np.zeros((scn.steps + 1, scn.n_robots), dtype=np.bool_))
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
         on, meas, act = noise.arrays(scn)
         self.noise = (meas, act) if on else None
@@ -248,13 +280,14 @@ class BatchEngine:
         det = None
         if self.det is not None:
             det = (self.det.params, *self.det_state.arrays(), rec.res_hist, rec.alarm_hist)
-        k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, self.trig, self.check_every, self.params,
-                             self.tstate, (scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2)), rec.s1d,
+        k_stop = _step_range(self.k, k_end, self.n_steps, scn.dt, *self.trigger.kernel_args(),
+                             (scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2)), rec.s1d,
                              rec.s1d_dot, scn.offsets, self.ids,
                              (topo.in_ptr, topo.link_src, topo.out_ptr, topo.out_links), scn.xhat0,
                              scn.divergence_bound_m, self.state, rec.kernel_records(), rec.kernel_history(),
                              None if rec.keep_history else rec.agg_sq,
-                             self.net.kernel_args(), self.noise, self.actuator, det)
+                             self.net.kernel_args(), self.noise, self.actuator, det, self.robot_args,
+                             self.robot_hist if rec.keep_history else None)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_stop - self.k
         self.k = k_stop
@@ -313,6 +346,11 @@ class BatchEngine:
                               network=self.network_summary(), missed=self.net.on)
         if self.diverged_at is not None:
             res.extra["diverged"] = diverged(self.scn, self.diverged_at)
+        if self.robots is not None:
+            n = res.steps_done
+            res.robot = RobotRecord(self.robots.name, self.robots.heading, self.saturated_steps.copy(),
+                                    self.robot_hist[0][:n] if self.robot_hist is not None else None,
+                                    self.robot_hist[1][:n] if self.robot_hist is not None else None)
         return res
 
 

@@ -83,8 +83,9 @@ def run(config, seeds, *, overrides=(), trigger=None, tasks=None, jobs: int = 1,
 
     A Ctrl-C stops the ensemble: the seeds done so far come back, ``complete`` False."""
     raw, name = scenario.raw_of(config)
+    base_dir = scenario.folder_of(config)
     scns = [scenario.load(data=raw, source=name, overrides=[*overrides, f"seed={int(s)}"], trigger=trigger,
-                          tasks=tasks) for s in seeds]
+                          tasks=tasks, base_dir=base_dir) for s in seeds]
     dsg = design(scns[0])  # (the seed changes no design quantity)
     jobs_list = [(s, dsg) for s in scns]
     results = []

@@ -14,11 +14,12 @@ from numba import njit
 
 from etswarm.maths import actuator, detection
 from etswarm.maths import graph as graphs
-from etswarm.maths import noise
+from etswarm.maths import noise, robots
 from etswarm.network import accounting, links as netlinks
 from etswarm.maths import trigger as triggers
 from etswarm.maths.analysis import Design
 from etswarm.maths.observer import advance, residuals
+from etswarm.engine import robots as robot_setup, triggers as trigger_setup
 
 
 @njit(cache=True, error_model="numpy")
@@ -31,8 +32,8 @@ def _detect(t, ids, xm, held, in_ptr, xhat, up, det):
 
 
 @njit(cache=True, error_model="numpy")
-def _tick(k, deliver, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_dot, offsets, ids, in_ptr, st,
-          links, noise_k, det, act):
+def _tick(k, deliver, dt, trig, check_every, tparams, tstate, dyn, gains, s1d, s1d_dot, offsets, ids, in_ptr, st,
+          links, noise_k, det, act, robot):
     """Sub-step 2 (if ``deliver``), the detector, sub-steps 3-4 of step k, then sub-step 1 of step k+1, for
     the M agents of a process.
 
@@ -44,7 +45,8 @@ def _tick(k, deliver, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_do
     the agents work from their measurements ``x_own + meas[k]``. ``x_next = x_own + dt (u + act[k])``, with
     the robots' actuator faults, is the plant's own Euler step (the same bits), so the trigger of k+1 sees
     the position each agent will measure (it stands in for that measurement; nothing else of the agent sees
-    the faults).
+    the faults). ``robot``: a model that is not a point (:class:`etswarm.engine.robots.OwnRobot`'s arguments),
+    or None: then that step is the model's, from where the plant says the robot is.
     """
     ko, k1, k2, s1, s2 = gains
     xhat, last, held, x_own, u, u_app, x_next, x_meas, fired, dnorm, thr, up = st
@@ -69,13 +71,21 @@ def _tick(k, deliver, dt, trig, check_every, tparams, tstate, gains, s1d, s1d_do
         noise.actuate(u_app, noise_k[1][k], up)
     if act is not None:
         actuator.apply(k, ids, u_app, act[0], act[1], act[2], act[3], act[4])
-    for m in range(n_agents):
-        for d in range(dims):
-            x_next[m, d] = x_own[m, d] + dt * u_app[m, d]
+    if robot is None:
+        for m in range(n_agents):
+            for d in range(dims):
+                x_next[m, d] = x_own[m, d] + dt * u_app[m, d]
+    else:
+        r_step, r_params, r_z, r_y, r_sat = robot
+        robots.follow(r_z, r_y, x_own)  # (lockstep: a no-op, the copy is where the plant's robot is)
+        robots.advance(r_step, r_z, u_app, dt, r_params, r_y, r_sat)
+        for m in range(n_agents):
+            for d in range(dims):
+                x_next[m, d] = r_y[m, d]
     if noise_k is not None:
         noise.measure(x_next, noise_k[0][k + 1], x_next)
     triggers.evaluate(trig, check_every, k + 1, (k + 1) * dt, xhat, last, ids, x_next, tparams, tstate, fired, dnorm,
-                      thr)
+                      thr, dyn)
     for m in range(n_agents):
         if fired[m]:
             for j in range(nr):
@@ -98,10 +108,9 @@ class LocalAgent:
         deg = len(self.in_neighbours)
         self.slot = {int(j): s for s, j in enumerate(self.in_neighbours)}
         self.s1d, self.s1d_dot = (np.ascontiguousarray(a) for a in scn.desired_centroid(scn.times()))
-        self.trig = triggers.builtin(scn.trigger.kind)
-        self.params = triggers.parameters(scn.trigger, lambda_m=dsg.lambda_M, mu=dsg.mu, n_robots=scn.n_robots)
-        self.check_every = 1
-        self.tstate = np.zeros((1, 0))
+        ts = trigger_setup.setup(scn, dsg, 1)  # (the batch engine's, for one agent)
+        self.trig, self.check_every, self.params, self.tstate, self.dyn = (ts.trig, ts.check_every, ts.params,
+                                                                           ts.state, ts.dyn)
         self.ids = np.array([robot], dtype=np.int64)
         self.in_ptr = np.array([0, deg], dtype=np.int64)
         self.xhat = np.ascontiguousarray(scn.xhat0[robot:robot + 1]).copy()  # (1, N, n)
@@ -134,6 +143,8 @@ class LocalAgent:
         # only its own robot's faults: what the plant will do to its input
         self.act_faults = tuple(np.ascontiguousarray(a[mine]) for a in scn.actuator.arrays()) \
             if mine.any() else None
+        rs = robot_setup.setup(scn)
+        self.own_robot = robot_setup.OwnRobot(rs, robot, scn.x0) if rs is not None else None
         self._init_links(scn, robot)
         self._bind()
 
@@ -147,7 +158,7 @@ class LocalAgent:
                            ls.pend_usable, ls.counters, ls.delay_sum, ls.delay_max)
         self._deliver_args = (self.held, self.held_stamp, ls.pend_val, ls.pend_stamp, ls.pend_usable, ls.counters,
                               ls.delay_sum, ls.delay_max)
-        self._tick_args = (scn.dt, self.trig, self.check_every, self.params, self.tstate,
+        self._tick_args = (scn.dt, self.trig, self.check_every, self.params, self.tstate, self.dyn,
                            (scn.ko, scn.k1, scn.k2, float(scn.s1), float(scn.s2)), self.s1d, self.s1d_dot,
                            scn.offsets, self.ids, self.in_ptr,
                            (self.xhat, self.last, self.held, self.x_own, self.u, self.u_app, self.x_next,
@@ -155,7 +166,8 @@ class LocalAgent:
                            self._deliver_args[1:],
                            (self.meas, self.act) if self.noise_on else None,
                            (self.det_params, *self.det.arrays()) if self.det_on else None,
-                           self.act_faults)
+                           self.act_faults,
+                           self.own_robot.kernel_args() if self.own_robot is not None else None)
 
     def _init_links(self, scn, robot):
         """The link model of this agent's in-links (docs/guide/faults.md), applied on receipt as the batch engine does."""
@@ -204,13 +216,21 @@ class LocalAgent:
         probe = LocalAgent.__new__(LocalAgent)
         probe.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
         probe.links = netlinks.LinkState(*(v.copy() if isinstance(v, np.ndarray) else v for v in self.links))
+        probe.dyn = None if self.dyn is None else tuple(a.copy() for a in self.dyn)  # (the trigger's state too)
         probe.det = copy.deepcopy(self.det)  # (the detector's state too: the probe's tick must not count)
+        probe.own_robot = None if self.own_robot is None else self.own_robot.copy()
         probe._bind()  # its own copies
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])
         if len(self.in_neighbours):  # the link model too: compiling it mid-run would stall a realtime agent
             probe.receive(int(self.in_neighbours[0]), 0, 0, probe.xhat[0])
             probe.deliver(0)
+
+    def place_robot(self, z, x_own) -> None:
+        """A fresh agent (a crash fault's restart): its robot's state ``z`` (S,) and point ``x_own`` (n,) [m] as
+        the plant's init says (robots that are not points)."""
+        if self.own_robot is not None:
+            self.own_robot.place(z, x_own)
 
     def _set_own(self, x_own) -> None:
         """The measured own position [m]: an array, or its raw float64 bytes (as a state message carries it)."""
@@ -235,7 +255,7 @@ class LocalAgent:
         self._check_step(k, self.scn.steps)
         self._set_own(x_own)
         triggers.evaluate(self.trig, self.check_every, k, k * self.scn.dt, self.xhat, self.last, self.ids,
-                          self._measured(k), self.params, self.tstate, self.fired, self.dnorm, self.thr)
+                          self._measured(k), self.params, self.tstate, self.fired, self.dnorm, self.thr, self.dyn)
         if self.fired[0]:
             self.last[:] = self.xhat
             self.broadcasts += 1

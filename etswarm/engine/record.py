@@ -22,6 +22,21 @@ XHAT_EVERY_S = 0.01
 
 
 @dataclass
+class RobotRecord:
+    """What a run of robots that are not points records of them (docs/guide/robots.md)."""
+
+    model: str
+    heading: int | None  # which state entry is the heading (None: the model has none)
+    saturated_steps: np.ndarray  # (N,) steps at which each robot's input saturated
+    state: np.ndarray | None  # (K+1, N, S) each robot's own state (with history)
+    saturated: np.ndarray | None  # (K+1, N) bool: the step from k saturated (with history)
+
+    def headings(self) -> np.ndarray | None:
+        """(K+1, N) [rad], or None."""
+        return None if self.heading is None or self.state is None else self.state[:, :, self.heading]
+
+
+@dataclass
 class RunResult:
     """Everything a run records; arrays are 0-based over robots and steps 0..K."""
 
@@ -48,6 +63,7 @@ class RunResult:
     missed: np.ndarray | None = None  # (K+1,) cumulative messages lost, cut or dropped
     residual: np.ndarray | None = None  # (K+1, N, N) ‖ⁱr_k‖ of agent i, robot k [m] (NaN: agent gone); with detection
     alarm: np.ndarray | None = None  # (K+1, N) the robot each agent isolates (1..N, 0 none); with detection
+    robot: RobotRecord | None = None  # robots that are not points: their model's state and saturation
 
     @property
     def broadcasts(self) -> np.ndarray:

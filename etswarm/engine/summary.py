@@ -121,10 +121,30 @@ def summarize(res, *, extra: dict | None = None) -> dict:
 
         summary["detection"] = {"settings": scn.detection.describe(),
                                 **detection.summary(res.alarm[:n], scn.dt, scn.actuator, scn.steps)}
+    summary["robots"] = robots_summary(scn, res.robot)
     summary.update(res.extra)
     if extra:
         summary.update(extra)
     return summary
+
+
+def robots_summary(scn, record) -> dict:
+    """``summary.json``'s ``robots``: the model, its parameters, and how often each robot's input saturated."""
+    r = scn.model.robots
+    out = {"model": r.model}
+    if record is None:
+        return out
+    from etswarm.maths import robots as models  # (numba: only for a run of such robots)
+
+    model = models.BUILTIN.get(r.model)
+    if model is not None:
+        out["params"] = {p: float(v) for p, v in zip(model.params, model.pack(r.model_params()))}
+    else:
+        out["params"] = dict(r.params)
+    steps = max(int(scn.steps), 1)
+    out["saturated_steps"] = [int(c) for c in record.saturated_steps]
+    out["saturated_fraction"] = float(record.saturated_steps.sum() / (steps * scn.n_robots))
+    return out
 
 
 def timeseries(res) -> dict:
@@ -148,6 +168,16 @@ def timeseries(res) -> dict:
         **({"missed_messages": res.missed[:n]} if res.missed is not None else {}),
         **({"residual": res.residual[:n]} if res.residual is not None else {}),
         **({"alarm": res.alarm[:n]} if res.alarm is not None else {}),
+        **(_robot_series(res.robot, n) if res.robot is not None and res.robot.state is not None else {}),
     }
+
+
+def _robot_series(record, n: int) -> dict:
+    """A model's state (K+1, N, S), whether each step saturated (K+1, N), and the headings (K+1, N) [rad]."""
+    out = {"robot_state": record.state[:n], "saturated": record.saturated[:n]}
+    headings = record.headings()
+    if headings is not None:
+        out["heading"] = headings[:n]
+    return out
 
 

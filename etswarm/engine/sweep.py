@@ -111,6 +111,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
     Raises :class:`etswarm.errors.ScenarioError` when no point of the grid is valid (one line, the first
     point's reason)."""
     raw, name = scenario.raw_of(config)
+    base_dir = scenario.folder_of(config)
     keys_ = [k for k, _ in params]
     count = math.prod(len(vals) for _, vals in params) * (len(seeds) if seeds else 1)
     resources.check(f"a sweep of {count} points", count * resources.SWEEP_POINT_BYTES,
@@ -129,7 +130,8 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
                 sets.append(f"seed={int(seed)}")
             at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             try:
-                scn = scenario.load(data=raw, source=name, overrides=sets, trigger=trigger, tasks=tasks)
+                scn = scenario.load(data=raw, source=name, overrides=sets, trigger=trigger, tasks=tasks,
+                                    base_dir=base_dir)
                 t = scn.trigger
                 lyap = t.kind == "lyapunov"
                 dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,
@@ -163,6 +165,12 @@ def _structure(scn):
     return (scn.n_robots, scn.dims, scn.steps, scn.dt, scn.adjacency.tobytes(), scn.trigger.kind, scn.s1, scn.s2)
 
 
+def _vectorised(t) -> bool:
+    """Whether the sweeps' kernel (:mod:`etswarm.engine.points`) runs trigger table ``t``: a built-in kind,
+    checked every step, static."""
+    return t.kind in triggers.BUILTIN and t.check_every == 1 and t.dynamic is None
+
+
 def pack(points: list[Point]) -> dict:
     """Arrays of one chunk of same-structure points, ready for :func:`run_packed` (plain numpy: picklable)."""
     scn0 = points[0].scn
@@ -175,7 +183,7 @@ def pack(points: list[Point]) -> dict:
             paths.append((key, p.scn.desired_centroid(t)))
         path_idx.append([k for k, _ in paths].index(key))
     return {
-        "n_steps": scn0.steps, "dt": scn0.dt, "kind": triggers.KIND_CODES[scn0.trigger.kind], "s1": float(scn0.s1), "s2": float(scn0.s2),
+        "n_steps": scn0.steps, "dt": scn0.dt, "kind": triggers.KIND_CODES.get(scn0.trigger.kind, -1), "s1": float(scn0.s1), "s2": float(scn0.s2),
         "params": np.stack([triggers.parameters(p.scn.trigger, lambda_m=p.dsg.lambda_M, mu=p.dsg.mu) for p in points]),
         "gains": np.array([[p.scn.ko, p.scn.k1, p.scn.k2] for p in points]),
         "path_idx": np.array(path_idx, dtype=np.int64),
@@ -186,10 +194,12 @@ def pack(points: list[Point]) -> dict:
         "xhat0": np.stack([p.scn.xhat0 for p in points]),
         "ids": np.arange(scn0.n_robots, dtype=np.int64), "in_ptr": topo.in_ptr, "link_src": topo.link_src,
         "out_ptr": topo.out_ptr, "out_links": topo.out_links,
-        # points with a network model or noise run one by one through the engine (their draws differ)
+        # points with a network model or noise run one by one through the engine (their draws differ), and so do
+        # those whose trigger the vectorised kernel does not hold (a plug-in, a periodic or dynamic variant)
         "scenarios": [(p.scn, p.dsg) for p in points]
         if any(p.scn.network.active or p.scn.position_std or p.scn.input_std or p.scn.detection is not None
-               or (p.scn.actuator is not None and p.scn.actuator.any) for p in points) else None,
+               or (p.scn.actuator is not None and p.scn.actuator.any) or not _vectorised(p.scn.trigger)
+               for p in points) else None,
     }
 
 

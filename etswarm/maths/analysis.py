@@ -298,7 +298,41 @@ def report(scn, *, on_line=None) -> dict:
     if trig.kind == "estimation_error":
         out["epsilon_ok"] = lam + trig.epsilon < 0
         say("estimation-error trigger: lambda_M + epsilon < 0: " + ("yes" if out["epsilon_ok"] else "NO"))
+    out["trigger"] = trigger_statements(trig, scn.dt)
+    for line in out["trigger"]["statements"]:
+        say(line)
     return out
+
+
+def trigger_statements(trig, dt: float) -> dict:
+    """What the analysis can say about the trigger table ``trig`` (its kind and variants) at step ``dt`` [s]:
+    ``{"kind", "check_every", "dynamic", "theta_floor", "statements": [...]}``."""
+    from etswarm.maths import trigger as triggers
+
+    kind, h = trig.kind, int(trig.check_every)
+    lines = []
+    if kind not in triggers.BUILTIN:
+        lines.append(f"trigger {kind}: a plug-in: the thesis's analysis says nothing about it (whether the "
+                     "estimates converge with it, how often it broadcasts); the quantities above are the "
+                     "observer's and the controller's, not the trigger's")
+    if h > 1:
+        lines.append(f"checked every {h} steps ({h * dt:g} s): an agent broadcasts at most once every "
+                     f"{h * dt:g} s; the thesis's bounds ((2.69), (2.86)) hold at the checks only, and between "
+                     "two checks the analysis cannot bound how far the estimate drifts from the last broadcast")
+    floor = None
+    if trig.dynamic is not None:
+        dyn = trig.dynamic
+        floor = triggers.dynamic_theta_floor(dyn.beta, h * dt)
+        if dyn.theta >= floor:
+            lines.append(f"dynamic (beta = {dyn.beta:g} 1/s, theta = {dyn.theta:g} >= (e^(beta T) - 1)/beta = "
+                         f"{floor:.4g}, T = {h * dt:g} s): eta stays >= 0, so an agent broadcasts only at steps "
+                         "where the static trigger would; between broadcasts ||delta_i|| <= level + eta_i/theta")
+        else:
+            lines.append(f"dynamic (theta = {dyn.theta:g} < (e^(beta T) - 1)/beta = {floor:.4g}): eta can go "
+                         "below 0, so an agent may broadcast where the static trigger would not, and no bound "
+                         "on ||delta_i|| between broadcasts follows; give theta >= the floor for one")
+    return {"kind": kind, "check_every": h, "dynamic": trig.dynamic is not None, "theta_floor": floor,
+            "statements": lines}
 
 
 def sparse_bytes(n_robots: int) -> int:

@@ -20,19 +20,44 @@ position ``x_own`` (n,) [m], its own robot ``i`` (0-based), the trigger's
 parameters ``params`` (P,) and a small state of its own ``state`` (S,), which
 it may overwrite with its next state. It returns whether the agent
 broadcasts, and the threshold it compared with, in the units of ``‖δ‖`` [m]
-(for the records; 0 where there is none). The engines call it through a
-function pointer (:class:`Compiled`), so a kernel is compiled once for every
-trigger and a trigger once for every kernel. The built-in kinds below are
-such functions; :mod:`etswarm.engine.triggers` finds the one a scenario
-names, a user's plug-in included.
+(for the records, and the static level ``g = level − ‖δ‖`` of the dynamic
+variant; 0 where there is none). The engines call it through a function
+pointer (:class:`Compiled`), so a kernel is compiled once for every trigger
+and a trigger once for every kernel. The built-in kinds below are such
+functions; a user's is a :class:`Plugin` (made with :func:`plugin`), named
+in a scenario as ``trigger.kind = "module:name"``
+(:mod:`etswarm.scenario.plugins` finds it, :mod:`etswarm.engine.triggers`
+hands it to the engines).
+
+**Two variants of every trigger**, in :func:`evaluate`:
+
+- *periodic event-triggered* (Heemels, Donkers and Teel, IEEE TAC 2013): the
+  condition is checked only at the steps that are multiples of
+  ``check_every`` = h (``trigger.check_every``); between checks nothing fires;
+- *dynamic* (Girard, IEEE TAC 2015): with the static condition written as
+  ``g = level − ‖δ_i‖ ≥ 0``, the agent keeps ``η_i`` with ``η̇ = −β η + g`` and
+  fires when ``η_i + θ g < 0``. Discretized exactly for ``g`` held between two
+  checks (zero-order hold over ``T = h dt``): ``η⁺ = e^{−βT} η + (1 − e^{−βT})/β g⁺``
+  (``η + T g⁺`` for β = 0), ``g⁺`` the level after the check's decision (a
+  broadcast resets δ, so ``g⁺ = level`` then). With ``θ ≥ (e^{βT} − 1)/β``,
+  ``η`` never goes below 0, so it fires only where the static trigger would;
+  θ → ∞ gives back the static one.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, types
+
+from etswarm.errors import PluginError
+
+# the kernels take triggers and robot models as function pointers (numba's first-class functions): they work,
+# and numba's note that the feature is experimental would only alarm a user at each compile
+warnings.filterwarnings("ignore", message=".*First-class function type feature is experimental")
 
 ALWAYS, PERIODIC, ESTIMATION_ERROR, LYAPUNOV = 0, 1, 2, 3
 KIND_CODES = {"always": ALWAYS, "periodic": PERIODIC, "estimation_error": ESTIMATION_ERROR, "lyapunov": LYAPUNOV}
@@ -152,6 +177,10 @@ class Compiled(types.WrapperAddressProtocol):
         self.dispatcher, self.name = dispatcher, name or getattr(dispatcher, "__name__", "trigger")
         dispatcher.compile(SIGNATURE.args)
         cres = dispatcher.get_compile_result(SIGNATURE)
+        rt = cres.signature.return_type
+        plain = tuple(types.unliteral(t) for t in rt) if isinstance(rt, types.BaseTuple) else None
+        if plain != tuple(SIGNATURE.return_type):  # (a pointer of another type would corrupt the call)
+            raise PluginError(f"returns {rt}; a trigger returns (fire: bool, level: float)")
         self.address = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
 
     def __wrapper_address__(self):
@@ -169,8 +198,55 @@ def builtin(kind: str) -> Compiled:
     return Compiled(BUILTIN[kind], kind)
 
 
+#: Parameters a plug-in may declare that the engine fills from the run (they are not scenario keys):
+#: λ_M (2.64) [1/s], μ of (2.85) (0 if not computed), N, and the step dt [s].
+DESIGN_PARAMS = ("lambda_m", "mu", "n_robots", "dt")
+
+
+@dataclass(frozen=True)
+class Plugin:
+    """A user's trigger: a function of :data:`SIGNATURE` (numba-compiled, or plain Python that is compiled
+    with ``numba.njit``), the names and defaults of its parameters (``params[0..P-1]`` in this order; the
+    names of :data:`DESIGN_PARAMS` are filled from the run) and the length of its per-agent state (zeros at
+    the start, and for a fresh agent of a crash fault). Made with :func:`plugin`."""
+
+    function: object
+    params: dict = field(default_factory=dict)
+    state: int = 0
+    name: str = ""
+
+    def pack(self, given: dict, design: dict) -> np.ndarray:
+        """The parameter vector: each declared name from ``given`` (the scenario's table), else its default;
+        the design names from ``design``."""
+        return np.array([design[p] if p in DESIGN_PARAMS else given.get(p, d) for p, d in self.params.items()],
+                        dtype=np.float64)
+
+
+def plugin(params: dict | None = None, state: int = 0):
+    """Decorate a trigger function as a :class:`Plugin`: ``@plugin(params={"level": 0.05}, state=1)``."""
+
+    def wrap(fn) -> Plugin:
+        return Plugin(function=fn, params=dict(params or {}), state=int(state),
+                      name=getattr(fn, "__name__", "trigger"))
+
+    return wrap
+
+
+def dynamic_coefficients(beta: float, theta: float, eta0: float, period_s: float) -> np.ndarray:
+    """``(a, b, θ, η0)`` of the dynamic variant's exact step over ``period_s`` [s] = h dt:
+    ``η⁺ = a η + b g⁺`` with ``a = e^{−β T}``, ``b = (1 − a)/β`` (``T`` for β = 0)."""
+    a = math.exp(-beta * period_s)
+    b = (1.0 - a) / beta if beta > 0 else period_s
+    return np.array([a, b, theta, eta0])
+
+
+def dynamic_theta_floor(beta: float, period_s: float) -> float:
+    """The θ at and above which ``η`` never goes below 0: ``(e^{βT} − 1)/β`` (``T`` for β = 0)."""
+    return math.expm1(beta * period_s) / beta if beta > 0 else period_s
+
+
 @njit(cache=True, error_model="numpy")
-def evaluate(trig, check_every, k, t, xhat, last, ids, x_own, params, state, fired, delta_norm, threshold):
+def evaluate(trig, check_every, k, t, xhat, last, ids, x_own, params, state, fired, delta_norm, threshold, dyn):
     """Evaluate each agent's trigger at step k, time t [s].
 
     Parameters
@@ -182,11 +258,20 @@ def evaluate(trig, check_every, k, t, xhat, last, ids, x_own, params, state, fir
     params : (P,) the trigger's parameters; state : (M, S) each agent's trigger state, updated.
     fired : (M,) bool, written. delta_norm : (M,) ``||δ_i||`` [m], written.
     threshold : (M,) written, the trigger's level in the units of ``||δ_i||`` [m].
+    dyn : None (static), or the dynamic variant's ``(coefficients (4,), η (M,))``
+        (:func:`dynamic_coefficients`), η updated.
     """
     checked = check_every <= 1 or k % check_every == 0
     for m in range(xhat.shape[0]):
         delta_norm[m] = math.sqrt(delta_sq(xhat[m], last[m]))
         if checked:
-            fired[m], threshold[m] = trig(k, t, xhat[m], last[m], x_own[m], ids[m], params, state[m])
+            fire, level = trig(k, t, xhat[m], last[m], x_own[m], ids[m], params, state[m])
+            if dyn is not None:
+                coef, eta = dyn
+                g = level - delta_norm[m]
+                fire = delta_norm[m] > 0.0 and eta[m] + coef[2] * g < 0.0
+                g_after = level if fire else g  # a broadcast resets δ: what is held until the next check
+                eta[m] = coef[0] * eta[m] + coef[1] * g_after
+            fired[m], threshold[m] = fire, level
         else:
             fired[m], threshold[m] = False, 0.0

@@ -204,8 +204,9 @@ def time_update(ts, summary, path, detail_s=(1.0, 1.05)):
 
 def paths(ts, summary, path, instants=4):
     """Thesis fig. 3.6: the paths travelled, the desired centroid path (when that task is on) and the team at a
-    few instants, joined as the desired formation's polygon (in the order ``formation_shape`` lists them). A
-    3-D run is drawn in 3-D with its x-y and x-z projections."""
+    few instants, joined as the desired formation's polygon (in the order ``formation_shape`` lists them), with
+    each robot's heading there if it has one (``ts["heading"]``, a unicycle). A 3-D run is drawn in 3-D with its
+    x-y and x-z projections."""
     x = ts["x"]
     if x.shape[2] == 3:
         return _paths_3d(ts, summary, path, instants)
@@ -229,6 +230,11 @@ def paths(ts, summary, path, instants=4):
                 label="the team as the formation's polygon" if s == 0 else None)
         for i, c in enumerate(cols):
             ax.plot(x[k, i, 0], x[k, i, 1], "s", color=c, ms=4)
+        if "heading" in ts:  # a robot with a heading (a unicycle): where it points at that instant
+            th = ts["heading"][k]
+            ax.quiver(x[k, :, 0], x[k, :, 1], np.cos(th), np.sin(th), color=cols, angles="xy", scale_units="xy",
+                      scale=1.0 / (0.07 * max(span, 1e-3)), width=0.004, zorder=3,
+                      label="heading" if s == 0 else None)
         if "t" in ts:
             top = x[k, :, :2][np.argmax(x[k, :, 1])]
             ax.annotate(f"t = {ts['t'][k]:.1f} s", top, xytext=(0, 6 + 10 * (s % 2)), textcoords="offset points",

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from etswarm.scenario import bundled, faultspec
-from etswarm.scenario.model import NAME, TRIGGER_KINDS  # noqa: F401
+from etswarm.scenario import bundled, faultspec, plugins
+from etswarm.scenario.model import NAME, PLUGIN_KIND, TRIGGER_KINDS  # noqa: F401
 from etswarm.maths import graph as graphs
 from etswarm import resources
 from etswarm.errors import ScenarioError
@@ -36,7 +36,9 @@ HOST_FAULTS = ("host_down", "host_partition")  # the kernel's, between real host
 
 
 from etswarm.scenario.model import (  # noqa: F401 (the models are this package's too)
-    RandomModel, RobotsModel, NoiseModel, GraphModel, PathModel, FormationModel, TasksModel, GainsModel, TriggerModel, BurstModel, LinkParams, LinkOverride, NetworkModel, FaultModel, DeploymentLinks, DeploymentModel, ThresholdModel, DetectionModel, ScenarioModel,
+    BurstModel, DeploymentLinks, DeploymentModel, DetectionModel, DynamicModel, FaultModel, FormationModel,
+    GainsModel, GraphModel, LinkOverride, LinkParams, NetworkModel, NoiseModel, PathModel, RandomModel, RobotsModel,
+    ScenarioModel, TasksModel, ThresholdModel, TriggerModel,
 )
 
 
@@ -75,6 +77,7 @@ class Scenario:
     position_std: float = 0.0  # measurement noise on each robot's own position [m]
     input_std: float = 0.0  # actuator noise [m/s]
     source: str = ""
+    trigger_dir: str = ""  # where a plug-in trigger's module.py may be (etswarm.scenario.plugins)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -186,12 +189,18 @@ def _merge(base: dict, over: dict) -> dict:
 
 def read_toml(path: str | Path, _seen: tuple = ()) -> dict:
     """Read a scenario TOML (a file, or a bundled scenario's name: :mod:`etswarm.scenario.bundled`), resolving
-    ``include = "other.toml"`` (relative to the file)."""
+    ``include = "other.toml"`` (relative to the file; a bundled scenario's name where there is no such file:
+    ``include = "thesis"``)."""
     path = Path(path)
     if not path.is_file():
-        if _seen:  # an include: say which file wants it
-            raise ScenarioError(f"{_seen[-1]}: include = {path.name!r}: file not found ({path})")
-        path = bundled.resolve(path)  # (a bundled scenario's name, else one line)
+        if _seen:  # an include: a bundled name, else say which file wants it
+            try:
+                path = bundled.path(path.name)
+            except ScenarioError:
+                raise ScenarioError(f"{_seen[-1]}: include = {path.name!r}: file not found ({path}), and no "
+                                    "bundled scenario of that name") from None
+        else:
+            path = bundled.resolve(path)  # (a bundled scenario's name, else one line)
     if path.resolve() in _seen:
         raise ScenarioError(f"{path}: include cycle")
     try:
@@ -283,7 +292,7 @@ def _format_validation(exc: ValidationError) -> str:
 
 def load(path: str | Path | None = None, *, data: dict | None = None, source: str | None = None, overrides=(),
          values: dict | None = None, trigger: str | None = None, tasks: str | None = None,
-         check_graph: bool = True) -> Scenario:
+         check_graph: bool = True, base_dir: str | Path | None = None) -> Scenario:
     """Load and validate a scenario.
 
     Parameters
@@ -295,6 +304,8 @@ def load(path: str | Path | None = None, *, data: dict | None = None, source: st
     trigger : shortcut for ``trigger.kind``.
     tasks : ``both | centroid | formation``, shortcut for ``tasks.centroid/formation``.
     check_graph : reject graphs that are not strongly connected (``analyze`` reports instead).
+    base_dir : where a plug-in trigger's ``module.py`` may be (default: the scenario file's folder, else the
+        current one).
 
     Raises
     ------
@@ -306,9 +317,12 @@ def load(path: str | Path | None = None, *, data: dict | None = None, source: st
         apply_override(raw, o)
     for key, value in (values or {}).items():
         set_value(raw, key, value)
+    if base_dir is None:
+        base_dir = _folder_of(path) if path is not None else Path.cwd()
     if trigger is not None:
-        if trigger not in TRIGGER_KINDS:
-            raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)}, got {trigger!r}")
+        if trigger not in TRIGGER_KINDS and not PLUGIN_KIND.fullmatch(trigger):
+            raise ScenarioError(f"--trigger must be one of {', '.join(TRIGGER_KINDS)} or a plug-in "
+                                f"'module:function', got {trigger!r}")
         t = raw.setdefault("trigger", {})
         if not isinstance(t, dict):
             raise ScenarioError(f"trigger must be a table, got {t!r} (from --set trigger=...?)")
@@ -325,7 +339,44 @@ def load(path: str | Path | None = None, *, data: dict | None = None, source: st
         model = ScenarioModel.model_validate(raw)
     except ValidationError as exc:
         raise ScenarioError(f"{source}: {_format_validation(exc)}") from None
-    return _resolve(model, source, check_graph)
+    return _resolve(model, source, check_graph, str(base_dir))
+
+
+def _check_robots(r, n_robots: int, dims: int, base_dir) -> None:
+    """The robot model fits the team: its dimensions, one heading per robot, a plug-in that imports."""
+    if r.model == "single_integrator":
+        return
+    model = plugins.robot_model(r.model, str(base_dir))
+    if model.dims is not None and dims not in model.dims:
+        raise ScenarioError(f"robots.model = {r.model!r} works in {' or '.join(map(str, model.dims))} dimensions; "
+                            f"the team's positions have {dims}")
+    if r.headings is not None and len(r.headings) != n_robots:
+        raise ScenarioError(f"robots.headings: {len(r.headings)} headings for {n_robots} robots")
+    known = set(model.params)
+    for name in r.params:
+        if name not in known:
+            raise ScenarioError(f"robots.params.{name}: {r.model!r} has no parameter {name!r}"
+                                + (f" (its parameters: {', '.join(known)})" if known else " (it takes none)"))
+
+
+def folder_of(source) -> str:
+    """Where a plug-in named by the scenario ``source`` (what :func:`raw_of` takes) may sit beside it."""
+    if isinstance(source, Scenario):
+        return source.trigger_dir
+    if isinstance(source, dict):
+        return str(Path.cwd())
+    return str(_folder_of(source))
+
+
+def _folder_of(path) -> Path:
+    """The folder of a scenario file, or of a bundled scenario."""
+    p = Path(path)
+    if p.is_file():
+        return p.resolve().parent
+    try:
+        return bundled.resolve(p).parent
+    except ScenarioError:
+        return Path.cwd()
 
 
 def _array(value, shape, what, *, bound: float = MAX_COORD_M) -> np.ndarray:
@@ -403,7 +454,7 @@ def _unreachable(adjacency_bytes: bytes, n_robots: int, dtype: str):
     return graphs.unreachable_pair(a)
 
 
-def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenario:
+def _resolve(m: ScenarioModel, source: str, check_graph: bool = True, base_dir: str = "") -> Scenario:
     def fail(msg):
         raise ScenarioError(f"{source}: {msg}")
 
@@ -495,6 +546,10 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         act = faultspec.resolve_actuator([f for f in m.faults if f.kind == "actuator"], n_robots=n_robots, dims=n, dt=m.dt,
                                 steps=steps)
         det = faultspec.resolve_detection(m.detection) if m.detection is not None else None
+        if m.trigger.kind not in TRIGGER_KINDS:  # a plug-in: it imports, and the table gives what it takes
+            plugins.check_values(m.trigger.kind, plugins.resolve(m.trigger.kind, base_dir),
+                                 m.trigger.plugin_values())
+        _check_robots(m.robots, n_robots, n, base_dir)
         for f in m.faults:
             if f.kind in HOST_FAULTS:
                 faultspec.check_host_fault(f, duration=steps * m.dt)
@@ -506,6 +561,6 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True) -> Scenari
         tolerance=m.tolerance, x0=x0, xhat0=xhat0, adjacency=a, s1=int(m.tasks.centroid),
         s2=int(m.tasks.formation), offsets=offsets, path_kind=p.kind, path_start=start, path_goal=goal,
         path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
-        trigger=m.trigger, network=net, actuator=act, detection=det, source=source,
+        trigger=m.trigger, network=net, actuator=act, detection=det, source=source, trigger_dir=base_dir,
         position_std=m.noise.position_std, input_std=m.noise.input_std,
     )

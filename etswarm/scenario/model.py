@@ -6,11 +6,12 @@ string where a number belongs (``duration = "3"``) is refused, not converted.
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")  # a scenario's name: it names run folders, so no path in it
 TRIGGER_KINDS = ("always", "periodic", "estimation_error", "lyapunov")
@@ -39,6 +40,13 @@ class RandomModel(_Strict):
     std: float = F(1.0, ge=0, description="normal: standard deviation [m]")
 
 
+#: A plug-in's name (a trigger, a robot model): ``module:function`` (a module on the path, or a file ``module.py`` beside the scenario).
+PLUGIN_KIND = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
+
+#: The built-in robot models (:mod:`etswarm.maths.robots`).
+ROBOT_MODELS = ("single_integrator", "unicycle", "double_integrator")
+
+
 class RobotsModel(_Strict):
     """``[robots]``: the team's initial state."""
 
@@ -48,6 +56,47 @@ class RobotsModel(_Strict):
     initial_estimates: Literal["zeros", "true"] | list[list[float]] | list[list[list[float]]] | RandomModel = F(
         "zeros", description='every agent\'s initial estimate of the team: "zeros" (the thesis\'s), "true", one '
                              "list of N positions for all, one per agent, or a random draw [m]")
+    model: str = F("single_integrator", description="what the plant integrates (docs/guide/robots.md): "
+                                                    "single_integrator (the thesis's), unicycle (2-D), "
+                                                    'double_integrator, or a plug-in "module:name"')
+    offset_m: float = F(0.1, gt=0, le=1e6, description="unicycle: how far ahead of the axle the controlled point "
+                                                       "is, ℓ [m]")
+    v_max: float = F(2.0, gt=0, le=1e6, description="unicycle: the largest forward speed |v| [m/s]")
+    omega_max: float = F(20.0, gt=0, le=1e6, description="unicycle: the largest turn rate |ω| [rad/s]")
+    k_v: float = F(10.0, gt=0, le=1e9, description="double_integrator: the velocity loop's gain [1/s]")
+    a_max: float = F(5.0, gt=0, le=1e9, description="double_integrator: the largest acceleration ‖a‖ [m/s²]")
+    headings: list[float] | None = F(None, description="unicycle: each robot's initial heading [rad] (default 0)")
+    params: dict[str, float] = F(default_factory=dict, description="a plug-in model's parameters (by name)")
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v: str) -> str:
+        if v not in ROBOT_MODELS and not PLUGIN_KIND.fullmatch(v):
+            raise ValueError(f"robots.model must be one of {', '.join(ROBOT_MODELS)} or a plug-in "
+                             f"'module:name', got {v!r}")
+        return v
+
+    @field_validator("headings")
+    @classmethod
+    def _finite_headings(cls, v):
+        if v is not None and not all(math.isfinite(h) and abs(h) <= 1e6 for h in v):
+            raise ValueError("robots.headings: finite angles [rad]")
+        return v
+
+    @model_validator(mode="after")
+    def _params_for_plugins(self):
+        if self.params and self.model in ROBOT_MODELS:
+            raise ValueError(f"robots.params is for a plug-in model; {self.model!r} takes offset_m, v_max, "
+                             "omega_max (unicycle) or k_v, a_max (double_integrator)")
+        for name, value in self.params.items():
+            if not math.isfinite(value):
+                raise ValueError(f"robots.params.{name} = {value!r}: a finite number")
+        return self
+
+    def model_params(self) -> dict:
+        """The values a model's parameters are taken from: the built-in keys and ``params``."""
+        return {"offset_m": self.offset_m, "v_max": self.v_max, "omega_max": self.omega_max, "k_v": self.k_v,
+                "a_max": self.a_max, **self.params}
 
 
 class NoiseModel(_Strict):
@@ -98,11 +147,29 @@ class GainsModel(_Strict):
     formation: float = F(1.0, gt=0, description="k_2, the formation task's gain (2.43) [1/s]")
 
 
-class TriggerModel(_Strict):
-    """``[trigger]``: when an agent broadcasts its estimate (docs/how-it-is-computed.md)."""
+class DynamicModel(_Strict):
+    """``[trigger.dynamic]``: Girard's dynamic variant of the trigger (:mod:`etswarm.maths.trigger`)."""
 
-    kind: Literal["always", "periodic", "estimation_error", "lyapunov"] = F(
-        "estimation_error", description="always (every step), periodic, estimation_error (2.69), lyapunov (2.86)")
+    beta: float = F(1.0, ge=0, le=1e6, description="β of η̇ = −β η + g [1/s]")
+    theta: float = F(10.0, gt=0, le=1e300, description="θ: it fires when η + θ g < 0 (θ → ∞: the static trigger)")
+    eta0: float = F(0.0, ge=0, le=1e6, description="η(0), every agent's [m]")
+
+
+
+
+#: The built-in kinds' numbers a plug-in may declare as parameters too.
+SHARED_WITH_PLUGINS = ("sigma", "delta_bar", "epsilon", "period", "omega0", "omega_rate")
+
+
+class TriggerModel(_Strict):
+    """``[trigger]``: when an agent broadcasts its estimate (docs/how-it-is-computed.md); a plug-in's own
+    parameters are keys of this table too (docs/guide/plugins.md)."""
+
+    model_config = ConfigDict(extra="allow", strict=True, frozen=True, allow_inf_nan=False,
+                              ser_json_inf_nan="constants", populate_by_name=True)
+
+    kind: str = F("estimation_error", description="always (every step), periodic, estimation_error (2.69), lyapunov "
+                                                  '(2.86), or a plug-in "module:function"')
     sigma: float = F(0.5, description="σ ∈ (0, 1) of both event triggers")
     delta_bar: float = F(1.0, gt=0, description="δ̄ of the estimation-error trigger (2.69) [m]")
     epsilon: float = F(0.3, gt=0, description="ε of the estimation-error trigger (2.69), with λ_M + ε < 0 [1/s]")
@@ -112,6 +179,17 @@ class TriggerModel(_Strict):
     d: float | None = F(None, gt=0, description="d of (2.77) for μ = theory (default λ_Qm / (2 λ_PM))")
     omega0: float = F(1e-4, gt=0, description="ω0 of the Lyapunov trigger's floor ω(t) = ω0 e^{-λω t} (2.87) [m²]")
     omega_rate: float = F(0.5, gt=0, description="λω of (2.87) [1/s]")
+    check_every: int = F(1, ge=1, le=10**9, description="h: the condition is checked only every h steps (the "
+                                                         "periodic event-triggered variant; 1: every step)")
+    dynamic: DynamicModel | None = F(None, description="Girard's dynamic variant (absent: the static trigger)")
+
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, v: str) -> str:
+        if v not in TRIGGER_KINDS and not PLUGIN_KIND.fullmatch(v):
+            raise ValueError(f"trigger.kind must be one of {', '.join(TRIGGER_KINDS)} or a plug-in "
+                             f"'module:function', got {v!r}")
+        return v
 
     @field_validator("sigma")
     @classmethod
@@ -126,6 +204,34 @@ class TriggerModel(_Strict):
         if v != "theory" and not (v >= 0 and math.isfinite(v)):
             raise ValueError(f"mu must be 'theory' or a number >= 0, got {v}")
         return v
+
+    @model_validator(mode="after")
+    def _extras(self):
+        extra = dict(self.model_extra or {})
+        if extra and self.kind in TRIGGER_KINDS:
+            known = [n for n in type(self).model_fields]
+            name = sorted(extra)[0]
+            close = difflib.get_close_matches(name, known, n=1)
+            raise ValueError(f"unknown key 'trigger.{name}'"
+                             + (f" (did you mean 'trigger.{close[0]}'?)" if close else
+                                f" for the built-in trigger {self.kind!r} (its keys: {', '.join(known)})"))
+        for name, value in extra.items():  # a plug-in's parameters: plain numbers (its parameter vector)
+            if value.__class__ not in (int, float) or not math.isfinite(value):
+                raise ValueError(f"trigger.{name} = {value!r}: a plug-in's parameters are numbers")
+        if self.dynamic is not None and self.kind in ("always", "periodic"):
+            raise ValueError(f"dynamic needs a trigger with a level (estimation_error, lyapunov or a "
+                             f"plug-in), not {self.kind!r}")
+        return self
+
+    def plugin_values(self) -> dict:
+        """The table's keys that are a plug-in's own (every key that is not one of the built-in kinds')."""
+        return dict(self.model_extra or {})
+
+    def plugin_given(self) -> dict:
+        """What a plug-in's parameters are taken from: its own keys, and the built-in kinds' numbers (a plug-in
+        may declare ``sigma``, ``delta_bar`` ...: it gets the table's values, or their defaults)."""
+        shared = {name: float(getattr(self, name)) for name in SHARED_WITH_PLUGINS}
+        return {**shared, **self.plugin_values()}
 
 
 class BurstModel(_Strict):

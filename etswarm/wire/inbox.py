@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 from etswarm.wire.layout import estimate_layout, state_layout
+from etswarm.wire.sizes import MAX_REASON
 from etswarm.wire.schema import Message, WireError, decode
 
 #: How far ahead of the receiver's own step an estimate's stamp may be, in lockstep: a neighbour may have
@@ -88,8 +89,9 @@ class PlantInbox:
     scenario's crash schedule ``down_row`` (K+1,) says so.
     """
 
-    def __init__(self, *, dims: int, in_degree: int, steps: int, realtime: bool, down_row):
+    def __init__(self, *, dims: int, in_degree: int, steps: int, realtime: bool, down_row, robot_state: int = 0):
         self.dims, self.deg, self.steps, self.realtime = dims, in_degree, steps, realtime
+        self.robot_state = robot_state  # the length of the robot model's state an init carries (0: a point)
         self.lay = state_layout(dims, None if realtime else in_degree)
         self.down = down_row
         self.started = False
@@ -116,6 +118,13 @@ class PlantInbox:
             if x is None or x.shape != (self.dims,):
                 raise WireError("shape", f"plant message without a position of shape ({self.dims},)")
             kind, step, counts, meta = msg.kind, msg.step, msg.meta.get("counts", ()), msg.meta
+            z = msg.arrays.get("z")
+            if kind == "init" and self.robot_state:
+                if z is None or z.shape != (self.robot_state,) or not all(map(math.isfinite, z.tolist())):
+                    raise WireError("shape", f"an init without a finite robot state of shape ({self.robot_state},)")
+                meta = {**meta, "z": z}
+            elif z is not None:
+                raise WireError("shape", f"a robot state in a plant {kind} (only an init of a robot model has one)")
         if not 0 <= step <= self.steps:
             raise WireError("out_of_range", f"plant {kind} of step {step} (run of {self.steps} steps)")
         if kind == "init":
@@ -176,7 +185,7 @@ def control_reason(msg: Message) -> str:
     if msg.sender != 0:
         raise WireError("sender_mismatch", f"robot {msg.sender} on the control key")
     reason = msg.meta.get("reason", "")
-    if reason.__class__ is not str or len(reason) > 500:
+    if reason.__class__ is not str or len(reason) > MAX_REASON:
         raise WireError("malformed", "a stop whose reason is not a short text")
     return "".join(c if c.isprintable() else "?" for c in reason)
 

@@ -74,6 +74,14 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     if o.out and not o.print_plan:
         runfolder.fresh_out(o.out)
     scn = scenario.load(o.config, overrides=o.overrides, trigger=o.trigger, tasks=o.tasks)
+    if scn.trigger.kind not in scenario.TRIGGER_KINDS:  # a plug-in that does not compile: said before any process
+        from etswarm.engine import triggers
+
+        triggers.compiled(scn.trigger.kind, scn.trigger_dir)
+    if scn.model.robots.model != "single_integrator":  # (the same for a robot model)
+        from etswarm.engine import robots
+
+        robots.setup(scn)
     dep_model = scn.model.deployment
     hosts_spec = o.hosts if o.hosts is not None else dep_model.hosts
     real = [f for f in scn.model.faults if f.kind in scenario.HOST_FAULTS]
@@ -115,8 +123,8 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
 
         say(deployment.deployment_guide(o.config, scn, hosts_spec, plan_kw, insecure=o.insecure), err=False)
         return 0
-    if o.print_plan:  # (the shell script removes the credentials when the run ends)
-        cred = None if o.insecure else issue(scn)
+    if o.print_plan:  # (the shell script removes the credentials when the run ends: this process does not)
+        cred = None if o.insecure else issue(scn, owned=False)
         plan = plans.make_plan(o.config, out=o.out, port=o.port, credentials=cred, **plan_kw)
         if cred is not None:
             observer_set(cred, cred / "observer", plan)
@@ -130,7 +138,7 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     from etswarm.wire import credentials
 
     credentials.cleanup()  # what killed launches left
-    cred = None if o.insecure else issue(scn)
+    cred = None if o.insecure else issue(scn, owned=not o.keep_credentials)
     try:
         status = _attempts(o, scn, plan_kw, cred, hosts_spec, real, say)
         if viewer is not None:
@@ -167,12 +175,13 @@ def announce(scn, *, ticks_per_s=None, say=_stderr) -> None:
         say(f"etswarm: {line}")
 
 
-def issue(scn):
-    """The run's identities, in a fresh private directory."""
+def issue(scn, *, owned: bool = True):
+    """The run's identities, one folder per process, in a fresh private directory; ``owned``: this launcher
+    removes it (and if it dies first, the run's processes do)."""
     from etswarm.wire import acl, credentials
 
     t0 = time.perf_counter()
-    cred = credentials.private_dir()
+    cred = credentials.private_dir(owned=owned)
     credentials.issue(cred, acl.roles(scn.n_robots))
     logger.info("issued %d certificates in %.3f s", scn.n_robots + 2, time.perf_counter() - t0)
     return cred
