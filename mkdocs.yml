@@ -45,6 +45,7 @@ nav:
       - Sweeps: guide/sweeps.md
       - Your own trigger: guide/plugins.md
       - Robots that are not points: guide/robots.md
+      - The shared medium: guide/channel.md
       - The live view: guide/live-view.md
   - Reference:
       - Scenario keys: reference/scenario.md

@@ -184,31 +184,37 @@ def test_a_killed_agent_ends_the_run_with_a_readable_incomplete_folder(tmp_path,
 
 
 def test_agents_exit_when_the_plant_dies(tmp_path, run_id):
-    """Processes started by hand (no launcher to clean up): kill -9 the plant, the agents leave by themselves."""
+    """Processes started by hand (no launcher to clean up): kill -9 the plant while the run goes, the agents
+    leave by themselves."""
     port = e2e.free_port()
+    obs = e2e.Observer(port + 10)  # (the plant links to it: its ticks show the run is going)
     env = dict(os.environ)
     common = [str(e2e.THESIS), "--run", run_id, "--set", "duration=60.0", "--insecure"]
     plant = subprocess.Popen([sys.executable, "-m", "sim_server", *common, "--listen", f"tcp/127.0.0.1:{port}",
-                              "--out", str(tmp_path / "run"), "--quiet", "--no-plots"],
+                              "--connect", obs.endpoint, "--out", str(tmp_path / "run"), "--quiet", "--no-plots"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     agents = [subprocess.Popen([sys.executable, "-m", "agent", *common, "--id", str(i), "--listen",
                                 f"tcp/127.0.0.1:{port + i}", "--connect", f"tcp/127.0.0.1:{port}"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
               for i in range(1, 5)]
     try:
-        time.sleep(6.0)  # imports, start-up, some ticks
+        deadline = time.monotonic() + 120  # (start-up on a loaded machine: imports and kernels, five processes)
+        while obs.count(kind="state") < 200 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert obs.count(kind="state") >= 200, "the run never started"
         assert plant.poll() is None and all(a.poll() is None for a in agents)
         plant.kill()
         for a in agents:  # (long before the 60 s run could end: 200 s of ticks at the least)
             a.wait(timeout=60)
         assert all(a.returncode == 3 for a in agents)  # EXIT_PLANT_GONE
     finally:
+        obs.close()
         for p in [plant, *agents]:
             if p.poll() is None:
                 p.kill()
-        errs = [p.communicate()[1].decode() for p in agents]
-    for err in errs:  # they saw the plant go, whether it had started the run or not yet
-        assert re.search(r"plant vanished|no message from the plant|start-up timed out", err), err
+        errs = [p.communicate()[1].decode() for p in [plant, *agents]][1:]
+    for err in errs:  # each saw the plant go
+        assert re.search(r"plant vanished|no message from the plant", err), err
     e2e.assert_no_process_left(run_id)
 
 

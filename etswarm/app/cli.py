@@ -149,6 +149,21 @@ def build_parser() -> argparse.ArgumentParser:
                     help="an address or name the processes listen on (the certificates name it); repeatable")
     cr.set_defaults(func=commands.credentials)
 
+    ch = sub.add_parser("channel", help="the scenario's shared medium on its own, against its closed form "
+                                        "(docs/guide/channel.md)")
+    _scenario_args(ch, trigger=False)
+    ch.add_argument("--stations", type=int, default=None, metavar="N", help="stations on the medium (default: "
+                                                                           "the team's size)")
+    ch.add_argument("--saturated", action="store_true", help="every station always has a frame waiting")
+    ch.add_argument("--load", default=None, metavar="P1,P2,...",
+                    help="loads: slotted ALOHA, the probability a station sends in a slot; CSMA and TDMA, the "
+                         "probability a new frame arrives at a station in a slot")
+    ch.add_argument("--frames", type=int, default=200_000, help="how long: this many frames' airtime "
+                                                                "(default 200000)")
+    ch.add_argument("--out", default=None, help="a fresh folder (default runs/channel-MAC-N-TIME)")
+    procargs.add_format(ch)
+    ch.set_defaults(func=commands.channel)
+
     cu = sub.add_parser("cleanup", help="remove what killed launches left: network namespaces and links of "
                                         "--hosts runs, credential directories")
     cu.set_defaults(func=commands.cleanup)

@@ -283,3 +283,75 @@ def examples(args) -> int:
     written = bundled.copy_out(args.names or bundled.names(), args.to or ".")
     print(f"copied {len(written)} files to {Path(args.to or '.')}: {', '.join(p.name for p in written)}")
     return 0
+
+
+def channel(args) -> int:
+    """``etswarm channel``: the scenario's ``[channel]`` on its own, against its closed form."""
+    from etswarm.network import channel as medium_
+    from etswarm.outputs import runfolder
+    from etswarm.wire import layout
+
+    scn = _load(args, check_graph=False)
+    c = scn.model.channel
+    if args.saturated == bool(args.load):
+        raise EtswarmError("give --saturated or --load p1,p2,...")
+    if args.stations is None:
+        args.stations = scn.n_robots
+    if not 1 <= args.stations <= 100_000:
+        raise EtswarmError(f"--stations {args.stations}: between 1 and 100000")
+    if not 1_000 <= args.frames <= 100_000_000:
+        raise EtswarmError(f"--frames {args.frames}: between 1000 and 100000000")
+    loads = [None] if args.saturated else _loads(args.load)
+    frame = layout.estimate_layout(scn.n_robots, scn.dims).size + c.overhead_bytes  # the estimate on the wire
+    med = medium_.Medium(mac=c.mac, bitrate_bps=c.bitrate_bps, frame_bytes=frame, p=c.p, cw=c.cw, slot_s=c.slot_s,
+                         difs_s=c.difs_s, tdma_slot_s=c.tdma_slot_s)
+    if c.mac == "tdma" and med.tdma_slot < med.airtime_s:
+        raise EtswarmError(f"channel.tdma_slot_s = {c.tdma_slot_s:g} s is shorter than a frame's airtime "
+                           f"({med.airtime_s:.4g} s: {frame} bytes at {c.bitrate_bps:g} bit/s)")
+    out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"channel-{c.mac}-{args.stations}")
+    rows = []
+    # saturated: the throughput against the number of stations, up to N; loaded: N stations at each load
+    points = [(n, None) for n in _station_counts(args.stations)] if args.saturated else \
+        [(args.stations, load) for load in loads]
+    for n, load in points:
+        m = medium_.simulate(med, n, load, frames=args.frames, seed=scn.seed)
+        th = medium_.theory(med, n, load)
+        rows.append({"load": "saturated" if load is None else load, "stations": n, "throughput": m.throughput,
+                     "collision_probability": m.collision_probability,
+                     "mean_delay_s": float(m.delays_s.mean()) if len(m.delays_s) else float("nan"),
+                     "p99_delay_s": medium_.p99(m.delays_s), "frame_airtime_s": med.airtime_s,
+                     "theory_throughput": None if th is None else th[0],
+                     "theory_collision_probability": None if th is None else th[1],
+                     "sent": m.sent, "received": m.received, "superseded": m.superseded})
+        _say(f"{n} stations, load {rows[-1]['load']}: throughput {m.throughput:.4f}"
+             + (f" (theory {th[0]:.4f})" if th is not None else " (no closed form)")
+             + f", collisions {m.collision_probability:.4f}, mean delay {rows[-1]['mean_delay_s']:.3g} s")
+    from etswarm.outputs import channels
+
+    channels.write(out, rows, {"mac": c.mac, "stations": args.stations, "bitrate_bps": c.bitrate_bps,
+                               "frame_bytes": frame, "frame_airtime_s": med.airtime_s, "p": c.p, "cw": c.cw,
+                               "slot_s": c.slot_s, "difs_s": c.difs_s, "tdma_slot_s": med.tdma_slot,
+                               "frames": args.frames, "seed": scn.seed, "config": str(args.config)},
+                   formats=args.format)
+    print(f"channel folder: {out} | {c.mac}, {args.stations} stations, {frame} bytes a frame "
+          f"({med.airtime_s * 1e3:.3g} ms at {c.bitrate_bps:g} bit/s)")
+    return 0
+
+
+def _station_counts(n: int) -> list[int]:
+    """Up to eight station counts from 2 to ``n`` (and ``n``): a saturated medium's curve."""
+    import numpy as np
+
+    if n < 3:
+        return [n]
+    return sorted({int(round(v)) for v in np.linspace(2, n, min(n - 1, 8))} | {n})
+
+
+def _loads(text: str) -> list[float]:
+    try:
+        loads = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise EtswarmError(f"--load {text!r}: probabilities, comma-separated (0.01,0.05,0.1)") from None
+    if not loads or not all(0.0 < p <= 1.0 for p in loads):
+        raise EtswarmError(f"--load {text!r}: each a probability in (0, 1]")
+    return loads

@@ -26,6 +26,7 @@ import time
 import numpy as np
 from numba import njit
 
+from etswarm import scenario
 from etswarm.maths import actuator, detection
 from etswarm.maths import graph as graphs
 from etswarm.maths import noise, robots
@@ -221,6 +222,7 @@ class BatchEngine:
     """The state of one batch run, stepped in chunks (so a run can report progress and be interrupted)."""
 
     def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None, keep_history: bool = True):
+        scenario.require_link_model(scn)
         self.scn = scn
         self.design = dsg if dsg is not None else design(scn)
         self.n_steps = scn.steps

@@ -12,6 +12,7 @@ import copy
 import numpy as np
 from numba import njit
 
+from etswarm import scenario
 from etswarm.maths import actuator, detection
 from etswarm.maths import graph as graphs
 from etswarm.maths import noise, robots
@@ -101,6 +102,7 @@ class LocalAgent:
     """
 
     def __init__(self, scn, robot: int, dsg: Design):
+        scenario.require_link_model(scn)
         self.scn = scn
         self.robot = robot
         dims = scn.dims

@@ -132,6 +132,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
             try:
                 scn = scenario.load(data=raw, source=name, overrides=sets, trigger=trigger, tasks=tasks,
                                     base_dir=base_dir)
+                scenario.require_link_model(scn)
                 t = scn.trigger
                 lyap = t.kind == "lyapunov"
                 dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,

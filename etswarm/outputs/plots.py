@@ -610,3 +610,52 @@ def pareto(path, rows: list[dict], keys: list[str], *, error_key: str, title: st
 
 def _short(v):
     return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def channel(rows, info, path):
+    """``etswarm channel``: the medium's throughput and the collision probability of a sent frame against its
+    load, beside the closed form where there is one (docs/guide/channel.md), and the received frames' delays."""
+    from etswarm.network import channel as medium_
+
+    sat = rows[0]["load"] == "saturated"
+    n = int(info["stations"])
+    x = np.array([float(r["stations"]) if sat else float(r["load"]) for r in rows])
+    meas = {k: np.array([np.nan if r[k] is None else float(r[k]) for r in rows])
+            for k in ("throughput", "collision_probability", "mean_delay_s", "p99_delay_s",
+                      "theory_throughput", "theory_collision_probability")}
+    fig = _figure((11, 4.2), legend=False, left=0.07, right=0.98, bottom=0.14, top=0.86, wspace=0.28)
+    ax1, ax2 = fig.subplots(1, 2)
+    mac = {"slotted_aloha": "slotted ALOHA", "csma": "CSMA (one backoff stage)", "tdma": "TDMA"}[info["mac"]]
+    ax1.plot(x, meas["throughput"], "o", color="tab:blue", label="throughput, simulated")
+    ax1.plot(x, meas["collision_probability"], "s", color="tab:red", label="collision probability, simulated")
+    med = medium_.Medium(mac=info["mac"], bitrate_bps=info["bitrate_bps"], frame_bytes=info["frame_bytes"],
+                         p=info["p"], cw=info["cw"], slot_s=info["slot_s"], difs_s=info["difs_s"],
+                         tdma_slot_s=info["tdma_slot_s"])
+    if len(x) > 1 and (sat or info["mac"] != "csma"):  # the closed form as a curve over the loads (stations)
+        xs = np.arange(x.min(), x.max() + 1) if sat else np.linspace(x.min(), x.max(), 200)
+        th = np.array([medium_.theory(med, int(v), None) if sat else medium_.theory(med, n, float(v)) for v in xs])
+        ax1.plot(xs, th[:, 0], "-", color="tab:blue", lw=1, label="throughput, closed form")
+        ax1.plot(xs, th[:, 1], "-", color="tab:red", lw=1, label="collision probability, closed form")
+    elif np.isfinite(meas["theory_throughput"]).any():
+        ax1.plot(x, meas["theory_throughput"], "x", color="k", ms=9, label="throughput, closed form")
+        ax1.plot(x, meas["theory_collision_probability"], "+", color="k", ms=9,
+                 label="collision probability, closed form")
+    ax1.set_xlabel("stations" if sat else ("p, the probability a station sends in a slot"
+                                           if info["mac"] == "slotted_aloha" else
+                                           "load: a new frame per station and slot, with probability"))
+    ax1.set_ylabel("fraction")
+    ax1.set_ylim(0, 1.05)
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(fontsize=8, loc="best")
+    ax1.set_title("throughput (time carrying a received frame) and collisions", fontsize=9)
+    ax2.plot(x, meas["mean_delay_s"] * 1e3, "o-", color="tab:green", label="mean")
+    ax2.plot(x, meas["p99_delay_s"] * 1e3, "^--", color="tab:olive", label="99th percentile")
+    ax2.set_xlabel(ax1.get_xlabel())
+    ax2.set_ylabel("delay of a received frame [ms]")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8)
+    ax2.set_title("from its arrival to the end of its airtime", fontsize=9)
+    who = f"up to {n} stations, saturated" if sat else f"{n} stations"
+    fig.suptitle(f"The medium alone: {mac}, {who}, {info['frame_bytes']} bytes a frame "
+                 f"({info['frame_airtime_s'] * 1e3:.3g} ms at {info['bitrate_bps']:g} bit/s)", fontsize=10)
+    return _save(fig, path)

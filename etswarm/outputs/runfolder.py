@@ -29,7 +29,7 @@ from etswarm.errors import RunFolderError
 
 logger = logging.getLogger(__name__)
 
-RESULT_FILES = ("summary.json", "timeseries.npz", "sweep.csv", "ensemble.csv")
+RESULT_FILES = ("summary.json", "timeseries.npz", "sweep.csv", "ensemble.csv", "channel.csv")
 #: What a run folder holds (the docs' reference table).
 FILES = {
     "config.toml": "the resolved scenario: every key as the run used it, loadable again",

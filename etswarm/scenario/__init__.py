@@ -359,6 +359,13 @@ def _check_robots(r, n_robots: int, dims: int, base_dir) -> None:
                                 + (f" (its parameters: {', '.join(known)})" if known else " (it takes none)"))
 
 
+def require_link_model(scn) -> None:
+    """The engines carry the link model of ``[network]``; a shared medium is measured on its own so far."""
+    if scn.model.channel.kind != "links":
+        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" runs in `etswarm channel` only so far (the "
+                            "medium on its own); simulate and launch take channel.kind = \"links\"")
+
+
 def folder_of(source) -> str:
     """Where a plug-in named by the scenario ``source`` (what :func:`raw_of` takes) may sit beside it."""
     if isinstance(source, Scenario):

@@ -328,6 +328,25 @@ class DetectionModel(_Strict):
     accommodation_rate: float = F(2.0, gt=0, le=1e6, description="how fast the bias estimate follows [1/s]")
 
 
+class ChannelModel(_Strict):
+    """``[channel]``: the medium the broadcasts share (docs/guide/channel.md). ``links`` is the link model of
+    ``[network]``; ``shared`` one broadcast medium for the whole team, measured on its own by ``etswarm channel``."""
+
+    kind: Literal["links", "shared"] = F("links", description="links (independent links, [network]) or shared "
+                                                              "(one medium for the team)")
+    mac: Literal["slotted_aloha", "csma", "tdma"] = F("csma", description="how the stations share the medium")
+    bitrate_bps: float = F(1e6, gt=0, le=1e12, description="the medium's bitrate [bit/s]")
+    overhead_bytes: int = F(34, ge=0, le=1_000_000, description="PHY/MAC header and trailer a frame adds to the "
+                                                                "estimate message [bytes]")
+    p: float = F(0.1, gt=0, le=1, description="slotted_aloha: the probability a backlogged station sends in a slot")
+    cw: int = F(32, ge=1, le=1_000_000, description="csma: the contention window, a backoff drawn in [0, cw - 1] "
+                                                     "[slots]")
+    slot_s: float = F(20e-6, gt=0, le=10, description="csma: an idle slot [s]")
+    difs_s: float = F(50e-6, ge=0, le=10, description="csma: the gap after a busy medium [s]")
+    tdma_slot_s: float | None = F(None, gt=0, le=100, description="tdma: a station's slot [s] (default: one "
+                                                                  "frame's airtime)")
+
+
 class ScenarioModel(_Strict):
     """A scenario file: the team, its graph, its tasks, its gains, its trigger and its world."""
 
@@ -346,6 +365,7 @@ class ScenarioModel(_Strict):
     trigger: TriggerModel = F(TriggerModel(), description="when an agent broadcasts")
     noise: NoiseModel = F(NoiseModel(), description="measurement and actuation noise")
     network: NetworkModel = F(NetworkModel(), description="the link model")
+    channel: ChannelModel = F(ChannelModel(), description="the medium the broadcasts share (docs/guide/channel.md)")
     faults: list[FaultModel] = F([], description="faults in simulated time")
     detection: DetectionModel | None = F(None, description="fault detection and isolation (absent: none)")
     deployment: DeploymentModel = F(DeploymentModel(), description="the processes on hosts, the links' timing")
