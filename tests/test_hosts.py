@@ -109,13 +109,18 @@ def test_a_real_outage_shorter_than_the_lease_does_not_end_a_realtime_run(tmp_pa
                    '[[faults]]\nkind = "host_down"\nhost = 2\nstart = 1.5\nend = 3.0\n')
     proc = _launch(tmp_path / "run", run_id, cfg, "--hosts", 2, "--mode", "realtime")
     assert proc.returncode == 0, proc.stderr
-    summary, _ = e2e.load_run(tmp_path / "run")
+    summary, ts = e2e.load_run(tmp_path / "run")
     assert summary["complete"] is True and summary.get("error") is None
     (f,) = summary["hosts"]["faults"]
     assert 1.5 <= f["wall_s"] < 2.5 and f["errors"] == []
-    # TCP held what was sent into host 2 (robots 2 and 4) and delivered it late when the link was back
+    # TCP held what was sent into host 2 (robots 2 and 4) while it was down and delivered it late when the link
+    # was back: on each link whose sender broadcast well inside the outage (an event trigger may not have)
     per = summary["latency_ms"]["per_link"]
-    assert per["1->2"]["max"] > 500 and per["3->4"]["max"] > 500
+    inside = slice(f["applied_step"] + 50, f["healed_step"] - 50)
+    held = [link for link, sender in (("1->2", 1), ("3->4", 3)) if ts["fired"][inside, sender - 1].any()]
+    assert held, "no broadcast into host 2 while it was down"
+    for link in held:
+        assert per[link]["max"] > 500, (link, per[link])
     assert per["4->1"]["max"] < 500 and per["2->3"]["max"] < 500  # (what left host 2 waited at its sender)
     e2e.assert_no_process_left(run_id)
 

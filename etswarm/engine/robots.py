@@ -15,6 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from etswarm.engine import compiling
 from etswarm.errors import PluginError
 from etswarm.maths import robots as models
 from etswarm.scenario import plugins
@@ -77,22 +78,8 @@ def resolve(name: str, base_dir: str = "") -> models.Model:
 @lru_cache(maxsize=64)
 def compiled(name: str, base_dir: str = "") -> models.Compiled:
     """The model's step compiled for :data:`etswarm.maths.robots.SIGNATURE` and tried once."""
-    from numba import njit
-    from numba.core.errors import NumbaError
-
     model = resolve(name, base_dir)
-    fn = model.step
-    if not hasattr(fn, "get_compile_result"):
-        fn = njit(error_model="numpy")(fn)
-    try:
-        step = models.Compiled(fn, name)
-    except PluginError as exc:
-        raise PluginError(f"robot model {name!r} {exc}") from None
-    except NumbaError as exc:
-        raise plugins.compile_error("robot model", name, exc, "(z, u, dt, params, y)", "saturated: bool") from None
-    except Exception as exc:
-        raise PluginError(f"robot model {name!r} does not compile: {type(exc).__name__}: {exc}") from None
-    return step
+    return compiling.compile_plugin("robot model", name, model.step, models.Compiled, "(z, u, dt, params, y)")
 
 
 class Bodies:

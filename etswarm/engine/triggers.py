@@ -16,6 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from etswarm.engine import compiling
 from etswarm.errors import PluginError
 from etswarm.maths import trigger as triggers
 from etswarm.scenario import plugins
@@ -71,22 +72,9 @@ def _builtin(kind: str) -> triggers.Compiled:
 def compiled(kind: str, base_dir: str = "") -> triggers.Compiled:
     """The plug-in ``kind`` compiled for the trigger signature and tried once; PluginError, one line naming it,
     if it does not compile or does not return ``(fire, level)``."""
-    from numba import njit
-    from numba.core.errors import NumbaError
-
     plugin = plugins.resolve(kind, base_dir)
-    fn = plugin.function
-    if not hasattr(fn, "get_compile_result"):  # plain Python: compile it
-        fn = njit(error_model="numpy")(fn)
-    try:
-        trig = triggers.Compiled(fn, kind)
-    except PluginError as exc:
-        raise PluginError(f"trigger {kind!r} {exc}") from None
-    except NumbaError as exc:
-        raise plugins.compile_error("trigger", kind, exc, "(k, t, xhat, last, x_own, i, params, state)",
-                                    "(fire: bool, level: float)") from None
-    except Exception as exc:
-        raise PluginError(f"trigger {kind!r} does not compile: {type(exc).__name__}: {exc}") from None
+    trig = compiling.compile_plugin("trigger", kind, plugin.function, triggers.Compiled,
+                                    "(k, t, xhat, last, x_own, i, params, state)")
     _try(kind, trig, plugin)
     return trig
 

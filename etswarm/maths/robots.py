@@ -36,17 +36,12 @@ long its state is and how a robot starts from its point and heading
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, types
 
-from etswarm.errors import PluginError
-
-# the kernels take triggers and robot models as function pointers (numba's first-class functions): they work,
-# and numba's note that the feature is experimental would only alarm a user at each compile
-warnings.filterwarnings("ignore", message=".*First-class function type feature is experimental")
+from etswarm.maths import pointers
 
 #: The type of every robot model's step: ``(z, u, dt, params, y) -> saturated``.
 SIGNATURE = types.boolean(types.float64[::1], types.float64[::1], types.float64, types.float64[::1],
@@ -181,25 +176,11 @@ def robot(params: dict | None = None, state=None, start=None, dims=None, heading
     return wrap
 
 
-class Compiled(types.WrapperAddressProtocol):
+class Compiled(pointers.FunctionPointer):
     """A robot model's step compiled for :data:`SIGNATURE`, handed to a kernel as a function pointer."""
 
-    def __init__(self, dispatcher, name: str = ""):
-        self.dispatcher, self.name = dispatcher, name or getattr(dispatcher, "__name__", "robot")
-        dispatcher.compile(SIGNATURE.args)
-        cres = dispatcher.get_compile_result(SIGNATURE)
-        if types.unliteral(cres.signature.return_type) != SIGNATURE.return_type:
-            raise PluginError(f"returns {cres.signature.return_type}; a robot's step returns saturated: bool")
-        self.address = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
-
-    def __wrapper_address__(self):
-        return self.address
-
-    def signature(self):
-        return SIGNATURE
-
-    def __call__(self, *args):
-        return self.dispatcher(*args)
+    SIGNATURE = SIGNATURE
+    RETURNS = "saturated: bool"
 
 
 @njit(cache=True, error_model="numpy")

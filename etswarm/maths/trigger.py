@@ -47,17 +47,12 @@ hands it to the engines).
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, types
 
-from etswarm.errors import PluginError
-
-# the kernels take triggers and robot models as function pointers (numba's first-class functions): they work,
-# and numba's note that the feature is experimental would only alarm a user at each compile
-warnings.filterwarnings("ignore", message=".*First-class function type feature is experimental")
+from etswarm.maths import pointers
 
 ALWAYS, PERIODIC, ESTIMATION_ERROR, LYAPUNOV = 0, 1, 2, 3
 KIND_CODES = {"always": ALWAYS, "periodic": PERIODIC, "estimation_error": ESTIMATION_ERROR, "lyapunov": LYAPUNOV}
@@ -169,28 +164,12 @@ def lyapunov(k, t, xhat, last, x_own, i, params, state):
 BUILTIN = {"always": always, "periodic": periodic, "estimation_error": estimation_error, "lyapunov": lyapunov}
 
 
-class Compiled(types.WrapperAddressProtocol):
+class Compiled(pointers.FunctionPointer):
     """A trigger compiled for :data:`SIGNATURE`, handed to a kernel as a function pointer: the kernel's
     compiled code does not depend on which trigger it calls (one cached kernel for them all)."""
 
-    def __init__(self, dispatcher, name: str = ""):
-        self.dispatcher, self.name = dispatcher, name or getattr(dispatcher, "__name__", "trigger")
-        dispatcher.compile(SIGNATURE.args)
-        cres = dispatcher.get_compile_result(SIGNATURE)
-        rt = cres.signature.return_type
-        plain = tuple(types.unliteral(t) for t in rt) if isinstance(rt, types.BaseTuple) else None
-        if plain != tuple(SIGNATURE.return_type):  # (a pointer of another type would corrupt the call)
-            raise PluginError(f"returns {rt}; a trigger returns (fire: bool, level: float)")
-        self.address = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
-
-    def __wrapper_address__(self):
-        return self.address
-
-    def signature(self):
-        return SIGNATURE
-
-    def __call__(self, *args):
-        return self.dispatcher(*args)
+    SIGNATURE = SIGNATURE
+    RETURNS = "(fire: bool, level: float)"
 
 
 def builtin(kind: str) -> Compiled:
