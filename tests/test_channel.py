@@ -109,6 +109,8 @@ def test_etswarm_channel_saturated_csma(tmp_path):
     (["--stations", "5", "--saturated", "--set", 'channel.mac="tdma"', "--set", "channel.tdma_slot_s=1e-6"],
      "shorter than a frame's airtime"),
     (["--stations", "5", "--saturated", "--set", "channel.bitrate_bps=0"], "channel.bitrate_bps"),
+    (["--stations", "100000", "--saturated", "--frames", "1000000"], "station-slots"),
+    (["--stations", "5", "--saturated", "--frames", "10"], "--frames 10"),
 ])
 def test_an_impossible_channel_is_one_line(tmp_path, args, words):
     proc = _channel(tmp_path, *args, "--out", "ch")

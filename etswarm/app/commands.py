@@ -285,6 +285,9 @@ def examples(args) -> int:
     return 0
 
 
+CHANNEL_WORK = 2e9  # the most station-slots one etswarm channel point may simulate
+
+
 def channel(args) -> int:
     """``etswarm channel``: the scenario's ``[channel]`` on its own, against its closed form."""
     from etswarm.network import channel as medium_
@@ -299,8 +302,11 @@ def channel(args) -> int:
         args.stations = scn.n_robots
     if not 1 <= args.stations <= 100_000:
         raise EtswarmError(f"--stations {args.stations}: between 1 and 100000")
-    if not 1_000 <= args.frames <= 100_000_000:
-        raise EtswarmError(f"--frames {args.frames}: between 1000 and 100000000")
+    if not 1_000 <= args.frames <= 10_000_000:
+        raise EtswarmError(f"--frames {args.frames}: between 1000 and 10000000")
+    if args.frames * args.stations > CHANNEL_WORK:  # (a station-slot costs a few ns: this is about a minute)
+        raise EtswarmError(f"--frames {args.frames} x --stations {args.stations} = {args.frames * args.stations:.3g} "
+                           f"station-slots: at most {CHANNEL_WORK:.0e}; give fewer frames")
     loads = [None] if args.saturated else _loads(args.load)
     frame = layout.estimate_layout(scn.n_robots, scn.dims).size + c.overhead_bytes  # the estimate on the wire
     med = medium_.Medium(mac=c.mac, bitrate_bps=c.bitrate_bps, frame_bytes=frame, p=c.p, cw=c.cw, slot_s=c.slot_s,
