@@ -31,8 +31,7 @@ class Setup:
     state: np.ndarray  # (M, S), every agent's own
     state0: np.ndarray  # (M, S): what a fresh agent (a crash fault's restart) starts from
     check_every: int
-    dyn: tuple | None  # (coefficients (4,), η (M,)) of the dynamic variant, or None
-    eta0: float
+    dyn: tuple | None  # (coefficients (4,), η (M,)) of the dynamic variant, or None (η0 is coefficients[3])
 
     def kernel_args(self):
         """``(trig, check_every, params, state, state0, dyn)``: the kernels' trigger arguments."""
@@ -54,13 +53,13 @@ def setup(scn, dsg, n_agents: int) -> Setup:
                                                  "n_robots": float(scn.n_robots), "dt": scn.dt})
         width = plugin.state
     state = np.zeros((n_agents, width))
-    dyn, eta0 = None, 0.0
+    dyn = None
     if t.dynamic is not None:
-        eta0 = t.dynamic.eta0
-        coef = triggers.dynamic_coefficients(t.dynamic.beta, t.dynamic.theta, eta0, t.check_every * scn.dt)
-        dyn = (coef, np.full(n_agents, eta0))
+        d = t.dynamic
+        coef = triggers.dynamic_coefficients(d.beta, d.theta, d.eta0, t.check_every * scn.dt)
+        dyn = (coef, np.full(n_agents, d.eta0))
     return Setup(trig=trig, params=params, state=state, state0=state.copy(), check_every=int(t.check_every),
-                 dyn=dyn, eta0=eta0)
+                 dyn=dyn)
 
 
 @lru_cache(maxsize=None)

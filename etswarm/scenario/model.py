@@ -43,6 +43,13 @@ class RandomModel(_Strict):
 #: A plug-in's name (a trigger, a robot model): ``module:function`` (a module on the path, or a file ``module.py`` beside the scenario).
 PLUGIN_KIND = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
 
+def built_in_or_plugin(v: str, kinds, key: str, form: str) -> str:
+    """``v`` if it is one of the built-in ``kinds`` or a plug-in's name (:data:`PLUGIN_KIND`)."""
+    if v not in kinds and not PLUGIN_KIND.fullmatch(v):
+        raise ValueError(f"{key} must be one of {', '.join(kinds)} or a plug-in '{form}', got {v!r}")
+    return v
+
+
 #: The built-in robot models (:mod:`etswarm.maths.robots`).
 ROBOT_MODELS = ("single_integrator", "unicycle", "double_integrator")
 
@@ -71,10 +78,7 @@ class RobotsModel(_Strict):
     @field_validator("model")
     @classmethod
     def _known_model(cls, v: str) -> str:
-        if v not in ROBOT_MODELS and not PLUGIN_KIND.fullmatch(v):
-            raise ValueError(f"robots.model must be one of {', '.join(ROBOT_MODELS)} or a plug-in "
-                             f"'module:name', got {v!r}")
-        return v
+        return built_in_or_plugin(v, ROBOT_MODELS, "robots.model", "module:name")
 
     @field_validator("headings")
     @classmethod
@@ -186,10 +190,7 @@ class TriggerModel(_Strict):
     @field_validator("kind")
     @classmethod
     def _known_kind(cls, v: str) -> str:
-        if v not in TRIGGER_KINDS and not PLUGIN_KIND.fullmatch(v):
-            raise ValueError(f"trigger.kind must be one of {', '.join(TRIGGER_KINDS)} or a plug-in "
-                             f"'module:function', got {v!r}")
-        return v
+        return built_in_or_plugin(v, TRIGGER_KINDS, "trigger.kind", "module:function")
 
     @field_validator("sigma")
     @classmethod
