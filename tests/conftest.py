@@ -14,6 +14,9 @@ for _var in ("XDG_CONFIG_HOME", "XDG_CACHE_HOME", "XDG_DATA_HOME"):
     os.environ[_var] = str(_SANDBOX / _var.lower())
 os.environ["MPLCONFIGDIR"] = str(_SANDBOX / "matplotlib")
 os.environ["RERUN_ANALYTICS"] = "0"
+# The tests read a run's figures and recording as soon as `etswarm simulate` returns; the default (written
+# in the background after the command returns) is tested by itself in test_background.py.
+os.environ["ETSWARM_WAIT"] = "1"
 
 
 @pytest.fixture

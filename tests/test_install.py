@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT
+from etswarm.app import background
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +35,8 @@ def installed(tmp_path_factory):
     return venv, purelib
 
 
-def _etswarm(venv, *args, cwd, timeout=300):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+def _etswarm(venv, *args, cwd, timeout=300, wait=True):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH" and (wait or k != "ETSWARM_WAIT")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     return subprocess.run([str(venv / "bin" / "python"), "-m", "etswarm", *map(str, args)], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
@@ -54,10 +55,13 @@ def test_the_installed_package_holds_everything_a_run_needs(installed, tmp_path)
 
 def test_simulate_and_launch_a_bundled_scenario_from_another_folder(installed, tmp_path):
     venv, _ = installed
-    sim = _etswarm(venv, "simulate", "thesis", "--set", "duration=0.3", "--quiet", "--no-rerun", "--out", "sim",
-                   cwd=tmp_path)
+    sim = _etswarm(venv, "simulate", "thesis", "--set", "duration=0.3", "--quiet", "--out", "sim", cwd=tmp_path,
+                   wait=False)  # (the default: the figures and the recording come from a background process)
     assert sim.returncode == 0, sim.stderr
-    assert (tmp_path / "sim" / "summary.json").exists() and (tmp_path / "sim" / "plots" / "paths.png").exists()
+    assert (tmp_path / "sim" / "summary.json").exists()
+    assert background.wait(tmp_path / "sim", timeout_s=120)
+    assert (tmp_path / "sim" / "plots" / "paths.png").exists() and (tmp_path / "sim" / "recording.rrd").exists()
+    assert not (tmp_path / "sim" / background.LOG).exists()
     live = _etswarm(venv, "launch", "thesis", "--set", "duration=0.3", "--quiet", "--no-rerun", "--no-plots",
                     "--out", "live", cwd=tmp_path)
     assert live.returncode == 0, live.stderr

@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="run folder (default: a fresh one under runs/)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="skip drawing plots (etswarm report draws them later)")
+    s.add_argument("--wait", action="store_true",
+                   help="write the figures and the recording before returning (default: in the background once the "
+                        "data is written; ETSWARM_WAIT=1 does the same)")
     procargs.add_format(s)
     s.add_argument("--seeds", type=int, default=None, metavar="K",
                    help="run the scenario over K seeds (every draw of a run comes from its seed): an ensemble folder "

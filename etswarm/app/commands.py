@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from etswarm.app import api, procargs
+from etswarm.app import api, background, procargs
 from etswarm.errors import EtswarmError
 
 EXIT_FAILED = 1  # the run ran but did not give a result (it diverged)
@@ -46,8 +46,10 @@ def simulate(args) -> int:
            else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
     viewer = viewers.web_viewer(args.serve_web, no_rerun=args.no_rerun, say=_say)
     orchestrate.announce(scn, say=_say)
+    live = viewer is not None or args.rerun_connect or args.spawn or args.serve
+    later = not (background.wanted_wait(args.wait) or live or (args.no_plots and args.no_rerun))
     recording = None
-    if not args.no_rerun:  # started now: its imports overlap the run; it draws once the data is written
+    if not args.no_rerun and not later:  # started now: its imports overlap the run; it draws once the data is written
         recording = viewers.record_run(out, save=args.save or str(out / "recording.rrd"),
                                        connect=viewer.grpc_url if viewer else args.rerun_connect, spawn=args.spawn,
                                        serve=args.serve, headless=args.headless, every=every, wait=True)
@@ -73,11 +75,13 @@ def simulate(args) -> int:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C now must not leave a folder without its summary
     try:
-        run.save(out, plots=not args.no_plots, formats=args.format, on_data=data_written)
+        run.save(out, plots=not (args.no_plots or later), formats=args.format, on_data=data_written)
     finally:
         if recording is not None:
             recording.finish()
-    print(runfolder.headline(out, run.summary))
+    print(runfolder.headline(out, run.summary), flush=True)
+    if later:
+        _outputs_later(out, args, every)
     if viewer is not None:
         try:
             viewers.keep_serving(viewer, say=_say)
@@ -87,6 +91,24 @@ def simulate(args) -> int:
         _say(f"etswarm: {res.extra['diverged']['message']}")
         return EXIT_FAILED
     return 0 if res.complete else EXIT_INTERRUPTED
+
+
+def _outputs_later(out: Path, args, every: int) -> None:
+    """The figures and the recording of a batch run whose data is written, by a detached process
+    (:mod:`etswarm.app.background`); here, if that process cannot start."""
+    record = None if args.no_rerun else (args.save or str(out / "recording.rrd"))
+    pid = background.start(out, plots=not args.no_plots, formats=args.format, record=record, every=every)
+    what = " and ".join((["the figures (plots/)"] if not args.no_plots else [])
+                        + ([f"the recording ({Path(record).name})"] if record else []))
+    if pid is not None:
+        _say(f"etswarm: {what} are being written in the background (process {pid}, a few seconds; the run folder "
+             f"holds {background.PENDING} until they are; --wait waits for them)")
+        return
+    _say(f"etswarm: could not start a background process: writing {what} now")
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if background.main([str(out)] + (["--plots", "--format", *args.format] if not args.no_plots else [])
+                       + (["--record", record, "--rerun-every", str(every)] if record else [])) != 0:
+        _say(f"etswarm: see {out / background.LOG}")
 
 
 def _seeds(args) -> list[int]:

@@ -1,0 +1,85 @@
+"""The figures and the recording that `etswarm simulate` writes in the background after the data (etswarm.app.background)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import e2e
+from etswarm.app import background
+from test_rerun import Recording
+
+FIGURES = {"estimation_errors.png", "tracking_errors.png", "time_update.png", "paths.png", "broadcasts.png"}
+
+
+def _simulate(out, *extra, env=None):
+    env = {k: v for k, v in os.environ.items() if k != "ETSWARM_WAIT"} if env is None else env
+    return subprocess.run(e2e.ETSWARM.split() + ["simulate", str(e2e.THESIS), "--set", "duration=0.5", "--quiet",
+                                                 "--out", str(out), *extra],
+                          capture_output=True, text=True, timeout=180, env=env)
+
+
+def _not_blank(png):
+    px = np.asarray(Image.open(png).convert("L"), dtype=float)
+    return px.std() > 5.0
+
+
+def test_the_default_writes_the_data_first_then_the_figures_and_recording_in_the_background(tmp_path):
+    out = tmp_path / "r"
+    proc = _simulate(out)
+    assert proc.returncode == 0, proc.stderr
+    assert "in the background" in proc.stderr and "--wait" in proc.stderr
+    # the data is complete when the command returns
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["broadcasts_total"] > 0 and (out / "timeseries.npz").exists()
+    assert background.wait(out, timeout_s=120), "the background outputs were never finished"
+    assert {p.name for p in (out / "plots").glob("*.png")} >= FIGURES
+    assert all(_not_blank(p) for p in (out / "plots").glob("*.png"))
+    rec = Recording(out / "recording.rrd")
+    assert rec.rows["world/robots/1/true"] > 10 or "world/robots/1/true" in rec.static
+    assert sum(rec.rows[f"log/broadcasts/{i}"] for i in range(1, 5)) == summary["broadcasts_total"]
+    assert not (out / background.LOG).exists()  # (kept only when something failed)
+
+
+def test_wait_writes_everything_before_returning(tmp_path):
+    for k, how in enumerate(({"extra": ["--wait"]}, {"env": {**os.environ, "ETSWARM_WAIT": "1"}})):
+        out = tmp_path / f"r{k}"
+        proc = _simulate(out, *how.get("extra", []), "--save", str(out / "w.rrd"), env=how.get("env"))
+        assert proc.returncode == 0, proc.stderr
+        assert "background" not in proc.stderr
+        assert not background.pending(out)
+        assert {p.name for p in (out / "plots").glob("*.png")} >= FIGURES and (out / "w.rrd").stat().st_size > 0
+
+
+@pytest.mark.parametrize("skip,figures,recording", [("--no-plots", False, True), ("--no-rerun", True, False)])
+def test_the_background_writes_only_what_was_asked(tmp_path, skip, figures, recording):
+    out = tmp_path / "r"
+    proc = _simulate(out, skip)
+    assert proc.returncode == 0, proc.stderr
+    assert background.wait(out, timeout_s=120)
+    assert (out / "plots").exists() == figures and (out / "recording.rrd").exists() == recording
+
+
+def test_nothing_left_to_write_means_no_background_process(tmp_path):
+    out = tmp_path / "r"
+    proc = _simulate(out, "--no-plots", "--no-rerun")
+    assert proc.returncode == 0, proc.stderr
+    assert "background" not in proc.stderr and not background.pending(out) and not (out / "plots").exists()
+
+
+def test_a_failure_in_the_background_is_said_in_the_log_and_the_marker_goes(tmp_path):
+    out = tmp_path / "r"
+    assert _simulate(out, "--no-plots", "--no-rerun").returncode == 0
+    (out / "timeseries.npz").write_bytes(b"not a zip")  # the data the figures are drawn from is unreadable
+    (out / background.PENDING).write_text("{}")
+    with open(out / background.LOG, "wb") as log:
+        rc = subprocess.run([sys.executable, "-m", "etswarm.app.background", str(out), "--plots"], stdout=log,
+                            stderr=log, timeout=120).returncode
+    assert rc == 1 and not background.pending(out)
+    lines = (out / background.LOG).read_text().splitlines()
+    assert lines and all(line.startswith("etswarm: the figures were not drawn") for line in lines), lines
+    assert "Traceback" not in (out / background.LOG).read_text()
