@@ -88,7 +88,8 @@ def simulate(scenario="thesis", *, progress=False, record_every: int | None = No
     from etswarm.engine import batch, summary
 
     scn = load(scenario, **values) if values else _scenario(scenario)
-    engine = batch.BatchEngine(scn, record_every=record_every)
+    engine = batch.BatchEngine(scn, record_every=record_every,
+                               frame_bytes=frame_bytes(scn) if scn.model.channel.kind == "shared" else None)
     call, bar = _bar(progress, dt=scn.dt)
     try:
         res = engine.run(progress=call, on_slow_start=on_slow_start)
@@ -96,6 +97,14 @@ def simulate(scenario="thesis", *, progress=False, record_every: int | None = No
         if bar is not None:
             bar.close()
     return Run(summary.summarize(res), summary.timeseries(res), scenario=scn, result=res)
+
+
+def frame_bytes(scn) -> int:
+    """A broadcast's frame on the scenario's shared medium [bytes]: the estimate message as the wire writes it
+    (:func:`etswarm.wire.layout.estimate_layout`) plus ``channel.overhead_bytes``."""
+    from etswarm.wire import layout
+
+    return layout.estimate_layout(scn.n_robots, scn.dims).size + scn.model.channel.overhead_bytes
 
 
 def analyze(scenario="thesis", *, on_line=None, **values) -> dict:
@@ -154,7 +163,7 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
     seed_list = list(range(seeds)) if isinstance(seeds, int) else (list(seeds) if seeds else None)
     budget = dict(budget or {})
     points = sweeps.build_points(scenario, params, overrides=list(overrides), trigger=trigger, tasks=tasks,
-                                 seeds=seed_list)
+                                 seeds=seed_list, frame_bytes=frame_bytes)
     keys_ = [k for k, _ in params]
     first = next(p for p in points if p.scn is not None).scn
     folder = helper = None

@@ -314,7 +314,6 @@ def channel(args) -> int:
     """``etswarm channel``: the scenario's ``[channel]`` on its own, against its closed form."""
     from etswarm.network import channel as medium_
     from etswarm.outputs import runfolder
-    from etswarm.wire import layout
 
     scn = _load(args, check_graph=False)
     c = scn.model.channel
@@ -330,7 +329,7 @@ def channel(args) -> int:
         raise EtswarmError(f"--frames {args.frames} x --stations {args.stations} = {args.frames * args.stations:.3g} "
                            f"station-slots: at most {CHANNEL_WORK:.0e}; give fewer frames")
     loads = [None] if args.saturated else _loads(args.load)
-    frame = layout.estimate_layout(scn.n_robots, scn.dims).size + c.overhead_bytes  # the estimate on the wire
+    frame = api.frame_bytes(scn)  # the estimate on the wire, and the channel's overhead
     med = medium_.Medium(mac=c.mac, bitrate_bps=c.bitrate_bps, frame_bytes=frame, p=c.p, cw=c.cw, slot_s=c.slot_s,
                          difs_s=c.difs_s, tdma_slot_s=c.tdma_slot_s)
     if c.mac == "tdma" and med.tdma_slot < med.airtime_s:

@@ -30,7 +30,7 @@ from etswarm import scenario
 from etswarm.maths import actuator, detection
 from etswarm.maths import graph as graphs
 from etswarm.maths import noise, robots
-from etswarm.network import accounting, links as netlinks
+from etswarm.network import accounting, links as netlinks, medium as shared
 from etswarm.maths import trigger as triggers
 from etswarm.maths.analysis import Design, design
 from etswarm.maths.metrics import aggregate_step, finish_aggregates, record_step
@@ -50,7 +50,8 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, tstate0, dyn, gains, s1d, s1d_dot,
-                offsets, ids, topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det, robot, robot_hist):
+                offsets, ids, topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det, robot, robot_hist,
+                med):
     """Run steps ``k_begin .. k_end-1`` of docs/how-it-is-computed.md on the state arrays, in place.
 
     Every part a run may lack is an argument that is None then, so that its code is pruned before numba
@@ -79,7 +80,9 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
       model's state (K+1, N, S) and whether each step saturated (K+1, N), or None;
     - ``det``: the detectors (:mod:`etswarm.maths.detection`: params, r, norms, above, below, flagged, alarm,
       latched, bhat, then the records res_hist (rows like the error records) and alarm_hist (K+1 rows)), or
-      None.
+      None;
+    - ``med``: a shared medium (:class:`etswarm.network.medium.MediumState`), which then carries every broadcast
+      instead of the links (``net`` is None with it), or None.
 
     Returns the step it stopped before: ``k_end``, or with history, the first step whose positions are not
     finite or beyond ``bound`` [m] (the run diverged; the steps before it are recorded).
@@ -98,6 +101,10 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
     if det is not None:
         det_params, det_r, det_norms, det_above, det_below, det_flagged, det_alarm, det_latched, det_bhat, \
             res_hist, alarm_hist = det
+    if med is not None:
+        (m_mac, m_fp, m_cw, m_keys, m_draws, m_out_ptr, m_out_links, m_dst, m_qhas, m_qval, m_qstamp, m_counter,
+         m_aon, m_aend, m_aval, m_astamp, m_afate, m_rxhas, m_rxval, m_rxstamp, m_clock, m_counters, m_txf, m_busy,
+         m_started, m_collided, m_tx) = med
     n_agents, n_robots, dims = xhat.shape
     for k in range(k_begin, k_end):
         t = k * dt
@@ -128,6 +135,10 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                 b = counts[i]
                 counts[i] += 1
                 copy_rows(xhat, i, last, i)
+                if med is not None:
+                    shared.enqueue(i, k, xhat[i], m_mac, m_cw, m_keys, m_draws, m_out_ptr, m_out_links, m_qhas,
+                                   m_qval, m_qstamp, m_counter, m_counters)
+                    continue
                 for q in range(out_ptr[i], out_ptr[i + 1]):
                     if net is None:
                         netlinks.hold(out_links[q], k, xhat[i], held, held_stamp, counters)
@@ -136,6 +147,12 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                                       ge_bad, blocked, uni, link_dst, down, restart, held, held_stamp, pend_val,
                                       pend_stamp, pend_usable, counters, delay_sum, delay_max)
         # 2. delivery
+        if med is not None:  # what the medium received by t_k, then the medium over [t_k, t_k+1)
+            shared.deliver(k, held, held_stamp, m_rxhas, m_rxval, m_rxstamp, m_counters)
+            if k < n_steps:
+                shared.advance(k, x, m_mac, m_fp, m_cw, m_keys, m_draws, m_out_ptr, m_out_links, m_dst, m_qhas,
+                               m_qval, m_qstamp, m_counter, m_aon, m_aend, m_aval, m_astamp, m_afate, m_rxhas,
+                               m_rxval, m_rxstamp, m_clock, m_counters, m_txf, m_busy, m_started, m_collided, m_tx)
         if net is not None:
             netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
             for i in range(n_agents):  # the agents that are gone at this step (they detect nothing, and their
@@ -221,8 +238,11 @@ def copy_rows(src, i, dst, j):
 class BatchEngine:
     """The state of one batch run, stepped in chunks (so a run can report progress and be interrupted)."""
 
-    def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None, keep_history: bool = True):
-        scenario.require_link_model(scn)
+    def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None, keep_history: bool = True,
+                 frame_bytes: int | None = None):
+        """``frame_bytes``: a broadcast's frame on a shared medium (the estimate message on the wire and the
+        channel's overhead; :func:`etswarm.app.api.frame_bytes`), needed only with ``channel.kind = "shared"``."""
+        scenario.require_shared_alone(scn)
         self.scn = scn
         self.design = dsg if dsg is not None else design(scn)
         self.n_steps = scn.steps
@@ -230,6 +250,14 @@ class BatchEngine:
         self.topo = graphs.topology(scn.adjacency)
         self.links = self.topo.links
         self.net = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, self.links)
+        self.medium = None
+        if scn.model.channel.kind == "shared":
+            if frame_bytes is None:
+                raise scenario.ScenarioError(f"{scn.source}: a shared channel needs its frame's size: run it "
+                                             "through etswarm.simulate (or give frame_bytes)")
+            self.medium = shared.state(scn.model.channel, frame_bytes=frame_bytes, dt=scn.dt, n_steps=scn.steps,
+                                       n_robots=scn.n_robots, dims=scn.dims, links=self.links, seed=scn.seed)
+            self.check_medium(frame_bytes)
         self.trigger = trigger_setup.setup(scn, self.design, scn.n_robots)
         self.robots = robot_setup.setup(scn)  # None: single integrators
         self.robot_args = self.robot_hist = None
@@ -267,8 +295,30 @@ class BatchEngine:
     def done(self) -> bool:
         return self.k > self.n_steps or self.diverged_at is not None
 
+    def check_medium(self, frame_bytes: int) -> None:
+        """A medium that cannot work is one line (a TDMA slot shorter than a frame)."""
+        c, fp = self.scn.model.channel, self.medium.fp
+        if c.mac == "tdma" and fp[shared.TDMA_SLOT] < fp[shared.AIRTIME]:
+            raise scenario.ScenarioError(
+                f"{self.scn.source}: channel.tdma_slot_s = {c.tdma_slot_s:g} s is shorter than a frame's airtime "
+                f"({fp[shared.AIRTIME]:.4g} s: {frame_bytes} bytes at {c.bitrate_bps:g} bit/s)")
+
+    def channel_summary(self) -> dict:
+        """``summary.json``'s ``channel`` of a shared medium: the frame, each robot's frames and airtime, the
+        medium's busy and collision fractions."""
+        m, n = self.medium, max(1, min(self.k, self.n_steps))
+        T = float(m.fp[shared.AIRTIME])
+        started = int(m.started.sum())
+        return {"kind": "shared", "mac": self.scn.model.channel.mac, "bitrate_bps": self.scn.model.channel.bitrate_bps,
+                "frame_airtime_s": T, "range_m": self.scn.model.channel.range_m,
+                "frames_sent": [int(v) for v in m.tx_frames], "airtime_s": [float(v) * T for v in m.tx_frames],
+                "busy_fraction": float(m.busy[:n].mean()),
+                "collision_fraction": float(m.collided.sum() / started) if started else 0.0}
+
     def network_summary(self) -> dict:
         """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
+        if self.medium is not None:
+            return {**shared.accounting(self.medium, self.links), "faults": []}
         out = accounting.link_accounting(self.links, self.net.counters, self.net.delay_sum, self.net.delay_max,
                                          netlinks.in_flight(self.net.pend_stamp))
         out["faults"] = accounting.fault_timeline(self.scn)
@@ -289,7 +339,8 @@ class BatchEngine:
                              scn.divergence_bound_m, self.state, rec.kernel_records(), rec.kernel_history(),
                              None if rec.keep_history else rec.agg_sq,
                              self.net.kernel_args(), self.noise, self.actuator, det, self.robot_args,
-                             self.robot_hist if rec.keep_history else None)
+                             self.robot_hist if rec.keep_history else None,
+                             None if self.medium is None else self.medium.kernel_args())
         self.wall_time_s += time.perf_counter() - t0
         ran = k_stop - self.k
         self.k = k_stop
@@ -348,6 +399,11 @@ class BatchEngine:
                               network=self.network_summary(), missed=self.net.on)
         if self.diverged_at is not None:
             res.extra["diverged"] = diverged(self.scn, self.diverged_at)
+        if self.medium is not None:
+            n = res.steps_done
+            res.extra["channel"] = self.channel_summary()
+            res.channel = {"channel_busy": self.medium.busy[:n].copy(), "channel_frames": self.medium.started[:n].copy(),
+                           "channel_collided": self.medium.collided[:n].copy()}
         if self.robots is not None:
             n = res.steps_done
             res.robot = RobotRecord(self.robots.name, self.robots.heading, self.saturated_steps.copy(),
@@ -356,6 +412,6 @@ class BatchEngine:
         return res
 
 
-def simulate(scn, *, progress=None, dsg: Design | None = None) -> RunResult:
+def simulate(scn, *, progress=None, dsg: Design | None = None, frame_bytes: int | None = None) -> RunResult:
     """Run a scenario in the batch engine (docs/how-it-is-computed.md) and return its records."""
-    return BatchEngine(scn, dsg=dsg).run(progress=progress)
+    return BatchEngine(scn, dsg=dsg, frame_bytes=frame_bytes).run(progress=progress)

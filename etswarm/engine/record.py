@@ -64,6 +64,7 @@ class RunResult:
     residual: np.ndarray | None = None  # (K+1, N, N) ‖ⁱr_k‖ of agent i, robot k [m] (NaN: agent gone); with detection
     alarm: np.ndarray | None = None  # (K+1, N) the robot each agent isolates (1..N, 0 none); with detection
     robot: RobotRecord | None = None  # robots that are not points: their model's state and saturation
+    channel: dict | None = None  # a shared medium's series (K+1,): busy fraction, frames started, frames collided
 
     @property
     def broadcasts(self) -> np.ndarray:

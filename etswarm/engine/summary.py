@@ -169,6 +169,7 @@ def timeseries(res) -> dict:
         **({"residual": res.residual[:n]} if res.residual is not None else {}),
         **({"alarm": res.alarm[:n]} if res.alarm is not None else {}),
         **(_robot_series(res.robot, n) if res.robot is not None and res.robot.state is not None else {}),
+        **(res.channel or {}),
     }
 
 

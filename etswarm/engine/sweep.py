@@ -99,14 +99,16 @@ class Point:
     dsg: object
     error: str | None = None
     seed: int | None = None  # the seed of this run of the point (--seeds)
+    frame_bytes: int | None = None  # a broadcast's frame on a shared channel [bytes]
 
 
 def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=None, overrides=(),
-                 seeds=None) -> list[Point]:
+                 seeds=None, frame_bytes=None) -> list[Point]:
     """Validate every grid point of the scenario ``config`` (a file or bundled name, a dict or a Scenario:
     :func:`etswarm.scenario.raw_of`) and compute its design quantities. A point that fails validation is kept,
     marked with its reason (``Point.error``): it becomes a row that says so. ``seeds``: each point once per
-    seed (its ``seed`` overridden), in order.
+    seed (its ``seed`` overridden), in order. ``frame_bytes(scn)``: a broadcast's frame [bytes] on a point's
+    shared channel (:func:`etswarm.app.api.frame_bytes`).
 
     Raises :class:`etswarm.errors.ScenarioError` when no point of the grid is valid (one line, the first
     point's reason)."""
@@ -132,7 +134,12 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
             try:
                 scn = scenario.load(data=raw, source=name, overrides=sets, trigger=trigger, tasks=tasks,
                                     base_dir=base_dir)
-                scenario.require_link_model(scn)
+                scenario.require_shared_alone(scn)
+                frame = None
+                if scn.model.channel.kind == "shared":
+                    if frame_bytes is None:
+                        raise ScenarioError(f"{name}: a shared channel needs its frame's size (etswarm.sweep knows it)")
+                    frame = frame_bytes(scn)
                 t = scn.trigger
                 lyap = t.kind == "lyapunov"
                 dkey = (scn.ko, scn.k1, scn.k2, scn.s1, scn.s2, scn.adjacency.tobytes(), t.kind,
@@ -144,7 +151,7 @@ def build_points(config, params: list[tuple[str, list]], *, trigger=None, tasks=
                 points.append(Point(len(points), values, None, None, error=reason, seed=seed))
                 continue
             typed = {k: _resolved(scn.model, k, v) for k, v in values.items()}  # (a seed swept as 0.0 is 0)
-            points.append(Point(len(points), typed, scn, designs[dkey], seed=seed))
+            points.append(Point(len(points), typed, scn, designs[dkey], seed=seed, frame_bytes=frame))
     if all(p.error for p in points):
         first = points[0]
         at = ", ".join(f"{k} = {v!r}" for k, v in first.values.items())
@@ -197,8 +204,8 @@ def pack(points: list[Point]) -> dict:
         "out_ptr": topo.out_ptr, "out_links": topo.out_links,
         # points with a network model or noise run one by one through the engine (their draws differ), and so do
         # those whose trigger the vectorised kernel does not hold (a plug-in, a periodic or dynamic variant)
-        "scenarios": [(p.scn, p.dsg) for p in points]
-        if any(p.scn.network.active or p.scn.position_std or p.scn.input_std or p.scn.detection is not None
+        "scenarios": [(p.scn, p.dsg, p.frame_bytes) for p in points]
+        if any(p.scn.network.active or p.frame_bytes is not None or p.scn.position_std or p.scn.input_std or p.scn.detection is not None
                or (p.scn.actuator is not None and p.scn.actuator.any) or not _vectorised(p.scn.trigger)
                for p in points) else None,
     }
@@ -214,8 +221,8 @@ def run_packed(a: dict) -> dict:
     t0 = time.perf_counter()
     if a.get("scenarios"):
         out["detection"] = [None] * n_points
-        for p, (scn, dsg) in enumerate(a["scenarios"]):
-            res = batch.BatchEngine(scn, dsg=dsg, keep_history=False).run()
+        for p, (scn, dsg, frame) in enumerate(a["scenarios"]):
+            res = batch.BatchEngine(scn, dsg=dsg, keep_history=False, frame_bytes=frame).run()
             out["counts"][p], out["agg"][p] = res.counts, res.aggregates
             if res.alarm is not None:
                 d = detection.summary(res.alarm, scn.dt, scn.actuator, scn.steps)

@@ -168,6 +168,33 @@ def messages_lost(ts, summary, path, window_s=0.1):
     return _save(fig, path)
 
 
+def channel_load(ts, summary, path, window_s=0.1):
+    """A shared medium over the run: the fraction of time it carried a frame, and the fraction of the frames
+    that started which collided, each over a sliding window."""
+    t = ts["t"]
+    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+    w = max(1, int(round(window_s / dt)))
+    kernel = np.ones(w) / w
+    busy = np.convolve(ts["channel_busy"], kernel, mode="same")
+    frames = np.convolve(ts["channel_frames"].astype(float), np.ones(w), mode="same")
+    lost = np.convolve(ts["channel_collided"].astype(float), np.ones(w), mode="same")
+    coll = np.divide(lost, frames, out=np.full_like(frames, np.nan), where=frames > 0)
+    ch = summary.get("channel", {})
+    fig = _figure((8.5, 4))
+    ax = fig.subplots()
+    ax.plot(t, busy, lw=1.2, color="tab:blue", label="busy")
+    ax.plot(t, coll, lw=1.0, color="tab:red", label="collided")
+    _faults(ax, summary)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"fraction (over {window_s:g} s)")
+    what = f"{ch.get('mac', '')}, {ch.get('bitrate_bps', 0) / 1e6:g} Mbit/s, a frame {1e3 * ch.get('frame_airtime_s', 0):.3g} ms"
+    ax.set_title(f"The shared channel ({what})\n{summary.get('name', '')}: {words(summary)}", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    _legend(ax, 2)
+    return _save(fig, path)
+
+
 def time_update(ts, summary, path, detail_s=(1.0, 1.05)):
     """Thesis figs. 3.5/3.15: when the robots broadcast. Left, over the whole run, each broadcast's inter-event
     time (the time since the same robot's previous broadcast: how old its neighbours' value of it had become);
@@ -430,6 +457,8 @@ def figures(ts: dict) -> dict:
         figs["latency.png"] = latency
     if "residual" in ts:
         figs["residuals.png"] = residuals
+    if "channel_busy" in ts:
+        figs["channel.png"] = channel_load
     return figs
 
 

@@ -34,6 +34,9 @@ ARRAYS = {
     "missed_messages": "(K+1,) messages lost, cut or dropped so far (with a link model)",
     "residual": "(K+1, N, N) ‖ⁱr_j‖: agent i's residual of robot j [m] (with [detection])",
     "alarm": "(K+1, N) the robot each agent isolates, 1..N, 0 for none (with [detection])",
+    "channel_busy": "(K+1,) the fraction of [t_k, t_k+1) a shared medium carried a frame (channel.kind = shared)",
+    "channel_frames": "(K+1,) frames that started on the shared medium in [t_k, t_k+1)",
+    "channel_collided": "(K+1,) of those, frames lost to a collision at one receiver or more",
 }
 
 

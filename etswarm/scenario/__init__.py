@@ -360,10 +360,17 @@ def _check_robots(r, n_robots: int, dims: int, base_dir) -> None:
 
 
 def require_link_model(scn) -> None:
-    """The engines carry the link model of ``[network]``; a shared medium is measured on its own so far."""
+    """The processes carry the link model of ``[network]``; a shared medium runs in the batch engine so far."""
     if scn.model.channel.kind != "links":
-        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" runs in `etswarm channel` only so far (the "
-                            "medium on its own); simulate and launch take channel.kind = \"links\"")
+        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" runs in the batch engine (etswarm simulate) "
+                            "and in `etswarm channel` so far; launch takes channel.kind = \"links\"")
+
+
+def require_shared_alone(scn) -> None:
+    """A shared medium replaces the link model: a scenario with both, or with crash faults, is refused."""
+    if scn.model.channel.kind == "shared" and scn.network is not None and scn.network.active:
+        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" carries the broadcasts itself: give no "
+                            "[network] delay, loss, bursts or network faults with it")
 
 
 def folder_of(source) -> str:

@@ -346,6 +346,8 @@ class ChannelModel(_Strict):
     difs_s: float = F(50e-6, ge=0, le=10, description="csma: the gap after a busy medium [s]")
     tdma_slot_s: float | None = F(None, gt=0, le=100, description="tdma: a station's slot [s] (default: one "
                                                                   "frame's airtime)")
+    range_m: float | None = F(None, gt=0, le=1e9, description="a frame is heard within this distance of its "
+                                                             "sender [m] (absent: by every robot)")
 
 
 class ScenarioModel(_Strict):

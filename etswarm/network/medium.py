@@ -1,0 +1,353 @@
+"""The shared medium inside a run (docs/guide/channel.md, "In a run"): each broadcast is one frame on one medium, with airtime, contention and range.
+
+Between control steps ``t_k = k dt`` and ``t_{k+1}`` the medium runs on its
+own clock: a robot whose trigger fired at step k puts its estimate in its
+queue (one frame; a newer estimate replaces one still waiting:
+*superseded*), the MAC (:data:`etswarm.network.channel.MACS`, the same rules
+``etswarm channel`` checks against theory) decides who sends when, and a
+frame on air for ``T`` is received by robot i when i is within ``range_m`` of
+the sender, i is not sending itself (half duplex) and no other robot within
+``range_m`` of i starts a frame in the same (virtual) slot. A frame whose
+airtime ends in ``(t_k, t_{k+1}]`` is delivered at step ``k + 1``: held by
+the receiver from that step's sub-step 2, like a message of the link model.
+Every frame's fate is counted on each graph link of its sender::
+
+    sent = delivered + collided + out_of_range + corrupted + superseded + dropped + in_flight_at_end
+
+(``corrupted`` and ``dropped`` are zero here: no bit errors, no crash faults on a shared medium yet.)
+Draws come from one counter-based stream per robot (:func:`uniform`), so a run is the same every time.
+Carrier sense (CSMA) is global: every robot senses every frame, however far.
+Pure computation (numba).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+ALOHA, CSMA, TDMA = 0, 1, 2
+MAC_CODES = {"slotted_aloha": ALOHA, "csma": CSMA, "tdma": TDMA}
+
+#: Columns of the per-link counters of a shared medium.
+SENT, DELIVERED, COLLIDED, OUT_OF_RANGE, SUPERSEDED = range(5)
+COUNTER_NAMES = ("sent", "delivered", "collided", "out_of_range", "superseded")
+OUTCOMES = ("delivered", "collided", "out_of_range", "corrupted", "superseded", "dropped", "in_flight_at_end")
+
+# the medium's float parameters, in the kernel's order
+AIRTIME, DT, P, SLOT, DIFS, TDMA_SLOT, RANGE2 = range(7)
+
+_GOLDEN = 0x9E3779B97F4A7C15
+_MASK = (1 << 64) - 1
+
+
+def _splitmix(z: int) -> int:
+    z = (z + _GOLDEN) & _MASK
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK
+    return z ^ (z >> 31)
+
+
+def stream_keys(seed: int, n_robots: int, purpose: int = 1) -> np.ndarray:
+    """One key per robot for the medium's draws (``purpose`` keeps them apart from other streams)."""
+    return np.array([_splitmix(_splitmix(_splitmix(seed) ^ purpose) ^ j) for j in range(n_robots)], dtype=np.uint64)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def uniform(key, n):
+    """The ``n``-th draw in [0, 1) of the stream ``key`` (splitmix64 of key + n·φ; 53 bits)."""
+    z = key + np.uint64(n + 1) * np.uint64(_GOLDEN)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+class MediumState(NamedTuple):
+    """A shared medium's state in a run of N robots, E graph links and K + 1 steps, in the kernel's order."""
+
+    mac: int  # ALOHA, CSMA or TDMA
+    fp: np.ndarray  # (7,) float: airtime [s], dt [s], p, slot [s], difs [s], TDMA slot [s], range² [m²] (inf: none)
+    cw: int  # CSMA's contention window
+    keys: np.ndarray  # (N,) uint64: each robot's stream
+    draws: np.ndarray  # (N,) int64: draws taken from each stream
+    out_ptr: np.ndarray  # (N + 1,) each robot's out-links ...
+    out_links: np.ndarray  # ... (E,) link indices
+    link_dst: np.ndarray  # (E,) the receiver of each link
+    q_has: np.ndarray  # (N,) bool: a frame waits
+    q_val: np.ndarray  # (N, N, n) the waiting frame's estimate [m]
+    q_stamp: np.ndarray  # (N,) int64: its step
+    counter: np.ndarray  # (N,) int64: CSMA backoff counters
+    a_on: np.ndarray  # (N,) bool: a frame on air
+    a_end: np.ndarray  # (N,) float: when it ends [s]
+    a_val: np.ndarray  # (N, N, n)
+    a_stamp: np.ndarray  # (N,) int64
+    a_fate: np.ndarray  # (E,) int64: the fate of the frame on air on each link (0 received, COLLIDED, OUT_OF_RANGE)
+    rx_has: np.ndarray  # (E,) bool: a frame received, to deliver at the next step
+    rx_val: np.ndarray  # (E, N, n)
+    rx_stamp: np.ndarray  # (E,) int64
+    clock: np.ndarray  # (4,) float: next slot (index for ALOHA/TDMA, time for CSMA), busy start, busy end, unused
+    counters: np.ndarray  # (E, 5) int64, :data:`COUNTER_NAMES`
+    tx_frames: np.ndarray  # (N,) int64: frames each robot sent
+    busy: np.ndarray  # (K + 1,) float: the fraction of [t_k, t_{k+1}) the medium carried a frame
+    started: np.ndarray  # (K + 1,) int64: frames started in [t_k, t_{k+1})
+    collided: np.ndarray  # (K + 1,) int64: of those, frames lost to a collision at one receiver or more
+    tx: np.ndarray  # (N,) bool: scratch, who starts a frame now (an allocation per step would cost more than the rest)
+
+    def kernel_args(self) -> tuple:
+        return tuple(self)
+
+
+def state(channel, *, frame_bytes: int, dt: float, n_steps: int, n_robots: int, dims: int, links: np.ndarray,
+          seed: int) -> MediumState:
+    """A fresh medium for a run: ``channel`` the scenario's ``[channel]``, ``links`` (E, 2) (sender, receiver)."""
+    airtime = 8.0 * frame_bytes / channel.bitrate_bps
+    tdma_slot = airtime if channel.tdma_slot_s is None else channel.tdma_slot_s
+    rng = getattr(channel, "range_m", None)
+    fp = np.array([airtime, dt, channel.p, channel.slot_s, channel.difs_s, tdma_slot,
+                   math.inf if rng is None else float(rng) ** 2])
+    links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+    order = np.argsort(links[:, 0], kind="stable")
+    out_ptr = np.zeros(n_robots + 1, dtype=np.int64)
+    np.add.at(out_ptr, links[:, 0] + 1, 1)
+    out_ptr = np.cumsum(out_ptr)
+    e, n, N = len(links), dims, n_robots
+    return MediumState(MAC_CODES[channel.mac], fp, int(channel.cw), stream_keys(seed, N), np.zeros(N, dtype=np.int64),
+                       out_ptr, order.astype(np.int64), links[:, 1].copy(), np.zeros(N, dtype=np.bool_),
+                       np.zeros((N, N, n)), np.full(N, -1, dtype=np.int64), np.zeros(N, dtype=np.int64),
+                       np.zeros(N, dtype=np.bool_), np.zeros(N), np.zeros((N, N, n)), np.full(N, -1, dtype=np.int64),
+                       np.zeros(e, dtype=np.int64), np.zeros(e, dtype=np.bool_), np.zeros((e, N, n)),
+                       np.full(e, -1, dtype=np.int64), np.zeros(4), np.zeros((e, 5), dtype=np.int64),
+                       np.zeros(N, dtype=np.int64), np.zeros(n_steps + 1), np.zeros(n_steps + 1, dtype=np.int64),
+                       np.zeros(n_steps + 1, dtype=np.int64), np.zeros(N, dtype=np.bool_))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def enqueue(j, k, value, mac, cw, keys, draws, out_ptr, out_links, q_has, q_val, q_stamp, counter, counters):
+    """Robot ``j``'s trigger fired at step ``k``: its estimate ``value`` (N, n) waits for the medium, replacing a
+    frame still waiting (superseded). A CSMA robot that had nothing waiting draws its backoff."""
+    for q in range(out_ptr[j], out_ptr[j + 1]):
+        e = out_links[q]
+        counters[e, SENT] += 1
+        if q_has[j]:
+            counters[e, SUPERSEDED] += 1
+    if not q_has[j] and mac == CSMA:
+        counter[j] = int(uniform(keys[j], draws[j]) * cw)
+        draws[j] += 1
+        if counter[j] >= cw:
+            counter[j] = cw - 1
+    q_has[j] = True
+    q_stamp[j] = k
+    for r in range(value.shape[0]):
+        for d in range(value.shape[1]):
+            q_val[j, r, d] = value[r, d]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def deliver(k, held, held_stamp, rx_has, rx_val, rx_stamp, counters):
+    """Sub-step 2 on a shared medium: the frames received by ``t_k`` are held by their receivers."""
+    for e in range(rx_has.shape[0]):
+        if rx_has[e]:
+            rx_has[e] = False
+            counters[e, DELIVERED] += 1
+            if rx_stamp[e] > held_stamp[e]:
+                held_stamp[e] = rx_stamp[e]
+                for r in range(held.shape[1]):
+                    for d in range(held.shape[2]):
+                        held[e, r, d] = rx_val[e, r, d]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _near(x, a, b, range2):
+    s = 0.0
+    for d in range(x.shape[1]):
+        g = x[a, d] - x[b, d]
+        s += g * g
+    return s <= range2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _start(t, k, tx, x, fp, out_ptr, out_links, link_dst, q_has, q_val, q_stamp, a_on, a_end, a_val, a_stamp,
+           a_fate, tx_frames, clock, busy, started, collided):
+    """The robots flagged in ``tx`` start their waiting frames at ``t``: each frame's fate on each out-link."""
+    n = tx.shape[0]
+    range2 = fp[RANGE2]
+    T = fp[AIRTIME]
+    any_tx = False
+    for j in range(n):
+        if not tx[j]:
+            continue
+        any_tx = True
+        lost = False
+        for q in range(out_ptr[j], out_ptr[j + 1]):
+            e = out_links[q]
+            i = link_dst[e]
+            fate = 0  # received
+            if tx[i]:
+                fate = COLLIDED  # half duplex: a robot that sends does not hear
+            elif not _near(x, j, i, range2):
+                fate = OUT_OF_RANGE
+            else:
+                for m in range(n):
+                    if tx[m] and m != j and _near(x, m, i, range2):
+                        fate = COLLIDED
+                        break
+            if fate == COLLIDED:
+                lost = True
+            a_fate[e] = fate
+        q_has[j] = False
+        a_on[j] = True
+        a_end[j] = t + T
+        a_stamp[j] = q_stamp[j]
+        for r in range(q_val.shape[1]):
+            for d in range(q_val.shape[2]):
+                a_val[j, r, d] = q_val[j, r, d]
+        tx_frames[j] += 1
+        started[k] += 1
+        if lost:
+            collided[k] += 1
+    if any_tx:  # the medium is busy over [t, t + T): the part in this step now, the rest in the next ones
+        clock[1], clock[2] = t, t + T
+        _busy(k, clock, busy, fp)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _busy(k, clock, busy, fp):
+    """Add the part of the last busy period [clock[1], clock[2]) inside step k's window to ``busy[k]``, and keep
+    what lies beyond it."""
+    dt = fp[DT]
+    w0, w1 = k * dt, (k + 1) * dt
+    a = clock[1] if clock[1] > w0 else w0
+    b = clock[2] if clock[2] < w1 else w1
+    if b > a:
+        busy[k] += (b - a) / dt
+    clock[1] = w1 if clock[2] > w1 else clock[2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _finish(t_end, n, out_ptr, out_links, a_on, a_end, a_val, a_stamp, a_fate, rx_has, rx_val, rx_stamp, counters):
+    """Frames whose airtime ends by ``t_end``: received ones wait to be delivered at the next step."""
+    for j in range(n):
+        if a_on[j] and a_end[j] <= t_end:
+            a_on[j] = False
+            for q in range(out_ptr[j], out_ptr[j + 1]):
+                e = out_links[q]
+                if a_fate[e] == 0:
+                    if rx_has[e]:
+                        counters[e, DELIVERED] += 1  # (two frames of one sender in one step: both delivered, the
+                        #                              newer held)
+                    rx_has[e] = True
+                    rx_stamp[e] = a_stamp[j]
+                    for r in range(a_val.shape[1]):
+                        for d in range(a_val.shape[2]):
+                            rx_val[e, r, d] = a_val[j, r, d]
+                else:
+                    counters[e, a_fate[e]] += 1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def advance(k, x, mac, fp, cw, keys, draws, out_ptr, out_links, link_dst, q_has, q_val, q_stamp, counter, a_on,
+            a_end, a_val, a_stamp, a_fate, rx_has, rx_val, rx_stamp, clock, counters, tx_frames, busy, started,
+            collided, tx):
+    """The medium over ``[t_k, t_{k+1})`` with the robots at ``x`` (N, n) [m]: frames start by the MAC's rule,
+    those that end by ``t_{k+1}`` are received (or not) for delivery at step ``k + 1``."""
+    n = q_has.shape[0]
+    dt = fp[DT]
+    t_end = (k + 1) * dt
+    T = fp[AIRTIME]
+    if k < busy.shape[0]:
+        _busy(k, clock, busy, fp)
+    _finish(t_end, n, out_ptr, out_links, a_on, a_end, a_val, a_stamp, a_fate, rx_has, rx_val,
+            rx_stamp, counters)
+    if mac == CSMA:
+        t = clock[0]
+        while t < t_end:
+            waiting = False
+            k_tx = 0
+            for j in range(n):
+                tx[j] = False
+                if q_has[j] and not a_on[j]:
+                    waiting = True
+                    if counter[j] == 0:
+                        tx[j] = True
+                        k_tx += 1
+            if not waiting:  # idle slots pass until the step ends: nobody counts down
+                slots = math.ceil((t_end - t) / fp[SLOT])
+                t += slots * fp[SLOT]
+                break
+            if k_tx == 0:
+                for j in range(n):
+                    if q_has[j] and not a_on[j] and counter[j] > 0:
+                        counter[j] -= 1
+                t += fp[SLOT]
+            else:
+                for j in range(n):
+                    if q_has[j] and not a_on[j] and not tx[j] and counter[j] > 0:
+                        counter[j] -= 1
+                _start(t, k, tx, x, fp, out_ptr, out_links, link_dst, q_has, q_val, q_stamp, a_on, a_end, a_val,
+                       a_stamp, a_fate, tx_frames, clock, busy, started, collided)
+                _finish(t_end, n, out_ptr, out_links, a_on, a_end, a_val, a_stamp, a_fate, rx_has, rx_val, rx_stamp,
+                        counters)
+                t += T + fp[DIFS]
+        clock[0] = t
+        return
+    width = T if mac == ALOHA else fp[TDMA_SLOT]
+    s = int(clock[0])
+    while s * width < t_end:
+        t = s * width
+        k_tx = 0
+        for j in range(n):
+            tx[j] = False
+        if mac == ALOHA:
+            for j in range(n):
+                if q_has[j] and not a_on[j]:
+                    u = uniform(keys[j], draws[j])
+                    draws[j] += 1
+                    if u < fp[P]:
+                        tx[j] = True
+                        k_tx += 1
+        else:
+            j = s % n
+            if q_has[j] and not a_on[j]:
+                tx[j] = True
+                k_tx = 1
+        if k_tx > 0:
+            _start(t, k, tx, x, fp, out_ptr, out_links, link_dst, q_has, q_val, q_stamp, a_on, a_end, a_val, a_stamp,
+                   a_fate, tx_frames, clock, busy, started, collided)
+            _finish(t_end, n, out_ptr, out_links, a_on, a_end, a_val, a_stamp, a_fate, rx_has, rx_val, rx_stamp,
+                    counters)
+        s += 1
+    clock[0] = s
+
+
+def in_flight(st: MediumState) -> np.ndarray:
+    """Frames of each link not yet at their end when the run ended (E,): waiting, on air, or received and not yet
+    delivered."""
+    e = len(st.link_dst)
+    out = np.zeros(e, dtype=np.int64)
+    for j in range(len(st.q_has)):
+        for q in range(st.out_ptr[j], st.out_ptr[j + 1]):
+            link = st.out_links[q]
+            out[link] += int(st.q_has[j]) + int(st.a_on[j])
+    out += st.rx_has.astype(np.int64)
+    return out
+
+
+def accounting(st: MediumState, links) -> dict:
+    """The medium's per-link accounting (robots 1..N, ``"j->i"``) with totals: every frame's fate."""
+    flight = in_flight(st)
+    per_link = {}
+    for e, (j, i) in enumerate(np.asarray(links)):
+        row = {name: int(st.counters[e, c]) for c, name in enumerate(COUNTER_NAMES)}
+        row.update(corrupted=0, dropped=0, in_flight_at_end=int(flight[e]))
+        per_link[f"{int(j) + 1}->{int(i) + 1}"] = row
+    names = ("sent",) + OUTCOMES
+    totals = {name: int(sum(r[name] for r in per_link.values())) for name in names}
+    return {"links": per_link, "totals": totals}
+
+
+def unaccounted(row: dict) -> int:
+    """``sent`` minus every outcome of a row: 0 when every frame is counted."""
+    return int(row["sent"]) - sum(int(row[name]) for name in OUTCOMES)
