@@ -270,6 +270,22 @@ def _bench_common():
     return mod
 
 
+def _wait_for_our_code(proc, timeout_s=60.0):
+    """Until the interpreter of ``proc`` runs etswarm's code (numpy is loaded: the site module is done). A
+    Ctrl-C while Python itself starts is Python's own fatal error, before any code of ours can answer it."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            with open(f"/proc/{proc.pid}/maps") as maps:
+                if "_multiarray_umath" in maps.read():
+                    return
+        except OSError:
+            return
+        time.sleep(0.01)
+
+
 def test_ctrl_c_at_any_moment_of_simulate_leaves_a_readable_folder_or_none(tmp_path):
     import signal
     import time
@@ -279,6 +295,7 @@ def test_ctrl_c_at_any_moment_of_simulate_leaves_a_readable_folder_or_none(tmp_p
         proc = subprocess.Popen(ETSWARM.split() + ["simulate", str(THESIS), "--set", "dt=5e-5", "--set", "duration=40",
                                                    "--out", str(out), "--quiet", "--no-rerun"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait_for_our_code(proc)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)

@@ -113,14 +113,17 @@ def test_a_real_outage_shorter_than_the_lease_does_not_end_a_realtime_run(tmp_pa
     assert summary["complete"] is True and summary.get("error") is None
     (f,) = summary["hosts"]["faults"]
     assert 1.5 <= f["wall_s"] < 2.5 and f["errors"] == []
-    # TCP held what was sent into host 2 (robots 2 and 4) while it was down and delivered it late when the link
-    # was back: on each link whose sender broadcast well inside the outage (an event trigger may not have)
-    per = summary["latency_ms"]["per_link"]
+    # what was sent into host 2 (robots 2 and 4) while it was down either waited (TCP, the sender's queue) and
+    # came late when the link was back, or was dropped by the sender's transport under congestion and never
+    # came: then the run's accounting has it on its way at the end. Either way nothing is counted lost or cut,
+    # on each link whose sender broadcast well inside the outage (an event trigger may not have)
+    per, links = summary["latency_ms"]["per_link"], summary["network"]["links"]
     inside = slice(f["applied_step"] + 50, f["healed_step"] - 50)
     held = [link for link, sender in (("1->2", 1), ("3->4", 3)) if ts["fired"][inside, sender - 1].any()]
     assert held, "no broadcast into host 2 while it was down"
     for link in held:
-        assert per[link]["max"] > 500, (link, per[link])
+        assert per[link]["max"] > 500 or links[link]["in_flight_at_end"] > 0, (link, per[link], links[link])
+        assert links[link]["lost"] == 0 and links[link]["cut"] == 0
     # (what left host 2 while it was down waited in its sender's queue or in TCP, as Zenoh's buffering has it:
     # its latency, stamped at the send, is either; the run goes on and loses nothing either way)
     assert all(per[link]["max"] > 0 for link in ("4->1", "2->3"))
