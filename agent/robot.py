@@ -113,9 +113,11 @@ class Robot:
         ahead = int(opts.timeout / scn.dt) + inbox.LOCKSTEP_AHEAD if self.realtime else inbox.LOCKSTEP_AHEAD
         self.inbox = inbox.EstimateInbox(self.in_nb, (scn.n_robots, scn.dims), steps=scn.steps, ahead=ahead)
         own = self.local.own_robot
+        self.shared = self.local.shared  # a shared channel: the plant's ticks say which frames the medium delivers
         self.plant_inbox = inbox.PlantInbox(dims=scn.dims, in_degree=len(self.in_nb), steps=scn.steps,
                                             realtime=self.realtime, down_row=scn.network.down[self.rid - 1],
-                                            robot_state=own.z.shape[1] if own is not None else 0)
+                                            robot_state=own.z.shape[1] if own is not None else 0,
+                                            frames=self.shared)
         self.heard = set()
         self.early = collections.deque(maxlen=EARLY_KEPT)  # estimate-key messages before init
         self.rejected = Counter()  # (sender, reason) -> messages dropped; sender "plant" or a robot (1-based)
@@ -135,6 +137,7 @@ class Robot:
         self.zero_u = np.zeros(scn.dims)
         self.viz = None  # viz.rerun_log.RunLogger when this (realtime) agent logs to rerun
         self.viz_seen: dict = {}  # realtime: latency and age samples already in the recording
+        self.plant_alive = False  # the plant's liveliness token is there (it may still be warming up)
         self.waiting = False
         self.waited_ticks = 0  # ticks whose state arrived before an announced neighbour broadcast
         self.wait_s = 0.0
@@ -307,10 +310,12 @@ class Robot:
         self.state = None
         self.step = k
         if kind == "state" and not meta.get("final"):  # a tick: one compiled call (sub-steps 2-4, trigger of k+1)
+            if self.shared:
+                self._frames(k, meta)
             if self.realtime:
                 self.local.deliver(k)
                 self._ages()  # (of what was just delivered)
-            u, fired = self.local.tick(k, x, deliver=not self.realtime)
+            u, fired = self.local.tick(k, x, deliver=not (self.realtime or self.shared))
             self._report("input", k, u, fired)
             if self.viz is not None:
                 self._visualise(k + 1, fired)
@@ -341,12 +346,20 @@ class Robot:
             self._end(0, None)
         else:  # stop
             self.local.deliver(k)  # the last step has its delivery too (docs/how-it-is-computed.md), and its detector step
+            if self.shared:
+                self._frames(k, meta)
             self.local.detect(k, x)
             if self.realtime:  # neighbours' last broadcasts may still be in flight; take them, then leave
                 threading.Timer(STOP_GRACE_S, self._bye_later, args=(k,)).start()
             else:  # every broadcast up to the last step is in; report and leave
                 self._bye(k)
                 self._end(0, None)
+
+    def _frames(self, k, meta):
+        """Sub-step 2 on a shared channel: hold the frames the plant says the medium delivers at step k."""
+        for sender in self.local.deliver_frames(meta.get("frames", ()), late_ok=self.realtime):
+            self._reject(wire.WireError("malformed", f"the plant delivers a frame of robot {sender + 1} at step {k} "
+                                        "that never arrived"), "plant", keys.state(self.run, self.rid))
 
     def _bye_later(self, k):
         with self.lock:
@@ -466,14 +479,21 @@ class Robot:
 
         if sample.kind == zenoh.SampleKind.DELETE:
             self.plant_vanished()
+        else:
+            self.plant_alive = True
 
     def startup(self):
         """Hello on the estimate key until every in-neighbour's hello arrived and the plant's subscriber
-        matches; then declare the liveliness token and keep saying hello until the plant's init."""
+        matches; then declare the liveliness token and keep saying hello until the plant's init.
+
+        The start-up deadline is for a plant or a neighbour that never shows up: once this agent is ready and
+        the plant is alive (its liveliness token), it waits for the init as long as the plant lives. A plant
+        that is still loading or compiling its kernels is not a dead one; its own start-up timeout ends the
+        run if the others never come."""
         deadline = time.monotonic() + 3 * self.opts.timeout
         self.token = None
         while not self.started.is_set() and not self.finished.is_set():
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline and not (self.token is not None and self.plant_alive):
                 self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
                 break
             self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))

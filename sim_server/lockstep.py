@@ -32,6 +32,7 @@ class LockstepClock:
         self.restarting = None  # robot whose fresh agent is joining (main thread)
         self.restart_queue: list = []
         self.resume = threading.Event()  # that agent's init report is in
+        self.medium = None  # a shared channel (etswarm.engine.channel.SharedChannel): the plant arbitrates it
 
     def on_report(self, kind: str, report) -> bool:
         """A report (values of :func:`etswarm.wire.layout.input_layout`) of ``kind`` init or input (lock held);
@@ -94,14 +95,17 @@ class LockstepClock:
             self.bar(k + 1, self.scn.steps + 1)
 
     def advance_to(self, k: int) -> None:
-        """Send tick k (or, at the last step, the stop) and record step k (lock held)."""
-        run = self.run
+        """Send tick k (or, at the last step, the stop) and record step k (lock held). On a shared channel the
+        medium's step k comes first: who fired at k (the reports just in) queue their frames, and the tick
+        says which frames it delivers at k."""
+        run, rep = self.run, self.reports
+        frames = None if self.medium is None else self.medium.step(k, rep.fired, rep.xhat, run.x)
         if k < self.scn.steps:
-            self.outbox.send("state", k, run.x, self.reports.counts)
+            self.outbox.send("state", k, run.x, rep.counts, frames=frames)
         else:
             run.loop_ended()
             run.phase = "bye"
-            self.outbox.stop(k, self.reports.counts, run.x)
+            self.outbox.stop(k, rep.counts, run.x, frames=frames)
             run.bye_deadline = time.monotonic() + 5.0
         self.steps.record(k, run.x)
 

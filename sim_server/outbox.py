@@ -30,16 +30,22 @@ class Outbox:
         self.n = scn.n_robots
         self.realtime = realtime
         self.in_nb = [graphs.in_neighbours(scn.adjacency, i).tolist() for i in range(self.n)]  # 0-based
-        self.lay_state = [layout.state_layout(scn.dims, None if realtime else len(self.in_nb[i]))
+        # a shared channel (lockstep): each tick also says which frames the medium delivers on each in-link
+        self.shared = scn.model.channel.kind == "shared"
+        self.lay_state = [layout.state_layout(scn.dims, None if realtime else len(self.in_nb[i]),
+                                              frames=len(self.in_nb[i]) if self.shared else None)
                           for i in range(self.n)]
+        links = graphs.links(scn.adjacency)
+        self.in_links = [np.flatnonzero(links[:, 1] == i) for i in range(self.n)]  # sender order, as in_nb
         net = scn.network
         self.down = net.down
         self.faults = bool(net.down.any())  # no crash fault: the per-agent checks are skipped
         self.sent = 0  # state-key messages sent
 
-    def send(self, kind: str, step: int, x, counts, only: int | None = None) -> None:
+    def send(self, kind: str, step: int, x, counts, only: int | None = None, frames=None) -> None:
         """``kind`` (``state``, ``init`` or ``stop``) of ``step`` to every agent present (or 1-based ``only``),
-        each with its own position from ``x`` (N, n) [m] and (lockstep) its in-neighbours' ``counts``."""
+        each with its own position from ``x`` (N, n) [m] and (lockstep) its in-neighbours' ``counts``; on a
+        shared channel ``frames`` (E,), the stamp each link's frame delivered at ``step`` (-1: none)."""
         nxt = min(step + 1, self.scn.steps)
         faults = self.faults
         lean = self.realtime and kind == "state"  # realtime agents wait for nobody: no counts needed
@@ -53,11 +59,15 @@ class Outbox:
             # its agent dies before step k+1 (a crash fault): no trigger for k+1, then exit
             final = faults and kind == "state" and self.down[i, nxt] and not self.down[i, step]
             their = None if lean else [counts[j] for j in self.in_nb[i]]  # its in-neighbours' broadcasts so far
+            mine = frames[self.in_links[i]].tolist() if self.shared and frames is not None else None
             if kind == "state" and not final:  # a tick: its fixed-width layout
                 lay = self.lay_state[i]
-                payload = lay.encode(0, step, step, x[i]) if lean else lay.encode(0, step, step, x[i], their)
+                head = (0, step, step, x[i]) if lean else (0, step, step, x[i], their)
+                payload = lay.encode(*head) if mine is None else lay.encode(*head, mine)
             else:
                 meta = {} if lean else {"counts": their}
+                if mine is not None and kind != "init":
+                    meta["frames"] = mine
                 if final:
                     meta["final"] = True
                 if only is not None:
@@ -71,10 +81,10 @@ class Outbox:
             if self.mirror is not None:
                 self.mirror.state(i, payload)
 
-    def stop(self, step: int, counts, x=None) -> None:
+    def stop(self, step: int, counts, x=None, frames=None) -> None:
         """The stop of the last step (every agent reports and leaves), with each robot's position ``x`` (N, n)
-        [m] there (the detector's last step uses it)."""
-        self.send("stop", step, np.zeros((self.n, self.scn.dims)) if x is None else x, counts)
+        [m] there (the detector's last step uses it) and, on a shared channel, the frames delivered at it."""
+        self.send("stop", step, np.zeros((self.n, self.scn.dims)) if x is None else x, counts, frames=frames)
 
     def ask_hello(self, robot: int, step: int) -> None:
         """Ask 1-based ``robot``'s agent to say hello on its estimate key (a fresh neighbour listens)."""

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from etswarm.wire import acl, keys, sizes, startup, transport
+from etswarm.wire import acl, keys, layout, sizes, startup, transport
 from etswarm.app import procargs
 from etswarm.engine import realtime, record
 from etswarm.outputs import runfolder
@@ -152,10 +152,20 @@ class Plant:
                               agent_timeout=opts.agent_timeout, startup_timeout=opts.startup_timeout,
                               commands=opts.agent_commands, evidence=self.intake.evidence)
         parts = (scn, self.run, self.reports, self.steps, self.outbox, self.presence, self.sup, self.intake)
+        self.medium = None  # a shared channel: the plant arbitrates it
         if self.realtime:
             self.clock = RealtimeClock(*parts, agent_timeout=opts.agent_timeout, bar=bar)
         else:
             self.clock = LockstepClock(*parts, bar=bar)
+        if scn.model.channel.kind == "shared":
+            from etswarm.engine.channel import SharedChannel
+            from etswarm.maths import graph as graphs
+
+            self.medium = SharedChannel(scn, layout.frame_bytes(scn.n_robots, scn.dims,
+                                                                scn.model.channel.overhead_bytes),
+                                        graphs.links(scn.adjacency))
+            self.clock.medium = self.steps.medium = self.medium
+            self.reports.broadcasts_since = []
         self.t0 = time.monotonic()
         self.starting: set = set()  # agents whose start-up token is there: on their way (etswarm.wire.keys.starting)
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
@@ -323,6 +333,8 @@ class Plant:
             noise.actuate(u, np.zeros((n, dims)), gone)
         if scn.actuator is not None and scn.actuator.any:
             actuator.apply(0, np.arange(n, dtype=np.int64), u, *scn.actuator.arrays())
+        if self.medium is not None:
+            self.medium.warm_up()
 
     def execute(self):
         """Start the run and drive it to its end (RunAborted if it fails)."""
@@ -351,15 +363,20 @@ class Plant:
             self.steps.flush()  # the ticks kept since the last chunk
             if self.viz is not None:
                 self.viz.close()
-            net = summary.link_summary(self.scn, self.intake, self.recorder, self.sup)
+            net = (summary.link_summary(self.scn, self.intake, self.recorder, self.sup) if self.medium is None
+                   else self.medium.accounting())  # (on a shared channel the plant counts every frame itself)
             res = self.recorder.result(complete=complete, wall_time_s=wall_s, network=net,
                                        missed=self.scn.network.active)
+            if self.medium is not None:
+                res.channel = self.medium.series(res.steps_done)
             if run.bodies is not None:
                 res.robot = run.bodies.record(res.steps_done)
             extra = summary.extra_fields(mode=self.opts.mode, run_id=self.run_id, run=run, intake=self.intake,
                                          reports=self.reports, outbox=self.outbox, error=error, missing=missing)
             if run.diverged_at is not None:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
+            if self.medium is not None:
+                extra["channel"] = self.medium.summary(res.steps_done)
             extra["identities"] = self.identities.summary()
             if self.real.faults:  # what the kernel was told to do to the hosts' links, and when (the launcher
                 extra["hosts"] = {"faults": self.real.applied}  # adds the layout and the kernel's counters)

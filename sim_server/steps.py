@@ -112,6 +112,10 @@ class TickReports:
         self.missed = np.zeros(n_robots, dtype=np.int64)  # per agent, as it last reported
         self.missed_base = np.zeros(n_robots, dtype=np.int64)  # what crashed predecessors had counted
         self.counts = np.zeros(n_robots, dtype=np.int64)  # broadcasts per robot so far
+        self.fired_stamp = np.zeros(n_robots, dtype=np.int64)  # the stamp of each robot's latest broadcast
+        # realtime on a shared channel: (robot, stamp) of every broadcast reported since the last step (the
+        # plant sets it to a list then)
+        self.broadcasts_since: list | None = None
         self.last_input = np.zeros(n_robots)  # monotonic time of each agent's latest report
         self.taken = 0  # reports taken in all
         # the rows as bytes: a report's raw arrays are copied in as they are
@@ -130,6 +134,10 @@ class TickReports:
         self._u_rows[i][:] = u
         self._xhat_rows[i][:] = xhat
         self.fired[i] = (self.fired[i] or fired) if accumulate else fired
+        if fired:  # an input report of step k announces the broadcast of k + 1, an init its own step's
+            self.fired_stamp[i] = step + 1 if kind == "input" else step
+            if accumulate and self.broadcasts_since is not None:
+                self.broadcasts_since.append((i, int(self.fired_stamp[i])))
         self.last_input[i] = time.monotonic()
         self.dn[i] = dn
         self.thr[i] = thr
@@ -173,6 +181,7 @@ class StepRecorder:
         self.links_to_crashing = [(int(j), int(i)) for j, i in net.links if net.down[i].any()]
         self.nobody = 0  # broadcasts sent to an agent that was gone, so far
         self.viz_k = -1  # the last step the recording has a frame of
+        self.medium = None  # a shared channel (etswarm.engine.channel.SharedChannel): its load in the recording
         self.flush()  # (nothing yet) loads the compiled recorder now, not in the middle of the run
 
     def record(self, k: int, x) -> None:
@@ -200,6 +209,9 @@ class StepRecorder:
             self.viz.plant_frame(k, x, self.rec.s1d[k], cen, form, est, self.rec.fired_hist[since], rep.counts,
                                  xhat=rep.xhat, dn_since=self.rec.dn_hist[since], thr_since=self.rec.thr_hist[since],
                                  heading=self._heading(k))
+            if self.medium is not None:  # (its step k is done: the clock ran it before sending tick k)
+                m = self.medium.state
+                self.viz.channel_frames([k], m.busy, m.started, m.collided)
             if self.rec.detect and k > 0:  # (an agent's residual of step k comes with its report of k: the next)
                 done = slice(self.viz_k, k)
                 self.viz.detection_frame(k - 1, self.rec.res_hist[k - 1], self.rec.alarm_hist[done],

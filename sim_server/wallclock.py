@@ -37,6 +37,8 @@ class RealtimeClock:
         self.faults = scn.actuator.arrays() if scn.actuator is not None and scn.actuator.any else None
         self.ids = np.arange(scn.n_robots, dtype=np.int64)
         self.ready = threading.Event()  # every step-0 report is in
+        self.medium = None  # a shared channel (etswarm.engine.channel.SharedChannel): the plant arbitrates it
+        self.nobody = np.zeros(scn.n_robots, dtype=np.bool_)
 
     def on_report(self, kind: str, report) -> bool:
         """Keep the newest report of each agent (lock held); True if it was taken."""
@@ -86,12 +88,13 @@ class RealtimeClock:
         with run.lock:
             rep.next_step()
             self.steps.record(0, run.x)  # before the clock starts
+            frames0 = self._medium(0)
             rep.fired[:] = False
             run.phase = "running"
             run.t_loop = clk.start()
             run.cpu0 = time.process_time()
             rep.last_input[:] = run.t_loop
-            self.outbox.send("state", 0, run.x, rep.counts)
+            self.outbox.send("state", 0, run.x, rep.counts, frames=frames0)
         clk.done(0)
         next_house = 0.0
         gone = np.zeros(scn.n_robots, dtype=np.bool_)
@@ -116,12 +119,13 @@ class RealtimeClock:
                 if run.left_bound(k):
                     break
                 pr.awaiting.update(pr.back_at(k))
+                frames = self._medium(k)
                 if k < scn.steps:
-                    self.outbox.send("state", k, run.x, rep.counts)
+                    self.outbox.send("state", k, run.x, rep.counts, frames=frames)
                 else:
                     run.loop_ended()
                     run.phase = "bye"
-                    self.outbox.stop(k, rep.counts, run.x)
+                    self.outbox.stop(k, rep.counts, run.x, frames=frames)
                     run.bye_deadline = time.monotonic() + 5.0
                 self.steps.record(k, run.x)
                 rep.fired[:] = False
@@ -135,6 +139,19 @@ class RealtimeClock:
                 sup.start_queued()
                 with run.lock:
                     sup.check_realtime(k, now, rep.last_input)
+
+    def _medium(self, k: int):
+        """A shared channel's step k on the wall clock (lock held): the broadcasts reported since the last step
+        queue their frames (stamped as their agents stamped them), and the stamps it delivers at k come back."""
+        if self.medium is None:
+            return None
+        rep = self.reports
+        for i, stamp in rep.broadcasts_since:  # (an agent ahead of the clock may report two in one step)
+            self.medium.enqueue(i, stamp, rep.xhat[i])
+        rep.broadcasts_since.clear()
+        if k == 0:  # the agents' inits: their broadcasts of step 0
+            return self.medium.step(0, rep.fired, rep.xhat, self.run.x, stamps=rep.fired_stamp)
+        return self.medium.step(k, self.nobody, rep.xhat, self.run.x)
 
     def figures(self, intake) -> tuple[dict, dict]:
         """``summary.json`` fields of a realtime run, and the latency samples for ``timeseries.npz``."""

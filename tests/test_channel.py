@@ -118,10 +118,3 @@ def test_an_impossible_channel_is_one_line(tmp_path, args, words):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], proc.stderr
     assert not (tmp_path / "ch").exists()
-
-
-def test_a_launch_on_a_shared_channel_is_refused_in_one_line(tmp_path):
-    proc = subprocess.run([*e2e.ETSWARM.split(), "launch", "thesis", "--set", 'channel.kind="shared"', "--out", "r"],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert proc.returncode == 2 and "batch engine" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "r").exists()

@@ -14,7 +14,9 @@ Entities (robots 1..N, links ``j-i``; 3-D archetypes when the scenario is 3-D, 2
 - time series: ``errors/estimation/<i>``, ``errors/centroid``, ``errors/formation``,
   ``messages/per_second/<i>`` (robot i's broadcasts per second); realtime runs add
   ``realtime/latency_ms/<j>-<i>``, ``realtime/age_ms/<i>`` (logged by the receiving agent) and
-  ``realtime/deadline_misses``;
+  ``realtime/deadline_misses``; a shared channel (``channel.kind = "shared"``) adds ``channel/busy`` (the
+  fraction of the time since the last frame it carried a frame) and ``channel/collided_per_s``, and draws
+  no per-message fates (the medium, not the link model, decided those: see ``summary.json``);
 - text logs: ``log/events`` (crash, restart, rejoin, cut and partition start and end, deadline misses, with
   levels) and ``log/broadcasts/<i>`` (each broadcast of robot i, level DEBUG).
 
@@ -104,6 +106,8 @@ def blueprint(n_robots: int, dims: int = 2):
                     rrb.TimeSeriesView(origin="realtime", name="realtime: latency, age [ms], misses [steps]",
                                        **series),
                     rrb.TimeSeriesView(origin="detection", name="fault detection: residuals ‖ⁱr_k‖ [m]", **series),
+                    rrb.TimeSeriesView(origin="channel", name="shared channel: busy fraction, frames collided [1/s]",
+                                       **series),
                 ),
                 rrb.TextLogView(origin="log", name="events and broadcasts"),
                 row_shares=[2, 2, 2, 2, 2],
@@ -256,6 +260,9 @@ class RunLogger:
         self.shown: dict[str, bool] = {}  # sparse entity -> whether its last frame showed anything
         self.alarm_prev = None  # each agent's alarm at the last detection frame
         self.replay = None  # the network view (plant and batch recordings), made at the first frame
+        # a shared medium carries the broadcasts: the link model's replay would draw fates that never happened
+        self.shared = scn.model.channel.kind == "shared"
+        self.channel_prev = 0  # the step of the previous channel frame
         self.rate_prev = (0, np.zeros(self.n))  # (step, counts) of the previous frame: broadcasts per second
         self.schedule = _schedule_events(scn)
         self.next_event = 0
@@ -486,6 +493,8 @@ class RunLogger:
         perp /= np.maximum(np.linalg.norm(perp, axis=2, keepdims=True), 1e-12)
         steps = ks.tolist()
         self._bufs("world/network/links", "arrows", steps, [(origin[f], vector[f]) for f in range(nf)])
+        if self.shared:
+            return
 
         def arrows(f, e, lane=0):
             return (origin[f, e] + (lane * lane_w[f]) * perp[f, e] if lane else origin[f, e]), vector[f, e]
@@ -567,6 +576,20 @@ class RunLogger:
             text = f"robot {i} broadcasts at step {r} (t = {r * dt:.3f} s): ‖δ‖ = {d:.3g} m, threshold {h:.3g} m"
             self.frames.setdefault(entity, []).append((r, (text, "DEBUG")))
             self.kinds[entity] = "text"
+
+    def channel_frames(self, ks, busy, frames, collided):
+        """A shared medium at frames ``ks``: the fraction of time it carried a frame and the frames that
+        collided per second, each over the steps since the previous frame (``busy``, ``frames``, ``collided``
+        per step, (K+1,))."""
+        dt, steps = self.scn.dt, [int(k) for k in ks]
+        load, lost = [], []
+        for k in steps:
+            a = self.channel_prev + 1 if k > self.channel_prev else k
+            load.append(float(np.mean(busy[a:k + 1])))
+            lost.append(float(collided[a:k + 1].sum()) / max(dt * (k + 1 - a), dt))
+            self.channel_prev = k
+        self._run(self._bufs, "channel/busy", "scalar", steps, load)
+        self._run(self._bufs, "channel/collided_per_s", "scalar", steps, lost)
 
     def event(self, k, level, text):
         """Something the process saw happen at step k (``level``: DEBUG, INFO, WARN, ERROR)."""
@@ -692,6 +715,8 @@ def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None) -> None
                         ts["estimation_error"][ks], cum[ks], fired[rows], None if dn is None else dn[rows],
                         None if thr is None else thr[rows], kept,
                         ts["heading"][ks] if "heading" in ts else None)
+        if "channel_busy" in ts:
+            lg.channel_frames(ks, ts["channel_busy"][:n], ts["channel_frames"][:n], ts["channel_collided"][:n])
         if detect:
             k_prev = prev
             for k in ks.tolist():

@@ -104,7 +104,7 @@ def frame_bytes(scn) -> int:
     (:func:`etswarm.wire.layout.estimate_layout`) plus ``channel.overhead_bytes``."""
     from etswarm.wire import layout
 
-    return layout.estimate_layout(scn.n_robots, scn.dims).size + scn.model.channel.overhead_bytes
+    return layout.frame_bytes(scn.n_robots, scn.dims, scn.model.channel.overhead_bytes)
 
 
 def analyze(scenario="thesis", *, on_line=None, **values) -> dict:

@@ -46,6 +46,7 @@ def simulate(args) -> int:
            else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
     viewer = viewers.web_viewer(args.serve_web, no_rerun=args.no_rerun, say=_say)
     orchestrate.announce(scn, say=_say)
+    _channel_warnings(scn)
     live = viewer is not None or args.rerun_connect or args.spawn or args.serve
     later = not (background.wanted_wait(args.wait) or live or (args.no_plots and args.no_rerun))
     recording = None
@@ -91,6 +92,22 @@ def simulate(args) -> int:
         _say(f"etswarm: {res.extra['diverged']['message']}")
         return EXIT_FAILED
     return 0 if res.complete else EXIT_INTERRUPTED
+
+
+def _channel_warnings(scn) -> None:
+    """A shared channel's range that leaves graph links out of reach: a warning per link, before the run."""
+    from etswarm.maths import graph as graphs
+    from etswarm.network import medium
+
+    c = scn.model.channel
+    if c.kind != "shared":
+        return
+    for j, i, d0, df in medium.unreachable(graphs.links(scn.adjacency), scn.x0, scn.offsets, c.range_m):
+        where = (f"{d0:.3g} m apart at the start" if d0 > c.range_m else "") + \
+            (" and " if d0 > c.range_m and df > c.range_m else "") + \
+            (f"{df:.3g} m apart in formation (it never reaches once the team holds it)" if df > c.range_m else "")
+        _say(f"etswarm: warning: link {j + 1} -> {i + 1}: robots {j + 1} and {i + 1} are {where}, beyond "
+             f"channel.range_m = {c.range_m:g} m")
 
 
 def _outputs_later(out: Path, args, every: int) -> None:

@@ -36,6 +36,7 @@ from etswarm.maths.analysis import Design, design
 from etswarm.maths.metrics import aggregate_step, finish_aggregates, record_step
 from etswarm.maths.observer import advance, residuals
 from etswarm.engine import robots as robot_setup, triggers as trigger_setup
+from etswarm.engine.channel import SharedChannel
 from etswarm.engine.record import Recorder, RobotRecord, RunResult, diverged
 
 logger = logging.getLogger(__name__)
@@ -104,7 +105,7 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
     if med is not None:
         (m_mac, m_fp, m_cw, m_keys, m_draws, m_out_ptr, m_out_links, m_dst, m_qhas, m_qval, m_qstamp, m_counter,
          m_aon, m_aend, m_aval, m_astamp, m_afate, m_rxhas, m_rxval, m_rxstamp, m_clock, m_counters, m_txf, m_busy,
-         m_started, m_collided, m_tx) = med
+         m_started, m_collided, m_tx, m_power) = med
     n_agents, n_robots, dims = xhat.shape
     for k in range(k_begin, k_end):
         t = k * dt
@@ -152,7 +153,8 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
             if k < n_steps:
                 shared.advance(k, x, m_mac, m_fp, m_cw, m_keys, m_draws, m_out_ptr, m_out_links, m_dst, m_qhas,
                                m_qval, m_qstamp, m_counter, m_aon, m_aend, m_aval, m_astamp, m_afate, m_rxhas,
-                               m_rxval, m_rxstamp, m_clock, m_counters, m_txf, m_busy, m_started, m_collided, m_tx)
+                               m_rxval, m_rxstamp, m_clock, m_counters, m_txf, m_busy, m_started, m_collided, m_tx,
+                               m_power)
         if net is not None:
             netlinks.deliver(k, held, held_stamp, pend_val, pend_stamp, pend_usable, counters, delay_sum, delay_max)
             for i in range(n_agents):  # the agents that are gone at this step (they detect nothing, and their
@@ -250,14 +252,12 @@ class BatchEngine:
         self.topo = graphs.topology(scn.adjacency)
         self.links = self.topo.links
         self.net = netlinks.link_state(scn.network, scn.steps, scn.n_robots, scn.dims, self.links)
-        self.medium = None
+        self.medium = None  # a shared channel (etswarm.engine.channel)
         if scn.model.channel.kind == "shared":
             if frame_bytes is None:
                 raise scenario.ScenarioError(f"{scn.source}: a shared channel needs its frame's size: run it "
                                              "through etswarm.simulate (or give frame_bytes)")
-            self.medium = shared.state(scn.model.channel, frame_bytes=frame_bytes, dt=scn.dt, n_steps=scn.steps,
-                                       n_robots=scn.n_robots, dims=scn.dims, links=self.links, seed=scn.seed)
-            self.check_medium(frame_bytes)
+            self.medium = SharedChannel(scn, frame_bytes, self.links)
         self.trigger = trigger_setup.setup(scn, self.design, scn.n_robots)
         self.robots = robot_setup.setup(scn)  # None: single integrators
         self.robot_args = self.robot_hist = None
@@ -295,30 +295,10 @@ class BatchEngine:
     def done(self) -> bool:
         return self.k > self.n_steps or self.diverged_at is not None
 
-    def check_medium(self, frame_bytes: int) -> None:
-        """A medium that cannot work is one line (a TDMA slot shorter than a frame)."""
-        c, fp = self.scn.model.channel, self.medium.fp
-        if c.mac == "tdma" and fp[shared.TDMA_SLOT] < fp[shared.AIRTIME]:
-            raise scenario.ScenarioError(
-                f"{self.scn.source}: channel.tdma_slot_s = {c.tdma_slot_s:g} s is shorter than a frame's airtime "
-                f"({fp[shared.AIRTIME]:.4g} s: {frame_bytes} bytes at {c.bitrate_bps:g} bit/s)")
-
-    def channel_summary(self) -> dict:
-        """``summary.json``'s ``channel`` of a shared medium: the frame, each robot's frames and airtime, the
-        medium's busy and collision fractions."""
-        m, n = self.medium, max(1, min(self.k, self.n_steps))
-        T = float(m.fp[shared.AIRTIME])
-        started = int(m.started.sum())
-        return {"kind": "shared", "mac": self.scn.model.channel.mac, "bitrate_bps": self.scn.model.channel.bitrate_bps,
-                "frame_airtime_s": T, "range_m": self.scn.model.channel.range_m,
-                "frames_sent": [int(v) for v in m.tx_frames], "airtime_s": [float(v) * T for v in m.tx_frames],
-                "busy_fraction": float(m.busy[:n].mean()),
-                "collision_fraction": float(m.collided.sum() / started) if started else 0.0}
-
     def network_summary(self) -> dict:
         """``summary.json``'s ``network``: per-link accounting, totals and the faults (what happened when)."""
         if self.medium is not None:
-            return {**shared.accounting(self.medium, self.links), "faults": []}
+            return self.medium.accounting()
         out = accounting.link_accounting(self.links, self.net.counters, self.net.delay_sum, self.net.delay_max,
                                          netlinks.in_flight(self.net.pend_stamp))
         out["faults"] = accounting.fault_timeline(self.scn)
@@ -400,10 +380,8 @@ class BatchEngine:
         if self.diverged_at is not None:
             res.extra["diverged"] = diverged(self.scn, self.diverged_at)
         if self.medium is not None:
-            n = res.steps_done
-            res.extra["channel"] = self.channel_summary()
-            res.channel = {"channel_busy": self.medium.busy[:n].copy(), "channel_frames": self.medium.started[:n].copy(),
-                           "channel_collided": self.medium.collided[:n].copy()}
+            res.extra["channel"] = self.medium.summary(self.k)
+            res.channel = self.medium.series(res.steps_done)
         if self.robots is not None:
             n = res.steps_done
             res.robot = RobotRecord(self.robots.name, self.robots.heading, self.saturated_steps.copy(),

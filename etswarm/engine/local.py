@@ -101,9 +101,11 @@ class LocalAgent:
     consensus sum is taken) and the design quantities it was handed.
     """
 
+
     def __init__(self, scn, robot: int, dsg: Design):
-        scenario.require_link_model(scn)
+        scenario.require_shared_alone(scn)
         self.scn = scn
+        self.shared = scn.model.channel.kind == "shared"
         self.robot = robot
         dims = scn.dims
         self.in_neighbours = graphs.in_neighbours(scn.adjacency, robot)  # 0-based, ascending
@@ -148,6 +150,10 @@ class LocalAgent:
         rs = robot_setup.setup(scn)
         self.own_robot = robot_setup.OwnRobot(rs, robot, scn.x0) if rs is not None else None
         self._init_links(scn, robot)
+        self.frames = {s: {} for s in range(deg)}  # shared channel: in-link slot -> {stamp: estimate (N, n)}
+        # a sender's frames the medium may still deliver: its queue's, one on air, one received
+        self.frames_kept = scn.model.channel.queue + 2
+        self.promised = [-1] * deg  # realtime: per in-link slot, a frame the medium delivered that has not arrived
         self._bind()
 
     def _bind(self):
@@ -187,14 +193,52 @@ class LocalAgent:
         if sender not in self.slot or not 0 <= stamp <= steps or not 0 <= seq <= steps:
             raise ValueError(f"a broadcast of robot {sender + 1} stamped {stamp}, seq {seq}: not one of this run "
                              f"(in-neighbours {sorted(self.slot)}, {steps} steps)")
+        if self.shared:  # the medium decides if and when: kept until the plant says
+            s = self.slot[sender]
+            kept = self.frames[s]
+            kept[stamp] = np.array(value, dtype=float).reshape(self.scn.n_robots, self.scn.dims)
+            if len(kept) > self.frames_kept:
+                del kept[min(kept)]
+            if stamp == self.promised[s]:  # (realtime) the medium delivered it already: held on arrival
+                self.promised[s] = -1
+                self._hold_frame(s, stamp)
+            return
         net = self.scn.network
         if net is not None and (net.down[self.robot, stamp] or net.restart[self.robot, stamp]):
             return  # sent while this robot's agent is (scheduled to be) gone: the plant counts it as dropped
         netlinks.send(self.slot[sender], stamp, seq, np.ascontiguousarray(value), True, *self._send_args)
 
     def deliver(self, k: int) -> None:
-        """Sub-step 2 at step k: the newest broadcast usable now on each in-link becomes the held value."""
-        netlinks.deliver(k, *self._deliver_args)
+        """Sub-step 2 at step k: the newest broadcast usable now on each in-link becomes the held value (on a
+        shared channel :meth:`deliver_frames` does it)."""
+        if not self.shared:
+            netlinks.deliver(k, *self._deliver_args)
+
+    def deliver_frames(self, stamps, *, late_ok: bool = False) -> list[int]:
+        """Sub-step 2 on a shared channel: the frame stamped ``stamps[s]`` (-1: none) on each in-link slot s,
+        as the medium delivers it, becomes the held value. Returns the 0-based senders whose frame the agent
+        never got (nothing is held from them); with ``late_ok`` (realtime: the broadcast may still be on its
+        way over the transport) such a frame is held when it arrives instead."""
+        missing = []
+        for s, stamp in enumerate(stamps):
+            if stamp < 0:
+                continue
+            if stamp not in self.frames[s]:
+                if late_ok:
+                    self.promised[s] = max(self.promised[s], stamp)
+                else:
+                    missing.append(int(self.in_neighbours[s]))
+                continue
+            self._hold_frame(s, stamp)
+        return missing
+
+    def _hold_frame(self, s: int, stamp: int) -> None:
+        kept = self.frames[s]
+        if stamp > self.held_stamp[s]:
+            self.held[s] = kept[stamp]
+            self.held_stamp[s] = stamp
+        for old in [t for t in kept if t <= stamp]:
+            del kept[old]
 
     def missed(self) -> int:
         """Messages on this agent's in-links that did not get through so far: lost, cut or dropped."""
@@ -221,6 +265,7 @@ class LocalAgent:
         probe.dyn = None if self.dyn is None else tuple(a.copy() for a in self.dyn)  # (the trigger's state too)
         probe.det = copy.deepcopy(self.det)  # (the detector's state too: the probe's tick must not count)
         probe.own_robot = None if self.own_robot is None else self.own_robot.copy()
+        probe.frames = {s: {} for s in self.frames}
         probe._bind()  # its own copies
         probe.trigger(0, self.scn.x0[self.robot])
         probe.tick(0, self.scn.x0[self.robot])

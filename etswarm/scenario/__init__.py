@@ -359,11 +359,13 @@ def _check_robots(r, n_robots: int, dims: int, base_dir) -> None:
                                 + (f" (its parameters: {', '.join(known)})" if known else " (it takes none)"))
 
 
-def require_link_model(scn) -> None:
-    """The processes carry the link model of ``[network]``; a shared medium runs in the batch engine so far."""
-    if scn.model.channel.kind != "links":
-        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" runs in the batch engine (etswarm simulate) "
-                            "and in `etswarm channel` so far; launch takes channel.kind = \"links\"")
+def require_link_model(scn, *, hosts: bool = False) -> None:
+    """A launch on this machine carries a shared medium (the plant arbitrates it); real hosts take the link
+    model of ``[network]`` so far (their links are the kernel's)."""
+    require_shared_alone(scn)
+    if scn.model.channel.kind != "links" and hosts:
+        raise ScenarioError(f"{scn.source}: channel.kind = \"shared\" runs in the batch engine and in a launch on "
+                            "this machine; --hosts takes channel.kind = \"links\" so far")
 
 
 def require_shared_alone(scn) -> None:

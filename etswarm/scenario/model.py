@@ -329,6 +329,16 @@ class DetectionModel(_Strict):
     accommodation_rate: float = F(2.0, gt=0, le=1e6, description="how fast the bias estimate follows [1/s]")
 
 
+class PathLossModel(_Strict):
+    """``[channel.path_loss]``: log-distance path loss with log-normal shadowing, ``PL(d) = reference_db +
+    10 exponent log10(d / reference_m) + X``, X normal with standard deviation ``shadowing_db`` [dB]."""
+
+    exponent: float = F(3.0, gt=0, le=10, description="the path-loss exponent (2 free space, 2.7-4 indoors)")
+    reference_db: float = F(40.0, ge=0, le=200, description="the loss at reference_m [dB]")
+    reference_m: float = F(1.0, gt=0, le=1e6, description="the reference distance [m]")
+    shadowing_db: float = F(0.0, ge=0, le=30, description="log-normal shadowing, a draw per frame and receiver [dB]")
+
+
 class ChannelModel(_Strict):
     """``[channel]``: the medium the broadcasts share (docs/guide/channel.md). ``links`` is the link model of
     ``[network]``; ``shared`` one broadcast medium for the whole team, measured on its own by ``etswarm channel``."""
@@ -346,8 +356,24 @@ class ChannelModel(_Strict):
     difs_s: float = F(50e-6, ge=0, le=10, description="csma: the gap after a busy medium [s]")
     tdma_slot_s: float | None = F(None, gt=0, le=100, description="tdma: a station's slot [s] (default: one "
                                                                   "frame's airtime)")
+    queue: int = F(1, ge=1, le=64, description="the frames a robot holds for the medium, sent oldest first; a full "
+                                               "queue drops its oldest for a newer estimate (superseded)")
     range_m: float | None = F(None, gt=0, le=1e9, description="a frame is heard within this distance of its "
                                                              "sender [m] (absent: by every robot)")
+    path_loss: PathLossModel | None = F(None, description="received power by log-distance path loss and an SINR "
+                                                          "threshold instead of a range (absent: range_m)")
+    tx_power_dbm: float = F(20.0, ge=-50, le=60, description="with path_loss: each robot's transmit power [dBm]")
+    noise_dbm: float = F(-95.0, ge=-200, le=0, description="with path_loss: the receivers' noise floor [dBm]")
+    sinr_threshold_db: float = F(10.0, ge=-20, le=60, description="with path_loss: a frame is received when its "
+                                                                  "SINR is at least this [dB]")
+    modulation: Literal["bpsk", "none"] = F("bpsk", description="with path_loss: bit errors of a received frame, "
+                                                                "BPSK over AWGN at its SINR, or none")
+
+    @model_validator(mode="after")
+    def _one_propagation(self):
+        if self.range_m is not None and self.path_loss is not None:
+            raise ValueError("give channel.range_m (a disc) or [channel.path_loss], not both")
+        return self
 
 
 class ScenarioModel(_Strict):

@@ -86,13 +86,18 @@ class PlantInbox:
     from a fixed-width tick; ``counts`` the in-neighbours' broadcast counts; ``meta`` the rest) or raises
     :class:`WireError`. Ticks come in order: each is the step after the last one accepted; a counter grows
     by at most one a step; the ``final`` tick (the agent dies before the next step) only where the
-    scenario's crash schedule ``down_row`` (K+1,) says so.
+    scenario's crash schedule ``down_row`` (K+1,) says so. With ``frames`` (a shared channel) a tick
+    and the stop also say, per in-link, the stamp of the frame the medium delivers at their step (-1: none),
+    in ``meta["frames"]``: each an earlier step than the tick's, later than the link's last one.
     """
 
-    def __init__(self, *, dims: int, in_degree: int, steps: int, realtime: bool, down_row, robot_state: int = 0):
+    def __init__(self, *, dims: int, in_degree: int, steps: int, realtime: bool, down_row, robot_state: int = 0,
+                 frames: bool = False):
         self.dims, self.deg, self.steps, self.realtime = dims, in_degree, steps, realtime
         self.robot_state = robot_state  # the length of the robot model's state an init carries (0: a point)
-        self.lay = state_layout(dims, None if realtime else in_degree)
+        self.frames = frames
+        self.lay = state_layout(dims, None if realtime else in_degree, frames=in_degree if frames else None)
+        self.last_frames = [-1] * in_degree  # the stamp last delivered on each in-link
         self.down = down_row
         self.started = False
         self.last_step = -1
@@ -107,7 +112,10 @@ class PlantInbox:
         if values is not None:
             if values[0] != 0:
                 raise WireError("sender_mismatch", f"robot {values[0]} on the plant's key")
-            kind, step, x, counts, meta = "state", values[1], values[3], values[4:], _NO_META
+            tail = 4 + (0 if self.realtime else self.deg)
+            kind, step, x, counts, meta = "state", values[1], values[3], values[4:tail], _NO_META
+            if self.frames:
+                meta = {"frames": values[tail:]}
         else:
             msg = decode(payload, kinds=("init", "state", "stop", "hello"))
             if msg.sender != 0:
@@ -146,6 +154,8 @@ class PlantInbox:
             if meta.get("final") and not (self.down[step + 1] and not self.down[step]):
                 raise WireError("malformed", f"a final tick at step {step} that the crash schedule does not hold")
             self._counts(step, counts, commit=commit)
+            if self.frames and not meta.get("final"):
+                self._frames(step, meta.get("frames"), commit)
         if commit:
             self.last_step, self.after_init = step, kind == "init"
         return kind, step, x, counts, meta
@@ -175,6 +185,17 @@ class PlantInbox:
                                 f"up to step {self.counts_step})")
         if commit:
             self.counts, self.counts_step = list(counts), step - 1 if first else step
+
+
+    def _frames(self, step, frames, commit):
+        if frames.__class__ not in (list, tuple) or len(frames) != self.deg:
+            raise WireError("malformed", f"frames {frames!r}: expected {self.deg} stamps")
+        for s, f in enumerate(frames):
+            if f.__class__ is not int or not (f == -1 or self.last_frames[s] < f < step):
+                raise WireError("out_of_range", f"a frame stamped {f!r} delivered at step {step} (the last on "
+                                f"that link was stamped {self.last_frames[s]})")
+        if commit:
+            self.last_frames = [max(a, b) for a, b in zip(self.last_frames, frames)]
 
 
 _NO_META: dict = {}

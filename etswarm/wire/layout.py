@@ -241,10 +241,18 @@ def report_values(values, detect: bool):
 
 
 @lru_cache(maxsize=None)
-def state_layout(dims: int, in_degree: int | None) -> Layout:
+def state_layout(dims: int, in_degree: int | None, frames: int | None = None) -> Layout:
     """The plant's tick to one agent: its position and its in-neighbours' broadcast counts so far
-    (``in_degree`` None: no counts, the realtime mode's tick)."""
-    return Layout("state", {"x": (dims,)}, [("counts", ("ints", in_degree))] if in_degree is not None else ())
+    (``in_degree`` None: no counts, the realtime mode's tick); with ``frames`` (a shared channel: the agent's
+    in-degree) also, per in-link, the stamp of the frame the medium delivers at this step (-1: none)."""
+    meta = [("counts", ("ints", in_degree))] if in_degree is not None else []
+    return Layout("state", {"x": (dims,)}, meta + ([("frames", ("ints", frames))] if frames is not None else []))
+
+
+def frame_bytes(n_robots: int, dims: int, overhead_bytes: int) -> int:
+    """A broadcast's frame on a shared channel [bytes]: the estimate message as it is on the wire and the
+    channel's PHY/MAC overhead."""
+    return estimate_layout(n_robots, dims).size + overhead_bytes
 
 
 @lru_cache(maxsize=None)

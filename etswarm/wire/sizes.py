@@ -64,9 +64,10 @@ def of_run(scn, *, realtime: bool) -> Sizes:
     est = max(estimate_layout(n, dims, stamped=realtime).size, hello)
 
     x = np.zeros(dims)
-    plant_meta = {"counts": [_BIG] * deg, "final": True, "count": _BIG}
+    shared = scn.model.channel.kind == "shared"
+    plant_meta = {"counts": [_BIG] * deg, "final": True, "count": _BIG} | ({"frames": [_BIG] * deg} if shared else {})
     state = max([len(encode(k, 0, _BIG, _BIG, {"x": x}, **plant_meta)) for k in ("init", "state", "stop")]
-                + [state_layout(dims, None if realtime else deg).size, hello])
+                + [state_layout(dims, None if realtime else deg, frames=deg if shared else None).size, hello])
 
     control = len(encode("stop", 0, _BIG, _BIG, reason="\U0010ffff" * MAX_REASON))
 

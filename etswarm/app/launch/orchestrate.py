@@ -74,7 +74,7 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     if o.out and not o.print_plan:
         runfolder.fresh_out(o.out)
     scn = scenario.load(o.config, overrides=o.overrides, trigger=o.trigger, tasks=o.tasks)
-    scenario.require_link_model(scn)
+    scenario.require_link_model(scn, hosts=(o.hosts if o.hosts is not None else scn.model.deployment.hosts) is not None)
     if scn.trigger.kind not in scenario.TRIGGER_KINDS:  # a plug-in that does not compile: said before any process
         from etswarm.engine import triggers
 
