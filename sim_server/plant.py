@@ -377,6 +377,8 @@ class Plant:
                 extra["diverged"] = record.diverged(self.scn, run.diverged_at)
             if self.medium is not None:
                 extra["channel"] = self.medium.summary(res.steps_done)
+                if self.realtime:  # reported after the last step (the agents behind the clock): never on the medium
+                    extra["channel"]["broadcasts_after_the_last_step"] = len(self.reports.broadcasts_since)
             extra["identities"] = self.identities.summary()
             if self.real.faults:  # what the kernel was told to do to the hosts' links, and when (the launcher
                 extra["hosts"] = {"faults": self.real.applied}  # adds the layout and the kernel's counters)

@@ -315,7 +315,9 @@ def test_a_realtime_launch_runs_the_medium_on_the_wall_clock(tmp_path):
     assert summary["complete"] is True
     acc = summary["network"]["totals"]
     _identity(summary["network"])
-    assert acc["sent"] == summary["broadcasts_total"] and acc["delivered"] > acc["sent"] // 2
+    # every broadcast reached the medium, but those its agents reported after the last step (behind the clock)
+    late = summary["channel"]["broadcasts_after_the_last_step"]
+    assert acc["sent"] + late == summary["broadcasts_total"] and acc["delivered"] > acc["sent"] // 2
     assert ts["channel_busy"].shape == ts["t"].shape and 0 < summary["channel"]["busy_fraction"] < 1
     batch = etswarm.simulate("thesis", overrides=sets)
     assert ts["estimation_error"][-1].max() < 2 * batch.estimation_error[-1].max() + 0.05

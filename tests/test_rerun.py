@@ -296,6 +296,7 @@ def test_the_blueprint_tells_the_story(tmp_path):
                      "messages per link, so far [messages]": "TimeSeries",
                      "fault detection: residuals ‖ⁱr_k‖ [m]": "TimeSeries",
                      "realtime: latency, age [ms], misses [steps]": "TimeSeries",
+                     "shared channel: busy fraction, frames collided [1/s]": "TimeSeries",
                      "events and broadcasts": "TextLog"}
 
 
