@@ -3,8 +3,9 @@
 Between control steps ``t_k = k dt`` and ``t_{k+1}`` the medium runs on its
 own clock: a robot whose trigger fired at step k puts its estimate in its
 queue (``channel.queue`` frames, sent oldest first; a full queue lets its
-oldest waiting frame go for the newer estimate: *superseded*), the MAC (:data:`etswarm.network.channel.MACS`, the same rules
-``etswarm channel`` checks against theory) decides who sends when, and a
+oldest waiting frame go for the newer estimate: *superseded*), the MAC
+(:data:`etswarm.network.channel.MACS`, the same rules ``etswarm channel``
+checks against theory) decides who sends when, and a
 frame on air for ``T`` is received by robot i when i is within ``range_m`` of
 the sender, i is not sending itself (half duplex) and no other robot within
 ``range_m`` of i starts a frame in the same (virtual) slot; or, with
@@ -20,7 +21,9 @@ Every frame's fate is counted on each graph link of its sender::
     sent = delivered + collided + out_of_range + corrupted + superseded + dropped + in_flight_at_end
 
 (``dropped`` is zero here: no crash faults on a shared medium yet; ``corrupted`` needs a path-loss model.)
-Draws come from one counter-based stream per robot (:func:`uniform`), so a run is the same every time.
+Draws come from counter-based streams, one per robot and purpose (:func:`uniform`: the MAC's, the
+shadowing of the frames a robot sends, the bit errors of those it receives), so a run is the same every
+time and in every engine.
 Carrier sense (CSMA) is global: every robot senses every frame, however far.
 Pure computation (numba).
 """
