@@ -16,22 +16,8 @@ from pathlib import Path
 import etswarm
 from etswarm.engine import batch
 
-RESTATED = '''
-import math
-import etswarm
-
-@etswarm.trigger(params={"sigma": 0.5, "delta_bar": 1.0, "epsilon": 0.3, "lambda_m": 0.0, "n_robots": 0.0})
-def again(k, t, xhat, last, x_own, i, params, state):
-    s = 0.0
-    for j in range(xhat.shape[0]):
-        for d in range(xhat.shape[1]):
-            diff = last[j, d] - xhat[j, d]
-            s += diff * diff
-    n = params[4]
-    level = params[0] * params[1] / (n * n) * math.exp((params[3] + params[2]) * t)
-    dn = math.sqrt(s)
-    return dn > 0.0 and dn >= level, level
-'''
+# the plug-in the tests hold equal to the built-in trigger
+RESTATED = (Path(__file__).resolve().parents[1] / "examples" / "plugins" / "restated.py").read_text()
 
 
 def main():
