@@ -347,11 +347,9 @@ def channel(args) -> int:
                            f"station-slots: at most {CHANNEL_WORK:.0e}; give fewer frames")
     loads = [None] if args.saturated else _loads(args.load)
     frame = api.frame_bytes(scn)  # the estimate on the wire, and the channel's overhead
-    med = medium_.Medium(mac=c.mac, bitrate_bps=c.bitrate_bps, frame_bytes=frame, p=c.p, cw=c.cw, slot_s=c.slot_s,
-                         difs_s=c.difs_s, tdma_slot_s=c.tdma_slot_s)
-    if c.mac == "tdma" and med.tdma_slot < med.airtime_s:
-        raise EtswarmError(f"channel.tdma_slot_s = {c.tdma_slot_s:g} s is shorter than a frame's airtime "
-                           f"({med.airtime_s:.4g} s: {frame} bytes at {c.bitrate_bps:g} bit/s)")
+    med = medium_.Medium.of(c, frame)
+    if med.problem():
+        raise EtswarmError(med.problem())
     out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"channel-{c.mac}-{args.stations}")
     rows = []
     # saturated: the throughput against the number of stations, up to N; loaded: N stations at each load

@@ -11,6 +11,7 @@ import numpy as np
 
 from etswarm import scenario
 from etswarm.network import medium as shared
+from etswarm.network.channel import Medium
 
 
 class SharedChannel:
@@ -21,11 +22,9 @@ class SharedChannel:
         c = scn.model.channel
         self.state = shared.state(c, frame_bytes=frame_bytes, dt=scn.dt, n_steps=scn.steps, n_robots=scn.n_robots,
                                   dims=scn.dims, links=self.links, seed=scn.seed)
-        fp = self.state.fp
-        if c.mac == "tdma" and fp[shared.TDMA_SLOT] < fp[shared.AIRTIME]:
-            raise scenario.ScenarioError(
-                f"{scn.source}: channel.tdma_slot_s = {c.tdma_slot_s:g} s is shorter than a frame's airtime "
-                f"({fp[shared.AIRTIME]:.4g} s: {frame_bytes} bytes at {c.bitrate_bps:g} bit/s)")
+        problem = Medium.of(c, frame_bytes).problem()
+        if problem:
+            raise scenario.ScenarioError(f"{scn.source}: {problem}")
         e = len(self.links)
         self.frames = np.full(e, -1, dtype=np.int64)
         self._held = np.zeros((e, scn.n_robots, scn.dims))  # (the plant holds nothing: the agents do)

@@ -58,6 +58,19 @@ class Medium:
     def tdma_slot(self) -> float:
         return self.airtime_s if self.tdma_slot_s is None else self.tdma_slot_s
 
+    @classmethod
+    def of(cls, channel, frame_bytes: int) -> "Medium":
+        """The medium of a scenario's ``[channel]`` with frames of ``frame_bytes``."""
+        return cls(mac=channel.mac, bitrate_bps=channel.bitrate_bps, frame_bytes=frame_bytes, p=channel.p,
+                   cw=channel.cw, slot_s=channel.slot_s, difs_s=channel.difs_s, tdma_slot_s=channel.tdma_slot_s)
+
+    def problem(self) -> str | None:
+        """Why this medium cannot work (a TDMA slot shorter than a frame), or None."""
+        if self.mac == "tdma" and self.tdma_slot < self.airtime_s:
+            return (f"channel.tdma_slot_s = {self.tdma_slot_s:g} s is shorter than a frame's airtime "
+                    f"({self.airtime_s:.4g} s: {self.frame_bytes} bytes at {self.bitrate_bps:g} bit/s)")
+        return None
+
 
 # ----------------------------------------------------------------------------- theory
 

@@ -36,6 +36,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from etswarm.network.channel import Medium
+
 ALOHA, CSMA, TDMA = 0, 1, 2
 MAC_CODES = {"slotted_aloha": ALOHA, "csma": CSMA, "tdma": TDMA}
 
@@ -116,8 +118,8 @@ class MediumState(NamedTuple):
 def state(channel, *, frame_bytes: int, dt: float, n_steps: int, n_robots: int, dims: int, links: np.ndarray,
           seed: int) -> MediumState:
     """A fresh medium for a run: ``channel`` the scenario's ``[channel]``, ``links`` (E, 2) (sender, receiver)."""
-    airtime = 8.0 * frame_bytes / channel.bitrate_bps
-    tdma_slot = airtime if channel.tdma_slot_s is None else channel.tdma_slot_s
+    med = Medium.of(channel, frame_bytes)
+    airtime, tdma_slot = med.airtime_s, med.tdma_slot
     rng, pl = channel.range_m, channel.path_loss
     fp = np.array([airtime, dt, channel.p, channel.slot_s, channel.difs_s, tdma_slot,
                    math.inf if rng is None else float(rng) ** 2, float(pl is not None), channel.tx_power_dbm,
