@@ -147,9 +147,13 @@ def test_a_real_partition_delivers_late_where_the_models_cuts(tmp_path, run_id):
     assert real["complete"] and model["complete"]
     assert real["network"]["totals"]["cut"] == 0 and real["network"]["totals"]["lost"] == 0
     assert model["network"]["totals"]["cut"] > 100
-    assert real["network"]["totals"]["stale"] > 50  # held back by TCP, superseded when they came
-    per = real["latency_ms"]["per_link"]
-    assert max(per["4->1"]["max"], per["2->3"]["max"]) > 500  # the links across the partition
+    # the links across the partition: what TCP held came late after the heal, or (its retransmission backing
+    # off past the run's end) is still on its way at the end; never cut or lost, unlike the model's
+    per, links = real["latency_ms"]["per_link"], real["network"]["links"]
+    for link in ("4->1", "2->3"):
+        assert per[link]["max"] > 500 or links[link]["in_flight_at_end"] > 50, (link, per[link], links[link])
+        assert links[link]["cut"] == 0 and links[link]["lost"] == 0
+        assert model["network"]["links"][link]["cut"] > 50
     (f,) = real["hosts"]["faults"]
     assert f["kind"] == "host_partition" and f["errors"] == [] and f["liveliness_lost"] == []  # (under the lease)
     e2e.assert_no_process_left(run_id)
