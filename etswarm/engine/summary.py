@@ -112,6 +112,8 @@ def summarize(res, *, extra: dict | None = None) -> dict:
         },
         "wall_time_s": res.wall_time_s,
     }
+    if "graph" in scn.extra:  # a generated graph: its kind, its links and what a repair added
+        summary["graph"] = dict(scn.extra["graph"])
     if res.network is not None:
         summary["network"] = res.network
     if scn.actuator is not None and scn.actuator.any:

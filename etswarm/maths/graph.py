@@ -117,3 +117,95 @@ def topology(adjacency: np.ndarray) -> Topology:
     order = np.argsort(lk[:, 0], kind="stable").astype(np.int64)
     out_ptr = np.searchsorted(lk[order, 0], np.arange(n_robots + 1)).astype(np.int64)
     return Topology(lk, np.ascontiguousarray(lk[:, 0]), np.ascontiguousarray(lk[:, 1]), in_ptr, order, out_ptr)
+
+
+# ---------------------------------------------------------------- generators for teams of any size
+def _undirected(a: np.ndarray) -> np.ndarray:
+    a = np.maximum(a, a.T)
+    np.fill_diagonal(a, 0.0)
+    return a
+
+
+def _distances(points: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, dtype=float)
+    return np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1))
+
+
+def random_geometric(points: np.ndarray, radius: float) -> np.ndarray:
+    """Robots closer than ``radius`` [m] hear each other, both ways: a disc radio's graph over ``points`` (N, n)."""
+    d = _distances(points)
+    a = (d <= radius).astype(float)
+    np.fill_diagonal(a, 0.0)
+    return a
+
+
+def knn(points: np.ndarray, k: int, *, mutual: bool = True) -> np.ndarray:
+    """Each robot hears its ``k`` nearest robots of ``points`` (N, n) (ties: the lower number); ``mutual``: each
+    of those hears it as well (the union, both ways), else only the directed links ``nearest -> robot``."""
+    d = _distances(points)
+    np.fill_diagonal(d, np.inf)
+    near = np.argsort(d, axis=1, kind="stable")[:, :k]
+    a = np.zeros_like(d)
+    np.put_along_axis(a, near, 1.0, axis=1)  # row i: robot i hears its nearest
+    return _undirected(a) if mutual else a
+
+
+def lattice_shape(n_robots: int, dims: int) -> tuple[int, ...]:
+    """The smallest near-square (2-D) or near-cubic (3-D) grid that holds ``n_robots``, its first side longest."""
+    side = int(np.ceil(n_robots ** (1.0 / dims) - 1e-9))
+    shape = [side] * dims
+    for d in range(dims - 1, 0, -1):  # shrink the last sides while the grid still holds everyone
+        while shape[d] > 1 and int(np.prod(shape)) // shape[d] * (shape[d] - 1) >= n_robots:
+            shape[d] -= 1
+    return tuple(shape)
+
+
+def lattice_points(n_robots: int, dims: int) -> np.ndarray:
+    """The grid cells of robots 1..N, row-major in :func:`lattice_shape` (N, dims), unit spacing, the first N."""
+    shape = lattice_shape(n_robots, dims)
+    return np.array(np.unravel_index(np.arange(n_robots), shape)).T.astype(float)
+
+
+def lattice(n_robots: int, dims: int) -> np.ndarray:
+    """Robots on a 2-D or 3-D grid (:func:`lattice_points`) hear their 4 or 6 grid neighbours, both ways."""
+    return random_geometric(lattice_points(n_robots, dims), 1.0)
+
+
+def erdos_renyi(n_robots: int, p: float, rng: np.random.Generator, *, directed: bool = True) -> np.ndarray:
+    """Each ordered pair ``j -> i`` is a link with probability ``p`` (``directed``), else each pair both ways."""
+    a = (rng.random((n_robots, n_robots)) < p).astype(float)
+    if not directed:
+        a = np.triu(a, 1)
+        a = a + a.T
+    np.fill_diagonal(a, 0.0)
+    return a
+
+
+def components(adjacency: np.ndarray) -> np.ndarray:
+    """Each robot's strongly connected component, labels 0.. (0-based robots)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    _, labels = connected_components(csr_matrix(np.asarray(adjacency) != 0), directed=True, connection="strong")
+    return labels
+
+
+def repair(adjacency: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, int]:
+    """Make a graph strongly connected by adding links: while robot 1's strongly connected component is not
+    everyone, link it both ways to the nearest robot of ``points`` (N, n) outside it (ties: the lower numbers).
+    Both ways joins the two components into one, so at most N - 1 pairs are added.
+
+    Returns the repaired adjacency and the number of pairs added."""
+    a = np.array(adjacency, dtype=float)
+    d = _distances(points)
+    added = 0
+    while True:
+        labels = components(a)
+        inside = labels == labels[0]
+        if inside.all():
+            return a, added
+        sub = d[np.ix_(inside, ~inside)]
+        u, v = np.unravel_index(int(np.argmin(sub)), sub.shape)
+        i, j = np.flatnonzero(inside)[u], np.flatnonzero(~inside)[v]
+        a[i, j] = a[j, i] = 1.0
+        added += 1

@@ -14,6 +14,8 @@ measurement         1        robot i's own measured position: ``x_i(k) + v_i(k)`
 actuation           2        robot i's applied input: ``u_i(k) + w_i(k)``, w ~ N(0, σ_u² I), k = 0..K-1
 initial positions   3        ``[robots] initial_positions = {random = ...}`` (robot 0: the team, N × n)
 initial estimates   4        ``[robots] initial_estimates = {random = ...}`` (robot i: agent i's N × n)
+graph               5        ``[graph] kind = "erdos_renyi"`` (robot 0; its seed is ``graph.seed`` if given)
+formation           6        ``[tasks.formation_shape] shape = "random"`` (robot 0, N × n)
 ==================  =======  ==========================================================
 """
 

@@ -177,10 +177,19 @@ def copy_tree(v):
     return v  # str, int, float, bool, datetime: immutable
 
 
+#: Tables whose alternatives exclude each other: an including file's table that names one replaces the included
+#: table instead of merging into it (a ``shape`` where thesis.toml gives ``offsets``; a graph of another kind).
+_WHOLE_TABLES = {"formation_shape": ("shape", "offsets"), "graph": ("kind",)}
+
+
 def _merge(base: dict, over: dict) -> dict:
     out = copy_tree(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
+        names = _WHOLE_TABLES.get(k, ())
+        if (isinstance(v, dict) and isinstance(out.get(k), dict)
+                and any(n in v and v[n] != out[k].get(n) for n in names)):
+            out[k] = copy_tree(v)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = _merge(out[k], v)
         else:
             out[k] = copy_tree(v)
@@ -507,12 +516,7 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True, base_dir: 
             if arr.ndim == 2:
                 arr = np.broadcast_to(_array(arr, (n_robots, n), "robots.initial_estimates"), (n_robots, n_robots, n))
             xhat0 = _array(arr, (n_robots, n_robots, n), "robots.initial_estimates").copy()
-        given = m.tasks.formation_shape.offsets
-        if not isinstance(pos, RandomModel) and len(given) != n_robots:  # which key sets N: the positions
-            raise ScenarioError(f"robots.initial_positions gives {n_robots} robots, but tasks.formation_shape.offsets "
-                                f"gives {len(given)} vertices: one offset per robot")
-        offsets = _array(m.tasks.formation_shape.offsets, (n_robots, n),
-                         f"tasks.formation_shape.offsets (N = {n_robots} robots, dims = {n})")
+        offsets = _formation(m.tasks.formation_shape, n_robots, n, m.seed, random_team=isinstance(pos, RandomModel))
         p = m.tasks.centroid_path
         start = _array(p.start, (n,), "tasks.centroid_path.start")
         goal = _array(p.goal, (n,), "tasks.centroid_path.goal")
@@ -520,7 +524,10 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True, base_dir: 
         fail(str(exc))
 
     g = m.graph
-    if g.kind == "ring":
+    graph_info = {}
+    if g.kind in GENERATED_GRAPHS:
+        a, graph_info = _generated_graph(g, x0, m.seed, fail)
+    elif g.kind == "ring":
         a = graphs.ring(n_robots)
     elif g.kind == "complete":
         a = np.ones((n_robots, n_robots)) - np.eye(n_robots)
@@ -548,13 +555,17 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True, base_dir: 
         a = graphs.from_edges(n_robots, g.edges)
     bad = _unreachable(a.tobytes(), a.shape[0], a.dtype.str)
     if check_graph and bad is not None:
-        fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}")
+        hint = " (graph.strongly_connected = true repairs it)" if g.kind in GENERATED_GRAPHS else ""
+        fail(f"graph is not strongly connected: no path from robot {bad[0] + 1} to robot {bad[1] + 1}{hint}")
 
     try:
         resources.check(f"a run of {steps} steps of {n_robots} robots",
                         resources.run_bytes(n_robots=n_robots, dims=n, steps=steps, n_links=int((a != 0).sum()),
                                             network=_network_active(m), max_delay=min(_max_delay(m), steps),
-                                            record_every=max(1, int(round(0.01 / m.dt)))),
+                                            record_every=resources.estimates_every(
+                                                n_robots=n_robots, dims=n, steps=steps,
+                                                every=m.record_every or max(1, int(round(0.01 / m.dt))),
+                                                given=m.record_every is not None)[0]),
                         hint=f"dt = {m.dt:g} s for {m.duration:g} s")
         net = _network(m.network.model_dump_json(),
                        tuple(f.model_dump_json() for f in m.faults if f.kind in MODEL_FAULTS), a.tobytes(),
@@ -579,4 +590,53 @@ def _resolve(m: ScenarioModel, source: str, check_graph: bool = True, base_dir: 
         path_duration=p.duration, ko=m.gains.observer, k1=m.gains.centroid, k2=m.gains.formation,
         trigger=m.trigger, network=net, actuator=act, detection=det, source=source, trigger_dir=base_dir,
         position_std=m.noise.position_std, input_std=m.noise.input_std,
+        extra={"graph": graph_info} if graph_info else {},
     )
+
+
+#: The graph kinds drawn from a few keys (:mod:`etswarm.maths.graph`'s generators), for teams of any size.
+GENERATED_GRAPHS = ("random_geometric", "knn", "lattice", "erdos_renyi")
+GRAPH_DRAW = 5  # the purpose code of an erdos_renyi draw (etswarm.maths.noise's table)
+FORMATION_DRAW = 6  # the purpose code of a random formation
+
+
+def _generated_graph(g, x0, seed, fail):
+    """A generated graph's adjacency and what summary.json says of it (kind, links, pairs a repair added)."""
+    n_robots, dims = x0.shape
+    points = x0
+    if g.kind == "random_geometric":
+        a = graphs.random_geometric(x0, g.radius)
+    elif g.kind == "knn":
+        if g.k >= n_robots:
+            fail(f"graph.k = {g.k}: each robot has only {n_robots - 1} others")
+        a = graphs.knn(x0, g.k, mutual=g.mutual)
+    elif g.kind == "lattice":
+        if dims not in (2, 3):
+            fail("graph.kind = 'lattice' is a 2-D or 3-D grid: dims = 2 or 3")
+        a, points = graphs.lattice(n_robots, dims), graphs.lattice_points(n_robots, dims)
+    else:
+        rng = np.random.default_rng([int(seed if g.seed is None else g.seed), 0, GRAPH_DRAW, 0])
+        a, points = graphs.erdos_renyi(n_robots, g.p, rng, directed=g.directed), np.arange(n_robots)[:, None] * 1.0
+    added = 0
+    if g.strongly_connected:
+        a, added = graphs.repair(a, points)
+        if added:
+            logger.info("graph %s: %d pairs of robots linked both ways to make it strongly connected", g.kind, added)
+    return a, {"kind": g.kind, "links": int((a != 0).sum()), "repaired_pairs": added}
+
+
+def _formation(f, n_robots: int, dims: int, seed: int, *, random_team: bool) -> np.ndarray:
+    """``tasks.formation_shape``'s ``(N, n)`` offsets [m]: the list given (its length checked against the team's),
+    or a shape (:mod:`etswarm.maths.shapes`)."""
+    if f.shape is not None:
+        from etswarm.maths import shapes
+
+        try:
+            return shapes.offsets(f.shape, n_robots, dims, f.scale,
+                                  lambda: np.random.default_rng([int(seed), 0, FORMATION_DRAW, 0]))
+        except ValueError as exc:
+            raise ScenarioError(f"tasks.formation_shape: {exc}") from None
+    if not random_team and len(f.offsets) != n_robots:  # which key sets N: the positions
+        raise ScenarioError(f"robots.initial_positions gives {n_robots} robots, but tasks.formation_shape.offsets "
+                            f"gives {len(f.offsets)} vertices: one offset per robot")
+    return _array(f.offsets, (n_robots, dims), f"tasks.formation_shape.offsets (N = {n_robots} robots, dims = {dims})")

@@ -113,10 +113,39 @@ class NoiseModel(_Strict):
 class GraphModel(_Strict):
     """``[graph]``: who hears whom (a_ij = 1: robot j sends to robot i, (2.11)); it must be strongly connected."""
 
-    kind: Literal["ring", "adjacency", "edges", "complete"] = F(
-        "ring", description="ring (robot i hears robot i-1), adjacency (the matrix), edges (the list), complete")
+    kind: Literal["ring", "adjacency", "edges", "complete", "random_geometric", "knn", "lattice", "erdos_renyi"] = F(
+        "ring", description="ring (robot i hears robot i-1), adjacency (the matrix), edges (the list), complete; "
+                            "for teams of any size: random_geometric (robots within radius of each other's initial "
+                            "position, both ways), knn (each robot hears its k nearest initial positions), lattice "
+                            "(a 2-D or 3-D grid of robots by number, 4 or 6 neighbours, both ways), erdos_renyi "
+                            "(each link with probability p)")
     adjacency: list[list[int]] | None = F(None, description="N x N of 0/1, a_ij = 1: j sends to i (kind adjacency)")
     edges: list[list[int]] | None = F(None, description="[[sender, receiver], ...], robots 1..N (kind edges)")
+    radius: float | None = F(None, gt=0, le=1e9, description="random_geometric: the links' reach [m]")
+    k: int | None = F(None, ge=1, description="knn: how many nearest robots each robot hears")
+    mutual: bool = F(True, description="knn: the nearest hear the robot too (both ways), else directed links only")
+    p: float | None = F(None, gt=0, le=1, description="erdos_renyi: each link's probability")
+    directed: bool = F(True, description="erdos_renyi: each direction drawn on its own, else each pair both ways")
+    seed: int | None = F(None, ge=0, lt=2**63, description="erdos_renyi: its draw's seed (default: the run's seed)")
+    strongly_connected: bool = F(
+        False, description="repair a generated graph that is not strongly connected: while robot 1's strongly "
+                           "connected component is not the team, link it both ways to the nearest robot outside "
+                           "(initial positions; lattice and erdos_renyi: grid cells or robot numbers); the pairs "
+                           "added are logged and in summary.json. Off: such a graph is refused")
+
+    @model_validator(mode="after")
+    def _parameters_of_its_kind(self):
+        need = {"random_geometric": "radius", "knn": "k", "erdos_renyi": "p"}
+        if self.kind in need and getattr(self, need[self.kind]) is None:
+            raise ValueError(f"graph.kind = {self.kind!r} needs graph.{need[self.kind]}")
+        for key, kind in (("radius", "random_geometric"), ("k", "knn"), ("p", "erdos_renyi"),
+                          ("seed", "erdos_renyi")):
+            if getattr(self, key) is not None and self.kind != kind:
+                raise ValueError(f"graph.{key} is for graph.kind = {kind!r}, not {self.kind!r}")
+        if self.strongly_connected and self.kind in ("ring", "complete", "adjacency", "edges"):
+            raise ValueError(f"graph.strongly_connected repairs a generated graph; a {self.kind!r} graph is given "
+                             "as it is")
+        return self
 
 
 class PathModel(_Strict):
@@ -129,9 +158,22 @@ class PathModel(_Strict):
 
 
 class FormationModel(_Strict):
-    """``[tasks.formation_shape]``: the desired formation as each robot's offset from the centroid."""
+    """``[tasks.formation_shape]``: the desired formation as each robot's offset from the centroid: the offsets,
+    or a shape of any size."""
 
-    offsets: list[list[float]] = F(description="one vertex offset per robot, [[x, y], ...] in robot order [m]")
+    offsets: list[list[float]] | None = F(None, description="one vertex offset per robot, [[x, y], ...] in robot "
+                                                            "order [m]")
+    shape: Literal["circle", "grid", "sphere", "random"] | None = F(
+        None, description="instead of offsets: robots 1..N in order on a circle (x-y plane), a near-square or "
+                          "near-cubic grid, a sphere (3-D, the Fibonacci lattice) or drawn in a cube, centred")
+    scale: float = F(1.0, gt=0, le=1e9, description="the shape's size: a circle's or sphere's radius, a grid's "
+                                                    "spacing, a random cube's half side [m]")
+
+    @model_validator(mode="after")
+    def _offsets_or_shape(self):
+        if (self.offsets is None) == (self.shape is None):
+            raise ValueError("give offsets or a shape (not both)")
+        return self
 
 
 class TasksModel(_Strict):
@@ -387,6 +429,12 @@ class ScenarioModel(_Strict):
     duration: float = F(description="how long the run lasts [s] (K = duration / dt steps, K + 1 samples)")
     seed: int = F(0, ge=0, lt=2**63, description="every random draw of a run comes from it")
     tolerance: float = F(1e-2, gt=0, description='"converged": every final controlled error below this [m]')
+    record_every: int | None = F(
+        None, ge=1, description="keep every agent's estimate of the team (the (K/every + 1) x N x N x n series of "
+                                "timeseries.npz and the recording) every this many steps; default about 100 Hz of "
+                                "simulated time (50 Hz from etswarm simulate, the recording's frames), kept sparser "
+                                "with a warning where it would pass a quarter of the memory budget; given here, "
+                                "such a run is refused instead")
     robots: RobotsModel = F(description="the team's initial state")
     graph: GraphModel = F(GraphModel(), description="who hears whom")
     tasks: TasksModel = F(description="the centroid and formation tasks")
