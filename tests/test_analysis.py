@@ -87,6 +87,29 @@ def test_sparse_lambda_m_equals_dense(monkeypatch):
     assert sparse == pytest.approx(dense, abs=1e-8)
 
 
+@pytest.mark.parametrize("gains", [dict(ko=3, k1=1, k2=1, s1=1, s2=1), dict(ko=2, k1=0.8, k2=0.8, s1=1, s2=1),
+                                   dict(ko=10, k1=1.7, k2=0.4, s1=0, s2=1), dict(ko=2, k1=0.6, k2=1.9, s1=1, s2=1)])
+def test_lambda_m_of_a_large_team_equals_the_whole_matrixs(monkeypatch, gains):
+    """Above the dense limit λ_M comes from the robot blocks (K_c = kc I) or the matrix-free operator
+    (otherwise); both against the eigenvalues of the literal (2.51) matrix, decomposed whole."""
+    rng = np.random.default_rng(4)
+    for a in (graph.knn(rng.normal(size=(20, 2)), 2, mutual=False), graph.erdos_renyi(20, 0.2, rng)):
+        a, _ = graph.repair(a, np.arange(20.0)[:, None])
+        whole = np.linalg.eigvals(analysis.error_matrix(a, 1, dense=True, **gains)).real.max()
+        monkeypatch.setattr(analysis, "DENSE_LIMIT", 10)
+        assert analysis.lambda_max(a, **gains) == pytest.approx(whole, abs=1e-8)
+        monkeypatch.setattr(analysis, "BLOCK_DENSE_LIMIT", 5)  # each block by ARPACK
+        assert analysis.lambda_max(a, **gains) == pytest.approx(whole, abs=1e-8)
+        monkeypatch.undo()
+        v = rng.normal(size=400)
+        np.testing.assert_allclose(analysis.error_operator(a, **gains).matvec(v),
+                                   analysis.error_matrix(a, 1, **gains) @ v, atol=1e-12)
+    blocks = [analysis.robot_block(a, j, ko=3.0, kc=1.0).toarray() for j in range(20)]
+    whole = np.linalg.eigvals(analysis.error_matrix(a, 1, ko=3, k1=1, k2=1, s1=1, s2=1, dense=True))
+    union = np.concatenate([np.linalg.eigvals(b) for b in blocks])
+    assert np.abs(np.sort_complex(np.round(whole, 8)) - np.sort_complex(np.round(union, 8))).max() < 1e-6
+
+
 @pytest.mark.parametrize("n_robots,dims,tasks_on", [(2, 1, (1, 1)), (4, 2, (1, 1)), (5, 3, (1, 0)), (7, 2, (0, 1))])
 def test_dense_matrices_equal_the_sparse_ones_bit_for_bit(n_robots, dims, tasks_on):
     """The dense assembly (no scipy) and the sparse one give the same entries, zeros' signs included."""

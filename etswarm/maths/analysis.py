@@ -28,6 +28,8 @@ DENSE_MEMORY_LIMIT = 3 * 2**30
 #: equation (2.73) is solved (its cost grows as N⁶); above it λ_M comes from the sparse eigen-solver and the
 #: rest is reported as not computed, with why.
 ANALYZE_DENSE_LIMIT = 900
+#: Largest team whose robot blocks (:func:`robot_block`) are decomposed dense; ARPACK above.
+BLOCK_DENSE_LIMIT = 64
 
 
 def kc_row(n_robots: int, dims: int, j: int, *, k1: float, k2: float, s1: int, s2: int) -> np.ndarray:
@@ -100,6 +102,60 @@ def error_matrix(adjacency, dims: int, *, ko: float, k1: float, k2: float, s1: i
     return m.tocsr()
 
 
+def error_operator(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int):
+    """``L̃c`` of (2.51) at ``dims = 1`` as a matrix-free operator (``N² × N²``, a scipy ``LinearOperator``),
+    equal to :func:`error_matrix`'s product: the estimation errors ``E`` (N × N, row i agent i's) go to
+    ``-(k_o L E + k_o diag(E) + E K_c^T - 1 d^T)`` with ``d_j = K_{c,j}^T e^j``, where ``K_c = s1 k1 P + s2 k2
+    (I - P)``, ``P = 1 1^T / N`` (the rows (2.48): ``J2† J2 = I - P``). A product costs O(N² (deg + 1))
+    instead of the sparse matrix's O(N³) entries, which is what makes λ_M of hundreds of robots quick."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator
+
+    lap = sp.csr_matrix(laplacian(adjacency))
+    n = lap.shape[0]
+    a, b = s1 * k1, s2 * k2
+
+    def matvec(v):
+        e = np.asarray(v).reshape(n, n)
+        mean = e.mean(axis=1, keepdims=True)  # P e^i
+        kc_e = b * e + (a - b) * mean  # row i: K_c e^i
+        d = np.diagonal(kc_e)  # d_j = (K_c e^j)_j
+        out = ko * (lap @ e) + kc_e - d[None, :]
+        out[np.diag_indices(n)] += ko * np.diagonal(e)
+        return -out.ravel()
+
+    return LinearOperator((n * n, n * n), matvec=matvec, dtype=float)
+
+
+def robot_block(adjacency, j: int, *, ko: float, kc: float):
+    """The block of ``L̃c`` (2.51) that moves every agent's error of robot j, when ``K_c = kc I`` (``s1 k1 = s2
+    k2``: (2.48) with ``J2† J2 = I - 1 1^T / N``): ``M_j = -(k_o L + kc I) + (kc 1 - k_o e_j) e_j^T`` (N × N,
+    sparse). Row (i, j) of (2.51) is then ``-k_o (L E)_ij - k_o δ_ij E_jj - kc (E_ij - E_jj)``: column j of
+    ``E`` only, so the spectrum of ``L̃c`` is the union of the N blocks' and λ_M the largest of theirs."""
+    import scipy.sparse as sp
+
+    n = np.asarray(adjacency).shape[0]
+    a0 = -(ko * sp.csr_matrix(laplacian(adjacency)) + kc * sp.identity(n, format="csr"))
+    col = np.full(n, kc)
+    col[j] -= ko
+    return (a0 + sp.csr_matrix((col, (np.arange(n), np.full(n, j))), shape=(n, n))).tocsr()
+
+
+def block_lambda_max(adjacency, j: int, *, ko: float, kc: float) -> float:
+    """``max Re λ`` of :func:`robot_block` ``j``: dense up to N = :data:`BLOCK_DENSE_LIMIT`, else ARPACK on the
+    sparse block (its eigenvalues do not cluster the way the N blocks' do in the whole ``N² × N²`` matrix)."""
+    import scipy.sparse.linalg
+
+    m = robot_block(adjacency, j, ko=ko, kc=kc)
+    if m.shape[0] <= BLOCK_DENSE_LIMIT:
+        return float(np.linalg.eigvals(m.toarray()).real.max())
+    try:
+        vals = scipy.sparse.linalg.eigs(m, k=1, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12)
+    except scipy.sparse.linalg.ArpackNoConvergence as exc:  # pragma: no cover - solver dependent
+        raise AnalysisError(f"the sparse eigen-solver did not converge for lambda_M (robot {j + 1}'s block)") from exc
+    return float(vals.real.max())
+
+
 def dense_bytes(n_robots: int) -> int:
     """Memory for a dense reduced (``N² × N²``) eigen-analysis, workspace included [bytes]."""
     return 6 * 8 * n_robots**4
@@ -127,7 +183,10 @@ def lambda_max(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int) 
                      .real.max())
     import scipy.sparse.linalg
 
-    m = error_matrix(adjacency, 1, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2)
+    if s1 * k1 == s2 * k2:
+        logger.info("lambda_M for N=%d by its %d robot blocks", n_robots, n_robots)
+        return max(block_lambda_max(adjacency, j, ko=ko, kc=s2 * k2) for j in range(n_robots))
+    m = error_operator(adjacency, ko=ko, k1=k1, k2=k2, s1=s1, s2=s2)
 
     logger.info("lambda_M for N=%d by sparse eigen-solver", n_robots)
     try:
