@@ -82,6 +82,43 @@ def run_bytes(*, n_robots: int, dims: int, steps: int, n_links: int, network: bo
     return history + kept + state + net
 
 
+#: The share of the budget the kept estimates, ``(K/every + 1) x N x N x n``, may take before they are kept sparser.
+ESTIMATES_SHARE = 0.25
+#: By default (no ``record_every`` in the scenario) they are also kept sparser past this size [bytes]: a large
+#: team's 100 Hz series would take minutes to write and gigabytes of disk.
+ESTIMATES_DEFAULT_MAX = 256 * 2**20
+
+
+def estimates_bytes(*, n_robots: int, dims: int, steps: int, every: int) -> int:
+    """The kept estimates of every agent, every ``every`` steps [bytes]."""
+    return (steps // max(every, 1) + 1) * n_robots * n_robots * dims * 8
+
+
+def estimates_every(*, n_robots: int, dims: int, steps: int, every: int, given: bool = False) -> tuple[int, str | None]:
+    """The period [steps] at which a run keeps every agent's estimates, and a line saying why when it is not
+    ``every``: a series past :data:`ESTIMATES_SHARE` of the budget is kept sparser (``given``: a scenario's
+    ``record_every``, refused instead with the figure)."""
+    share = ESTIMATES_SHARE * budget_bytes()
+    frame = n_robots * n_robots * dims * 8  # one row of the series
+    need = estimates_bytes(n_robots=n_robots, dims=dims, steps=steps, every=every)
+    room = share if given or 2 * frame > ESTIMATES_DEFAULT_MAX else min(share, ESTIMATES_DEFAULT_MAX)
+    if need <= room:
+        return every, None
+    if given or room < 2 * frame:
+        fits = (f"; record_every = {-(-steps // (int(share // frame) - 1))} or more fits" if share >= 2 * frame
+                else "")
+        raise ResourceError(
+            f"keeping every agent's estimates every {every} steps would need about {fmt(need)} of memory, more than "
+            f"{ESTIMATES_SHARE:.0%} of the budget of {fmt(budget_bytes())}{fits} (set {ENV} or --memory-budget to "
+            "change the budget)")
+    sparse = max(every, -(-steps // (int(room // frame) - 1)))
+    kept = estimates_bytes(n_robots=n_robots, dims=dims, steps=steps, every=sparse)
+    limit = (f"{ESTIMATES_SHARE:.0%} of the memory budget ({fmt(budget_bytes())})" if room == share
+             else f"the default's {fmt(ESTIMATES_DEFAULT_MAX)}")
+    return sparse, (f"every agent's estimates are kept every {sparse} steps, not {every}: at {every} they would need "
+                    f"{fmt(need)}, more than {limit}; kept: {fmt(kept)} (scenario key record_every)")
+
+
 def expected_seconds(*, n_robots: int, dims: int, steps: int) -> float:
     """A rough batch-engine wall time of a run [s], to announce long ones."""
     return steps * n_robots * n_robots * dims * NS_PER_UNIT * 1e-9

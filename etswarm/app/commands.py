@@ -62,7 +62,7 @@ def simulate(args) -> int:
              "update: later runs load it at once) ...")
 
     try:
-        run = api.simulate(scn, progress=bar, record_every=every, on_slow_start=None if args.quiet else compiling)
+        run = api.simulate(scn, progress=bar, record_every=scn.model.record_every or every, on_slow_start=None if args.quiet else compiling)
     finally:
         bar.close()
     res = run._result

@@ -11,11 +11,15 @@ folders, sweeps and the viewer read.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from etswarm import resources
 from etswarm.maths.metrics import new_aggregates, record_steps
+
+logger = logging.getLogger(__name__)
 
 #: Estimates are kept every this many seconds of simulated time (about 100 Hz) unless told otherwise.
 XHAT_EVERY_S = 0.01
@@ -99,8 +103,14 @@ class Recorder:
         self.dn_hist = np.zeros((rows, n_robots))
         self.thr_hist = np.zeros((rows, n_robots))
         self.missed_hist = np.zeros(rows, dtype=np.int64)
+        given = scn.model.record_every
         if record_every is None:
-            record_every = max(1, int(round(XHAT_EVERY_S / scn.dt)))
+            record_every = given or max(1, int(round(XHAT_EVERY_S / scn.dt)))
+        if keep_history and record_every:  # (the scenario checked its own record_every against the budget)
+            record_every, why = resources.estimates_every(n_robots=n_robots, dims=dims, steps=n_steps,
+                                                          every=record_every, given=given == record_every)
+            if why:
+                logger.warning("%s", why)
         self.rec_every = record_every if keep_history else 0
         n_rec = n_steps // self.rec_every + 1 if self.rec_every else 0
         self.xhat_rec = np.zeros((n_rec, n_robots, n_robots, dims))
