@@ -142,7 +142,10 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                     continue
                 for q in range(out_ptr[i], out_ptr[i + 1]):
                     if net is None:
-                        netlinks.hold(out_links[q], k, xhat[i], held, held_stamp, counters)
+                        if det is None:  # every link of i holds last[i]: the observer reads it there
+                            netlinks.mark(out_links[q], k, held_stamp, counters)
+                        else:
+                            netlinks.hold(out_links[q], k, xhat[i], held, held_stamp, counters)
                     else:
                         netlinks.send(out_links[q], k, b, xhat[i], True, delay, jitter, loss, burst, has_burst,
                                       ge_bad, blocked, uni, link_dst, down, restart, held, held_stamp, pend_val,
@@ -190,7 +193,10 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
             for i in range(n_agents):
                 if down[i, k]:
                     copy_rows(xhat, i, frozen, i)
-        advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
+        if net is None and med is None and det is None:  # a perfect network: each link holds its sender's last
+            advance(xhat, ids, xm, last, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app, link_src)
+        else:
+            advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
         if det is not None:
             detection.accommodate(dt, ko, ids, det_r, det_alarm, gone, det_params, det_latched, det_bhat, u_app)
         if net is not None:  # a crashed agent computes nothing; its robot follows the crash policy

@@ -90,23 +90,45 @@ def observer_rate(xhat, ids, x_own, held, in_ptr, uhat, ko, out):
 
 
 @njit(cache=True, error_model="numpy")
-def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out):
+def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out, src=None):
     """Sub-steps 3-4 of docs/how-it-is-computed.md for each agent, fused: (2.43), (2.57), then forward Euler of the estimate.
 
     ``xhat`` is advanced in place; ``u_out[m]`` receives agent m's applied
     input ``u_i(t, ^i x̂)`` [m/s]. The same numbers as :func:`estimated_inputs`
     followed by :func:`observer_rate` and ``xhat += dt * rate``, in one pass.
+    The consensus sums of :func:`bracket` are accumulated link by link over the
+    whole estimate (contiguous rows, the same additions in the same order), which
+    is what keeps a large team's step fast. ``src`` (E,) int64, if given: link e's
+    held value is row ``src[e]`` of ``held`` (the batch engine on a perfect network
+    passes each sender's last broadcast, ``last``, and its links' senders: every
+    link of a sender holds that same value, so it is read instead of copied).
     """
     n_agents, n_robots, dims = xhat.shape
+    size = n_robots * dims
+    acc = np.empty(size)  # (flat rows: contiguous loops, the same numbers)
+    mean_x = np.empty(dims)
+    mean_f = np.empty(dims)
     for m in range(n_agents):
         i = ids[m]
-        e0 = in_ptr[m]
-        e1 = in_ptr[m + 1]
-        for d in range(dims):
-            mean_x, mean_f = task_means(xhat, m, offsets, d)
-            for j in range(n_robots):
-                u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x, mean_f, offsets[j, d], xhat[m, j, d])
-                r = rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko)
+        xm = xhat[m].reshape(size)
+        for q in range(size):
+            acc[q] = 0.0
+        for e in range(in_ptr[m], in_ptr[m + 1]):
+            if src is None:
+                h = held[e].reshape(size)
+            else:
+                h = held[src[e]].reshape(size)
+            for q in range(size):
+                acc[q] += h[q] - xm[q]
+        for d in range(dims):  # (each dimension's means read that dimension only, none of it updated yet)
+            mean_x[d], mean_f[d] = task_means(xhat, m, offsets, d)
+        for j in range(n_robots):
+            for d in range(dims):
+                q = j * dims + d
+                c = acc[q]
+                if j == i:
+                    c += x_own[m, d] - xm[q]
+                u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x[d], mean_f[d], offsets[j, d], xm[q])
                 if j == i:
                     u_out[m, d] = u
-                xhat[m, j, d] = euler(xhat[m, j, d], dt, r)
+                xm[q] = euler(xm[q], dt, rate(ko, c, u))

@@ -99,14 +99,23 @@ def link_state(net: Network | None, n_steps: int, n_robots: int, dims: int, link
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def hold(e, k, value, held, held_stamp, counters):
-    """A broadcast stamped ``k`` on link ``e`` of a perfect network: sent, delivered and held by the receiver
-    at once (usable in this same step). ``value`` (N, n) is the sender's estimate [m]."""
+def mark(e, k, held_stamp, counters) -> bool:
+    """A broadcast stamped ``k`` on link ``e`` of a perfect network, counted sent and delivered at once; False
+    (nothing counted) for an index that is not a link."""
     if not 0 <= e < counters.shape[0]:
-        return  # (numba does not check bounds: an index from a message is checked before use, and here again)
+        return False  # (numba does not check bounds: an index from a message is checked before use, and here again)
     counters[e, SENT] += 1
     counters[e, DELIVERED] += 1
     held_stamp[e] = k
+    return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def hold(e, k, value, held, held_stamp, counters):
+    """A broadcast stamped ``k`` on link ``e`` of a perfect network: sent, delivered and held by the receiver
+    at once (usable in this same step). ``value`` (N, n) is the sender's estimate [m]."""
+    if not mark(e, k, held_stamp, counters):
+        return
     for j in range(value.shape[0]):
         for d in range(value.shape[1]):
             held[e, j, d] = value[j, d]
