@@ -46,6 +46,7 @@ nav:
       - Your own trigger: guide/plugins.md
       - Robots that are not points: guide/robots.md
       - The shared medium: guide/channel.md
+      - Big teams: guide/big-teams.md
       - The live view: guide/live-view.md
   - Reference:
       - Scenario keys: reference/scenario.md
