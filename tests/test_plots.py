@@ -193,3 +193,32 @@ def test_compare_shades_every_fault_and_labels_runs_by_their_config(tmp_path):
         _image(path)
         assert legend[:2] == ["thesis", "faults-cut"] and "cut link 1->2 (faults-cut)" in legend
     plt.close("all")
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_crowd_of_robots_is_drawn_without_a_legend_per_robot_or_a_scribbled_polygon(tmp_path, dims):
+    """N = 40: one legend entry for the team's paths and its points at a few instants, no polygon through all."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    n, k = 40, 50
+    x = np.cumsum(rng.normal(scale=0.05, size=(k, n, dims)), axis=0)
+    ts = {"t": np.arange(k) * 0.01, "x": x, "desired_centroid": x.mean(axis=1)}
+    summary = {"name": "crowd", "trigger": "periodic", "tasks": "both", "n_robots": n}
+    seen = {}
+    plots._save, save = (lambda fig, path: seen.setdefault("fig", fig) and path), plots._save
+    try:
+        plots.paths(ts, summary, tmp_path / "paths.png")
+    finally:
+        plots._save = save
+    fig = seen["fig"]
+    texts = [t.get_text() for leg in [*fig.legends, *(ax.get_legend() for ax in fig.axes)] if leg
+             for t in leg.get_texts()]
+    assert f"robots 1..{n} (colour by number)" in texts and not any(t.startswith("robot ") for t in texts)
+    assert "the team at a few instants" in texts and "the team as the formation's polygon" not in texts
+    grey = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_color() == "0.35"]
+    assert grey == []
+    fig.savefig(tmp_path / "crowd.png")
+    _image(tmp_path / "crowd.png")
+    plt.close(fig)

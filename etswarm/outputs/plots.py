@@ -68,9 +68,19 @@ def _log(ax, axis="y"):
     getattr(ax, f"{axis}axis").set_minor_locator(LogLocator(subs=(2.0, 5.0)))
 
 
+CROWD = 14  # more robots than this: no entry per robot in a legend, no polygon joining them all
+
+
+def _robot_label(i, n):
+    """Robot i's legend entry, or for a crowd one entry for all of them (on the first)."""
+    if n <= CROWD:
+        return f"robot {i + 1}"
+    return f"robots 1..{n} (colour by number)" if i == 0 else None
+
+
 def _legend(ax, n=0, **kw):
     """A legend beside the axes (it covers no data); none for a crowd of entries."""
-    if n <= 14 and ax.get_legend_handles_labels()[0]:
+    if n <= CROWD and ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8,
                   ncol=2 if n > 8 else 1, **kw)
 
@@ -243,8 +253,9 @@ def paths(ts, summary, path, instants=4):
     order = np.arange(n)  # the formation's polygon: its vertices in the order formation_shape lists them
     fig = _figure((9.5, 7), right=0.74, left=0.08, bottom=0.08, top=0.94)
     ax = fig.subplots()
+    crowd = n > CROWD
     for i, c in enumerate(cols):
-        ax.plot(x[:, i, 0], x[:, i, 1], color=c, lw=1, label=f"robot {i + 1}")
+        ax.plot(x[:, i, 0], x[:, i, 1], color=c, lw=0.5 if crowd else 1, label=_robot_label(i, n))
     if c_on and "desired_centroid" in ts:
         dc = ts["desired_centroid"]
         ax.plot(dc[:, 0], dc[:, 1], "k--", lw=1, label="desired centroid")
@@ -252,6 +263,10 @@ def paths(ts, summary, path, instants=4):
     ks = np.linspace(0, x.shape[0] - 1, instants).astype(int) if x.shape[0] else []
     span = np.ptp(x[:, :, :2].reshape(-1, 2), axis=0).max() if x.size else 1.0
     for s, k in enumerate(ks):
+        if crowd:  # (a polygon through hundreds of robots is a scribble: the team as points)
+            ax.scatter(x[k, :, 0], x[k, :, 1], s=6, color="0.2", zorder=3,
+                       label="the team at a few instants" if s == 0 else None)
+            continue
         poly = x[k, np.r_[order, order[:1]], :2]
         ax.plot(poly[:, 0], poly[:, 1], color="0.35", lw=0.9, alpha=0.8,
                 label="the team as the formation's polygon" if s == 0 else None)
@@ -273,7 +288,7 @@ def paths(ts, summary, path, instants=4):
     ax.margins(0.05 + 0.02 * (span == 0))
     ax.set_title(_title(summary, "Paths"), fontsize=9)
     ax.grid(True, alpha=0.3)
-    _legend(ax, n + 3)
+    _legend(ax, 4 if crowd else n + 3)
     return _save(fig, path)
 
 
@@ -298,16 +313,24 @@ def _paths_3d(ts, summary, path, instants):
     ax3 = fig.add_subplot(grid[0], projection="3d")
     axy, axz = fig.add_subplot(grid[1]), fig.add_subplot(grid[2])
     ks = np.linspace(0, x.shape[0] - 1, instants).astype(int) if x.shape[0] else []
+    crowd = n > CROWD
+    lw = 0.5 if crowd else 1
     for i, c in enumerate(cols):
-        ax3.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], color=c, lw=1, label=f"robot {i + 1}")
-        axy.plot(x[:, i, 0], x[:, i, 1], color=c, lw=1)
-        axz.plot(x[:, i, 0], x[:, i, 2], color=c, lw=1)
+        ax3.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], color=c, lw=lw, label=_robot_label(i, n))
+        axy.plot(x[:, i, 0], x[:, i, 1], color=c, lw=lw)
+        axz.plot(x[:, i, 0], x[:, i, 2], color=c, lw=lw)
     if c_on and "desired_centroid" in ts:
         dc = ts["desired_centroid"]
         ax3.plot(dc[:, 0], dc[:, 1], dc[:, 2], "k--", lw=1, label="desired centroid")
         axy.plot(dc[:, 0], dc[:, 1], "k--", lw=1)
         axz.plot(dc[:, 0], dc[:, 2], "k--", lw=1)
     for s, k in enumerate(ks):  # the formation's polygon in grey: no robot has that colour
+        if crowd:  # (as in paths: the team as points)
+            ax3.scatter(x[k, :, 0], x[k, :, 1], x[k, :, 2], s=4, color="0.2",
+                        label="the team at a few instants" if s == 0 else None)
+            axy.scatter(x[k, :, 0], x[k, :, 1], s=4, color="0.2", zorder=3)
+            axz.scatter(x[k, :, 0], x[k, :, 2], s=4, color="0.2", zorder=3)
+            continue
         poly = x[k, np.r_[order, order[:1]], :]
         ax3.plot(poly[:, 0], poly[:, 1], poly[:, 2], color="0.35", lw=0.9,
                  label="the team as the formation's polygon" if s == 0 else None)
