@@ -339,3 +339,29 @@ def test_serve_web_serves_the_live_run_on_loopback_and_stops_on_ctrl_c(tmp_path)
         proc.stdout.close()
         proc.stderr.close()
         e2e.kill_tagged(run_id)
+
+
+def test_a_large_teams_recording_shows_one_agents_view_unless_asked(tmp_path):
+    """N = 40: by default agent 1's estimates only (not N² points a frame); --view-agent 7 shows agent 7's,
+    'all' every agent's; a robot that is not in the team is one line and exit 2, before the run."""
+    cfg = tmp_path / "crowd.toml"
+    cfg.write_text('include = "swarm-64"\nduration = 0.2\n[robots.initial_positions]\nrandom = "uniform"\n'
+                   'count = 40\nlow = -4.0\nhigh = 4.0\n')
+    seen = {}
+    for name, extra in (("default", []), ("seven", ["--view-agent", "7"]), ("all", ["--view-agent", "all"])):
+        out = tmp_path / name
+        proc = subprocess.run(e2e.ETSWARM.split() + ["simulate", str(cfg), "--no-plots", "--out", str(out),
+                                                     "--quiet", *extra], capture_output=True, text=True, timeout=180)
+        assert proc.returncode == 0, proc.stderr
+        rec = Recording(out / "recording.rrd")
+        seen[name] = {e for e in rec.rows if e.startswith("world/estimates/")}
+        assert all(rec.instances[e] == 40 * rec.rows[e] for e in seen[name])  # each frame: the whole team
+        assert rec.rows["world/robots/40/true"] > 0
+    assert seen["default"] == {"world/estimates/1"}
+    assert seen["seven"] == {"world/estimates/7"}
+    assert seen["all"] == {f"world/estimates/{i}" for i in range(1, 41)}
+    bad = subprocess.run(e2e.ETSWARM.split() + ["simulate", str(cfg), "--out", str(tmp_path / "bad"),
+                                                "--view-agent", "41"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "etswarm: error: --view-agent must be a robot 1..40 or 'all', got 41"]
+    assert not (tmp_path / "bad").exists()

@@ -69,7 +69,8 @@ def record(argv) -> int:
                                 headless=args.headless)
     if rec is not None:
         until = None if args.until is None else int(round(args.until / scn.dt))
-        rerun_log.log_run(scn, ts, rec, every=procargs.rerun_every(args, scn.dt), until=until)
+        rerun_log.log_run(scn, ts, rec, every=procargs.rerun_every(args, scn.dt), until=until,
+                          view_agent=args.view_agent)
     return 0
 
 

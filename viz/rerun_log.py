@@ -5,7 +5,8 @@ Entities (robots 1..N, links ``j-i``; 3-D archetypes when the scenario is 3-D, 2
 - the world: ``world/robots/<i>/true`` (one colour per robot, labelled), ``world/robots/<i>/trail`` (the
   last second of its path), ``world/robots/crashed`` (a ring on each robot whose agent is gone),
   ``world/desired/centroid`` and ``world/desired/formation`` (the desired polygon, when those tasks are on),
-  ``world/estimates/<i>`` (where agent i believes every robot is, faded, logged by agent i);
+  ``world/estimates/<i>`` (where agent i believes every robot is, faded; every agent's up to 32 robots, else
+  agent 1's, or ``--view-agent I``'s);
 - the network, between the robots' current positions: ``world/network/links`` every link of the graph,
   ``world/network/cut`` the links a cut or partition blocks now, ``world/network/messages/<fate>`` each
   broadcast on each link it travels, in the frame after what happened to it (``delivered``,
@@ -187,9 +188,10 @@ class ViewerOptions:
     stop at the process's ``main``)."""
 
     def __init__(self, *, connect=None, spawn=False, serve=False, headless=False, part=None, save=None,
-                 every=1, background=False):
+                 every=1, background=False, view_agent=None):
         self.connect, self.spawn, self.serve, self.headless = connect, spawn, serve, headless
         self.part, self.save, self.every, self.background = part, save, every, background
+        self.view_agent = view_agent
 
     @classmethod
     def of(cls, args, dt: float) -> "ViewerOptions":
@@ -198,7 +200,8 @@ class ViewerOptions:
         # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
         return cls(connect=args.rerun_connect, spawn=args.spawn, serve=args.serve, headless=args.headless,
                    part=getattr(args, "rerun_part", None), save=args.save, every=procargs.rerun_every(args, dt),
-                   background=getattr(args, "mode", "lockstep") == "realtime")
+                   background=getattr(args, "mode", "lockstep") == "realtime",
+                   view_agent=getattr(args, "view_agent", None))
 
 
 def process_logger(opts: ViewerOptions, run_id: str, scn):
@@ -210,7 +213,8 @@ def process_logger(opts: ViewerOptions, run_id: str, scn):
         return None
     rec = open_stream(run_id, n_robots=scn.n_robots, dims=scn.dims, save=save, connect=opts.connect,
                       spawn=opts.spawn, serve=opts.serve, headless=opts.headless)
-    return RunLogger(rec, scn, every=opts.every, background=opts.background) if rec is not None else None
+    return (RunLogger(rec, scn, every=opts.every, background=opts.background, view_agent=opts.view_agent)
+            if rec is not None else None)
 
 
 def merge_parts(parts: list[Path], out: Path, run_id: str, n_robots: int, dims: int = 2) -> Path | None:
@@ -240,13 +244,15 @@ class RunLogger:
     ``background`` the work is done by a sender thread at a low priority (a realtime process's clock and
     ticks never wait for rerun)."""
 
-    def __init__(self, rec, scn, *, every: int, background: bool = False):
+    def __init__(self, rec, scn, *, every: int, background: bool = False, view_agent=None):
+        from etswarm.app.procargs import view_agents
         from etswarm.maths import graph as graphs
 
         self.rec = rec
         self.scn = scn
         self.every = every
         self.n = scn.n_robots
+        self.view = view_agents(view_agent, self.n)  # whose estimates it shows (N² points a frame for all)
         self.d3 = scn.dims >= 3
         self.col = colours(self.n)
         self.faded = self.col.copy()
@@ -339,7 +345,8 @@ class RunLogger:
             rec.log(f"world/robots/{i + 1}/true", P.from_fields(colors=self.col[i], labels=str(i + 1), radii=0.08,
                                                                  show_labels=True), static=True)
             rec.log(f"world/robots/{i + 1}/trail", L.from_fields(colors=self.col[i], radii=0.01), static=True)
-            rec.log(f"world/estimates/{i + 1}", P.from_fields(colors=self.faded[i], radii=0.05), static=True)
+            if i in self.view:
+                rec.log(f"world/estimates/{i + 1}", P.from_fields(colors=self.faded[i], radii=0.05), static=True)
             rec.log(f"errors/estimation/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"robot {i + 1} [m]"),
                     static=True)
             rec.log(f"messages/per_second/{i + 1}", rr.SeriesLines(colors=self.col[i], names=f"robot {i + 1} [1/s]"),
@@ -457,7 +464,7 @@ class RunLogger:
         self._network(ks, p, fired, k_first)
         for f, xh in enumerate(xhat or ()):
             if xh is not None:
-                for i in range(n):
+                for i in self.view:
                     self._buf(f"world/estimates/{i + 1}", "points", steps[f], self._p(xh[i]))
         self._broadcasts(k_first, fired, dn, thr)
         while self.next_event < len(self.schedule) and self.schedule[self.next_event][0] <= ks[-1]:
@@ -689,11 +696,11 @@ def _schedule_events(scn) -> list:
     return sorted(out, key=lambda e: e[0])
 
 
-def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None) -> None:
+def log_run(scn, ts: dict, rec, *, every: int, until: int | None = None, view_agent=None) -> None:
     """A batch run's recording from its run folder's arrays (``timeseries.npz``): the same entities the
     plant and the agents log live, logged a block of frames at a time (``until``: its steps up to that one
-    only)."""
-    lg = RunLogger(rec, scn, every=every)
+    only; ``view_agent``: whose estimates, ``--view-agent``)."""
+    lg = RunLogger(rec, scn, every=every, view_agent=view_agent)
     lg.static()
     t = ts["t"]
     n = t.size if until is None else min(t.size, int(until) + 1)

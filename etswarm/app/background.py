@@ -29,7 +29,8 @@ def wanted_wait(flag: bool) -> bool:
     return flag or os.environ.get("ETSWARM_WAIT", "") not in ("", "0")
 
 
-def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, every: int | None = None) -> int | None:
+def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, every: int | None = None,
+          view_agent=None) -> int | None:
     """Start the detached process that writes ``run_dir``'s figures (with ``plots``, in ``formats``) and its
     recording (to ``record``, a frame every ``every`` steps); its pid, or None if it could not start (the
     caller then writes them itself)."""
@@ -42,6 +43,7 @@ def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, 
         cmd += ["--plots", "--format", *formats]
     if record:
         cmd += ["--record", str(record)] + (["--rerun-every", str(every)] if every else [])
+        cmd += ["--view-agent", str(view_agent)] if view_agent is not None else []
     env = procargs.child_env()
     stopping.single_threaded_maths(env)
     marker = out / PENDING
@@ -79,6 +81,7 @@ def main(argv=None) -> int:
     p.add_argument("--format", nargs="+", default=["png"])
     p.add_argument("--record", default=None)
     p.add_argument("--rerun-every", type=int, default=None)
+    p.add_argument("--view-agent", default=None)
     args = p.parse_args(argv)
     out = Path(args.run_dir)
     failed = []
@@ -87,7 +90,7 @@ def main(argv=None) -> int:
         if args.record:
             from etswarm.app.launch import viewers
 
-            recorder = viewers.record_run(out, save=args.record, every=args.rerun_every)
+            recorder = viewers.record_run(out, save=args.record, every=args.rerun_every, view_agent=args.view_agent)
         if args.plots:
             failed += _draw(out, args.format)
         if recorder is not None and recorder.wait() != 0:

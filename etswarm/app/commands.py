@@ -42,6 +42,7 @@ def simulate(args) -> int:
         _say(f"etswarm: {' and '.join(real)} faults happen to real links between hosts: the batch engine has none "
              "(etswarm launch --hosts K applies them)")
     every = procargs.rerun_every(args, scn.dt)
+    procargs.view_agents(args.view_agent, scn.n_robots)  # (a bad --view-agent is one line before the run)
     out = (runfolder.fresh_out(args.out) if args.out
            else runfolder.new_run_dir("runs", f"{scn.name}-{scn.trigger.kind}-{scn.tasks_name}"))
     viewer = viewers.web_viewer(args.serve_web, no_rerun=args.no_rerun, say=_say)
@@ -53,7 +54,8 @@ def simulate(args) -> int:
     if not args.no_rerun and not later:  # started now: its imports overlap the run; it draws once the data is written
         recording = viewers.record_run(out, save=args.save or str(out / "recording.rrd"),
                                        connect=viewer.grpc_url if viewer else args.rerun_connect, spawn=args.spawn,
-                                       serve=args.serve, headless=args.headless, every=every, wait=True)
+                                       serve=args.serve, headless=args.headless, every=every, wait=True,
+                                       view_agent=args.view_agent)
     bar = Progress(dt=scn.dt, enabled=not args.quiet)
 
     def compiling():
@@ -114,7 +116,8 @@ def _outputs_later(out: Path, args, every: int) -> None:
     """The figures and the recording of a batch run whose data is written, by a detached process
     (:mod:`etswarm.app.background`); here, if that process cannot start."""
     record = None if args.no_rerun else (args.save or str(out / "recording.rrd"))
-    pid = background.start(out, plots=not args.no_plots, formats=args.format, record=record, every=every)
+    pid = background.start(out, plots=not args.no_plots, formats=args.format, record=record, every=every,
+                           view_agent=args.view_agent)
     what = " and ".join((["the figures (plots/)"] if not args.no_plots else [])
                         + ([f"the recording ({Path(record).name})"] if record else []))
     if pid is not None:

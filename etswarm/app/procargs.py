@@ -135,7 +135,30 @@ def add_viewer(p: argparse.ArgumentParser, *, zenoh: bool = False) -> None:
     g.add_argument("--rerun-every", type=int, default=None, metavar="K",
                    help="log every K-th step (default: about 100 Hz of simulated time)")
     g.add_argument("--no-rerun", action="store_true", help="no recording at all (not even RUN/recording.rrd)")
+    g.add_argument("--view-agent", default=None, metavar="I",
+                   help="the estimates the recording shows: agent I's view of the team, or 'all' (default: all "
+                        f"up to {VIEW_ALL_MAX} robots, agent 1's for a larger team)")
     p.set_defaults(rerun_connect=None, zenoh_endpoints_allowed=zenoh)
+
+
+VIEW_ALL_MAX = 32  # up to this many robots a recording shows every agent's estimates by default (N² points a frame)
+
+
+def view_agents(value, n_robots: int) -> list[int]:
+    """The 0-based agents whose estimates a recording shows, from ``--view-agent`` (None, ``all`` or 1..N)."""
+    from etswarm.errors import EtswarmError
+
+    if value is None:
+        return list(range(n_robots)) if n_robots <= VIEW_ALL_MAX else [0]
+    if str(value).strip().lower() == "all":
+        return list(range(n_robots))
+    try:
+        i = int(value)
+    except ValueError:
+        raise EtswarmError(f"--view-agent must be a robot 1..{n_robots} or 'all', got {value!r}") from None
+    if not 1 <= i <= n_robots:
+        raise EtswarmError(f"--view-agent must be a robot 1..{n_robots} or 'all', got {i}")
+    return [i - 1]
 
 
 VIEWER_FRAME_S = 0.02  # default frame period of a recording [s of simulated time]: 50 frames a simulated second

@@ -104,7 +104,7 @@ class Recording:
 
 
 def record_run(run_dir, *, save: str, connect: str | None = None, spawn: bool = False, serve: bool = False,
-               headless: bool = False, every: int | None = None, wait: bool = False):
+               headless: bool = False, every: int | None = None, wait: bool = False, view_agent=None):
     """Start the process that makes a batch run's recording from its run folder (``python -m viz record``):
     a ``subprocess.Popen``, or with ``wait`` a :class:`Recording` that draws once told."""
     cmd = [sys.executable, "-m", "viz", "record", str(run_dir), "--save", str(save)]
@@ -113,6 +113,8 @@ def record_run(run_dir, *, save: str, connect: str | None = None, spawn: bool = 
     cmd += ["--spawn"] * spawn + ["--serve"] * serve + ["--headless"] * headless + ["--wait"] * wait
     if every:
         cmd += ["--rerun-every", str(every)]
+    if view_agent is not None:
+        cmd += ["--view-agent", str(view_agent)]
     if not wait:
         return subprocess.Popen(cmd, env=procargs.child_env())
     return Recording(subprocess.Popen(cmd, env=procargs.child_env(), stdin=subprocess.PIPE))
