@@ -205,3 +205,15 @@ def test_the_bundled_big_teams_load_as_their_files_say(name, n, dims, kind, shap
         d = np.linalg.norm(scn.x0[:, None] - scn.x0[None], axis=-1)
         far = (scn.adjacency == 1) & (d > 2.0)
         assert far.sum() <= 2 * scn.extra["graph"]["repaired_pairs"]
+
+
+def test_a_shape_or_a_graph_kind_set_over_a_file_replaces_what_the_file_gives():
+    """--set tasks.formation_shape.shape on the thesis's offsets, graph.kind over a knn graph, an include that
+    names a shape: the new alternative alone, not both (which would be refused)."""
+    circle = scenario.load(THESIS, overrides=['tasks.formation_shape.shape="circle"', "tasks.formation_shape.scale=2.0"])
+    np.testing.assert_allclose(np.linalg.norm(circle.offsets, axis=1), 2.0)
+    ring = scenario.load("swarm-64", overrides=['graph.kind="ring"'])
+    np.testing.assert_array_equal(ring.adjacency, graphs.ring(64))
+    assert scenario.load("swarm-64").model.tasks.formation_shape.offsets is None  # (its include gives offsets)
+    with pytest.raises(ScenarioError, match="values must be at most"):
+        scenario.load("swarm-64", overrides=['tasks.formation_shape.shape="grid"', "tasks.formation_shape.scale=1e9"])

@@ -154,6 +154,8 @@ def _put(data: dict, key: str, value, *, what: str) -> None:
         elif not isinstance(child, dict):
             raise ScenarioError(f"{what} {key}: {p!r} is not a table")
         node = child
+    if len(parts) > 1 and parts[-1] in _WHOLE_TABLES.get(parts[-2], ()) and node.get(parts[-1]) != value:
+        node.clear()  # (--set tasks.formation_shape.shape=circle on a file with offsets: the shape alone)
     node[parts[-1]] = value
 
 
@@ -632,10 +634,11 @@ def _formation(f, n_robots: int, dims: int, seed: int, *, random_team: bool) -> 
         from etswarm.maths import shapes
 
         try:
-            return shapes.offsets(f.shape, n_robots, dims, f.scale,
-                                  lambda: np.random.default_rng([int(seed), 0, FORMATION_DRAW, 0]))
+            off = shapes.offsets(f.shape, n_robots, dims, f.scale,
+                                 lambda: np.random.default_rng([int(seed), 0, FORMATION_DRAW, 0]))
         except ValueError as exc:
             raise ScenarioError(f"tasks.formation_shape: {exc}") from None
+        return _array(off, (n_robots, dims), f"tasks.formation_shape (a {f.shape} of scale {f.scale:g} m)")
     if not random_team and len(f.offsets) != n_robots:  # which key sets N: the positions
         raise ScenarioError(f"robots.initial_positions gives {n_robots} robots, but tasks.formation_shape.offsets "
                             f"gives {len(f.offsets)} vertices: one offset per robot")
