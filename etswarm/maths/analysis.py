@@ -107,7 +107,8 @@ def error_operator(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: i
     equal to :func:`error_matrix`'s product: the estimation errors ``E`` (N × N, row i agent i's) go to
     ``-(k_o L E + k_o diag(E) + E K_c^T - 1 d^T)`` with ``d_j = K_{c,j}^T e^j``, where ``K_c = s1 k1 P + s2 k2
     (I - P)``, ``P = 1 1^T / N`` (the rows (2.48): ``J2† J2 = I - P``). A product costs O(N² (deg + 1))
-    instead of the sparse matrix's O(N³) entries, which is what makes λ_M of hundreds of robots quick."""
+    instead of the sparse matrix's O(N³) entries when ``s1 k1 != s2 k2`` (equal gains split into
+    :func:`robot_block` s instead)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator
 
