@@ -357,6 +357,8 @@ def test_a_large_teams_recording_shows_one_agents_view_unless_asked(tmp_path):
         seen[name] = {e for e in rec.rows if e.startswith("world/estimates/")}
         assert all(rec.instances[e] == 40 * rec.rows[e] for e in seen[name])  # each frame: the whole team
         assert rec.rows["world/robots/40/true"] > 0
+        assert not any(e.startswith("network/links/") for e in [*rec.rows, *rec.static])  # (> 64 links)
+        assert rec.instances["world/network/links"] > 64 * rec.rows["world/network/links"]  # (drawn, all of them)
     assert seen["default"] == {"world/estimates/1"}
     assert seen["seven"] == {"world/estimates/7"}
     assert seen["all"] == {f"world/estimates/{i}" for i in range(1, 41)}

@@ -11,7 +11,7 @@ Entities (robots 1..N, links ``j-i``; 3-D archetypes when the scenario is 3-D, 2
   ``world/network/cut`` the links a cut or partition blocks now, ``world/network/messages/<fate>`` each
   broadcast on each link it travels, in the frame after what happened to it (``delivered``,
   ``delivered_late`` (after a delay), ``lost``, ``cut``, ``stale``, ``dropped``); ``network/links/<j>-<i>/counts``
-  the link's messages so far (sent, delivered, lost, cut, stale, dropped);
+  the link's messages so far (sent, delivered, lost, cut, stale, dropped), up to 64 links;
 - time series: ``errors/estimation/<i>``, ``errors/centroid``, ``errors/formation``,
   ``messages/per_second/<i>`` (robot i's broadcasts per second); realtime runs add
   ``realtime/latency_ms/<j>-<i>``, ``realtime/age_ms/<i>`` (logged by the receiving agent) and
@@ -43,6 +43,7 @@ FLUSH_FRAMES = 50  # frames buffered before a send_columns
 TRAIL_S = 1.0  # seconds of path in each trail
 HEADING_M = 0.3  # the length of a heading arrow in the view [m]
 SLOW_EVERY = 10  # trails and the formation polygon: every SLOW_EVERY-th frame
+LINK_SERIES_MAX = 64  # more links than this: no time series per link (summary.json has every link's counts)
 FLUSH_TIMEOUT_S = 5.0  # a viewer that stopped reading never holds a process longer than this
 FATES = ("delivered", "delivered_late", "lost", "cut", "stale", "dropped")
 FATE_COLOURS = {"delivered": (44, 160, 44, 255), "delivered_late": (31, 119, 180, 255), "lost": (214, 39, 40, 255),
@@ -370,7 +371,7 @@ class RunLogger:
         rec.log("realtime/deadline_misses", rr.SeriesLines(names="deadline misses so far [steps]"), static=True)
         shades = [(127, 127, 127, 255), FATE_COLOURS["delivered"], FATE_COLOURS["lost"], FATE_COLOURS["cut"],
                   FATE_COLOURS["stale"], FATE_COLOURS["dropped"]]
-        for j, i in self.links:
+        for j, i in self.links if len(self.links) <= LINK_SERIES_MAX else ():
             name = link_name(j, i)
             rec.log(f"network/links/{name}/counts", rr.SeriesLines(
                 colors=shades, names=[f"{name} {c} [messages]" for c in COUNT_NAMES]), static=True)
@@ -536,7 +537,7 @@ class RunLogger:
                          np.diff(bounds))
         gone = net.down[:, ks].T if on else np.zeros((nf, self.n), dtype=bool)  # (until the fresh agent starts)
         self._sparse("world/robots/crashed", "points", steps, [p[f][gone[f]] for f in range(nf)], gone.sum(axis=1))
-        for f, counters in counts.items():
+        for f, counters in counts.items() if len(self.links) <= LINK_SERIES_MAX else ():
             for e, (j, i) in enumerate(self.links):
                 self._buf(f"network/links/{link_name(j, i)}/counts", "vector", steps[f], counters[e].astype(float))
 
