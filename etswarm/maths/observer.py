@@ -41,6 +41,31 @@ def bracket(xhat, m, i, j, d, x_own, held, e0, e1):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def brackets(xhat, m, i, x_own, held, e0, e1, src, out):
+    """Every component of agent m's (robot i's) bracket of (2.57), :func:`bracket` for all (j, d) at once, into
+    ``out`` (N n,) flat in (j, d) order: the same additions in the same order, link by link over contiguous
+    rows (what keeps a large team's step fast). ``src`` (E,) int64 or None: link e's held value is row
+    ``src[e]`` of ``held`` (the batch engine on a perfect network passes each sender's last broadcast and its
+    links' senders: every link of a sender holds that same value, so it is read instead of copied)."""
+    dims = xhat.shape[2]
+    size = out.shape[0]
+    xm = xhat[m].reshape(size)
+    for q in range(size):
+        out[q] = 0.0
+    for e in range(e0, e1):
+        if src is None:
+            h = held[e].reshape(size)
+        else:
+            h = held[src[e]].reshape(size)
+        for q in range(size):
+            out[q] += h[q] - xm[q]
+    if 0 <= i < xhat.shape[1]:  # (numba checks no bounds; ``ids`` are the engine's own, checked here again)
+        for d in range(dims):
+            q = i * dims + d
+            out[q] += x_own[m, d] - xm[q]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def rate_component(xhat, m, i, j, d, x_own, held, e0, e1, u, ko):
     """Component (j, d) of ``^i x̂'`` (2.57) for agent m (robot i), given ``u = u_j(t, ^i x̂)_d``."""
     return rate(ko, bracket(xhat, m, i, j, d, x_own, held, e0, e1), u)
@@ -51,15 +76,17 @@ def residuals(xhat, ids, x_own, held, in_ptr, skip, r, norms):
     """Each agent's residual of every robot, the bracket of (2.57) block by block (:func:`bracket`): ``r``
     (M, N, n) [m] and its norms ``norms`` (M, N) [m]; an agent with ``skip[m]`` (gone) gets NaN norms."""
     n_agents, n_robots, dims = xhat.shape
+    acc = np.empty(n_robots * dims)
     for m in range(n_agents):
         if skip[m]:
             for j in range(n_robots):
                 norms[m, j] = np.nan
             continue
+        brackets(xhat, m, ids[m], x_own, held, in_ptr[m], in_ptr[m + 1], None, acc)
         for j in range(n_robots):
             s = 0.0
             for d in range(dims):
-                c = bracket(xhat, m, ids[m], j, d, x_own, held, in_ptr[m], in_ptr[m + 1])
+                c = acc[j * dims + d]
                 r[m, j, d] = c
                 s += c * c
             norms[m, j] = np.sqrt(s)
@@ -96,39 +123,22 @@ def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s
     ``xhat`` is advanced in place; ``u_out[m]`` receives agent m's applied
     input ``u_i(t, ^i x̂)`` [m/s]. The same numbers as :func:`estimated_inputs`
     followed by :func:`observer_rate` and ``xhat += dt * rate``, in one pass.
-    The consensus sums of :func:`bracket` are accumulated link by link over the
-    whole estimate (contiguous rows, the same additions in the same order), which
-    is what keeps a large team's step fast. ``src`` (E,) int64, if given: link e's
-    held value is row ``src[e]`` of ``held`` (the batch engine on a perfect network
-    passes each sender's last broadcast, ``last``, and its links' senders: every
-    link of a sender holds that same value, so it is read instead of copied).
+    The brackets come from :func:`brackets` (``src``: its held rows).
     """
     n_agents, n_robots, dims = xhat.shape
-    size = n_robots * dims
-    acc = np.empty(size)  # (flat rows: contiguous loops, the same numbers)
+    acc = np.empty(n_robots * dims)
     mean_x = np.empty(dims)
     mean_f = np.empty(dims)
     for m in range(n_agents):
         i = ids[m]
-        xm = xhat[m].reshape(size)
-        for q in range(size):
-            acc[q] = 0.0
-        for e in range(in_ptr[m], in_ptr[m + 1]):
-            if src is None:
-                h = held[e].reshape(size)
-            else:
-                h = held[src[e]].reshape(size)
-            for q in range(size):
-                acc[q] += h[q] - xm[q]
+        xm = xhat[m].reshape(n_robots * dims)
+        brackets(xhat, m, i, x_own, held, in_ptr[m], in_ptr[m + 1], src, acc)
         for d in range(dims):  # (each dimension's means read that dimension only, none of it updated yet)
             mean_x[d], mean_f[d] = task_means(xhat, m, offsets, d)
         for j in range(n_robots):
             for d in range(dims):
                 q = j * dims + d
-                c = acc[q]
-                if j == i:
-                    c += x_own[m, d] - xm[q]
                 u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x[d], mean_f[d], offsets[j, d], xm[q])
                 if j == i:
                     u_out[m, d] = u
-                xm[q] = euler(xm[q], dt, rate(ko, c, u))
+                xm[q] = euler(xm[q], dt, rate(ko, acc[q], u))
