@@ -367,3 +367,7 @@ def test_a_large_teams_recording_shows_one_agents_view_unless_asked(tmp_path):
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
         "etswarm: error: --view-agent must be a robot 1..40 or 'all', got 41"]
     assert not (tmp_path / "bad").exists()
+    plan = subprocess.run(e2e.ETSWARM.split() + ["launch", str(cfg), "--print-plan", "--view-agent", "41"],
+                          capture_output=True, text=True, timeout=60)  # (the shell script's plan checks it too)
+    assert plan.returncode == 2 and plan.stderr.strip().splitlines() == [
+        "etswarm: error: --view-agent must be a robot 1..40 or 'all', got 41"] and plan.stdout == ""

@@ -64,7 +64,8 @@ def simulate(args) -> int:
              "update: later runs load it at once) ...")
 
     try:
-        run = api.simulate(scn, progress=bar, record_every=scn.model.record_every or every, on_slow_start=None if args.quiet else compiling)
+        run = api.simulate(scn, progress=bar, record_every=scn.model.record_every or every,
+                           on_slow_start=None if args.quiet else compiling)
     finally:
         bar.close()
     res = run._result
@@ -351,8 +352,9 @@ def channel(args) -> int:
     loads = [None] if args.saturated else _loads(args.load)
     frame = api.frame_bytes(scn)  # the estimate on the wire, and the channel's overhead
     med = medium_.Medium.of(c, frame)
-    if med.problem():
-        raise EtswarmError(med.problem())
+    problem = med.problem()
+    if problem:
+        raise EtswarmError(problem)
     out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"channel-{c.mac}-{args.stations}")
     rows = []
     # saturated: the throughput against the number of stations, up to N; loaded: N stations at each load

@@ -20,11 +20,11 @@ class SharedChannel:
     def __init__(self, scn, frame_bytes: int, links):
         self.scn, self.links, self.frame_bytes = scn, np.asarray(links), frame_bytes
         c = scn.model.channel
-        self.state = shared.state(c, frame_bytes=frame_bytes, dt=scn.dt, n_steps=scn.steps, n_robots=scn.n_robots,
-                                  dims=scn.dims, links=self.links, seed=scn.seed)
-        problem = Medium.of(c, frame_bytes).problem()
+        problem = Medium.of(c, frame_bytes).problem()  # (before a medium that cannot work is built)
         if problem:
             raise scenario.ScenarioError(f"{scn.source}: {problem}")
+        self.state = shared.state(c, frame_bytes=frame_bytes, dt=scn.dt, n_steps=scn.steps, n_robots=scn.n_robots,
+                                  dims=scn.dims, links=self.links, seed=scn.seed)
         e = len(self.links)
         self.frames = np.full(e, -1, dtype=np.int64)
         self._held = np.zeros((e, scn.n_robots, scn.dims))  # (the plant holds nothing: the agents do)

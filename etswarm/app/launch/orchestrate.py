@@ -104,7 +104,8 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     agent_args += ["--no-realtime-priority"] * o.no_realtime_priority
     if o.rerun_every is not None and o.rerun_every < 1:
         raise EtswarmError(f"--rerun-every must be >= 1, got {o.rerun_every}")
-    if o.view_agent is not None:  # (the plant logs the agents' estimates; it checks I against the team)
+    if o.view_agent is not None:  # the plant logs the agents' estimates: I checked against the team now, for
+        procargs.view_agents(o.view_agent, scn.n_robots)  # a launch and for the shell script's plan alike
         plant_args += ["--view-agent", str(o.view_agent)]
     url = o.rerun_connect
     if o.spawn and not o.print_plan:
@@ -134,7 +135,6 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
             observer_set(cred, cred / "observer", plan)
         say(plans.shell_plan(plan), err=False)
         return 0
-    procargs.view_agents(o.view_agent, scn.n_robots)  # (a bad --view-agent is one line before any process)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
     announce(scn, ticks_per_s=LAUNCH_TICKS_PER_S, say=say)
     viewer = viewers.web_viewer(o.serve_web, no_rerun=o.no_rerun, say=say)
