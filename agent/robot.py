@@ -52,10 +52,16 @@ CLOCK_SKEW_S = 3600.0  # a realtime send time further than this from the receive
 
 
 def parse_args(argv=None):
-    p = procargs.Parser("python -m agent", description="One robot of an etswarm run as a Zenoh process.")
+    p = procargs.Parser("python -m agent", description="One robot of an etswarm run as a Zenoh process, or a "
+                                                       "group of robots, each its own Zenoh session.")
     procargs.add_scenario(p)
-    p.add_argument("--id", type=int, required=True, help="robot number, 1..N")
-    procargs.add_transport(p)
+    p.add_argument("--id", type=procargs.robot_ids, required=True, metavar="I|I-J|I,J,...",
+                   help="robot number, 1..N; or the robots of a group (5-8): each its own session, identity and "
+                        "--listen/--credentials (given once per robot, in this order)")
+    procargs.add_transport(p, per_robot=True)
+    p.add_argument("--link", action="append", default=[], metavar="I=ENDPOINT",
+                   help="robot I's session links to ENDPOINT too (a graph neighbour's, with [deployment] "
+                        "peer_links = 'graph'; '{scheme}/' stands for tls/ or tcp/)")
     p.add_argument("--lambda-m", type=float, default=None, help="design-time lambda_M (computed if absent)")
     p.add_argument("--mu", type=float, default=None, help="design-time mu of the Lyapunov trigger (computed if absent)")
     p.add_argument("--timeout", type=procargs.positive_seconds, default=20.0,
@@ -95,13 +101,20 @@ class Options:
     timeout: float = 20.0  # [s] without a message from the plant before it leaves
 
     @classmethod
-    def of(cls, args) -> "Options":
-        return cls(id=args.id, run=args.run, mode=args.mode, timeout=args.timeout)
+    def of(cls, args, rid: int | None = None) -> "Options":
+        """Robot ``rid``'s options (default: the command line's only robot)."""
+        if rid is None:
+            rid = args.id[0] if isinstance(args.id, list) else args.id
+        return cls(id=rid, run=args.run, mode=args.mode, timeout=args.timeout)
 
 
 class Robot:
-    def __init__(self, opts: Options, scn, dsg: Design, port=None):
+    def __init__(self, opts: Options, scn, dsg: Design, port=None, changed: threading.Event | None = None):
         self.opts = opts
+        self.changed = changed  # set when this robot ends (its group's process closes its session at once)
+        # a big team's links (docs/guide/big-teams.md): the plant's and its graph neighbours' only, not a mesh
+        self.peer_links_only = scn.model.deployment.peer_links == "graph"
+        self.peer_links: list = []  # endpoints of the neighbours this robot's session links to (--link)
         self.scn = scn
         self.rid = opts.id  # 1-based on the wire
         self.port = port if port is not None else ZenohPort()
@@ -284,6 +297,8 @@ class Robot:
         if not self.finished.is_set():
             self.exit_code, self.exit_reason = code, reason
             self.finished.set()
+            if self.changed is not None:
+                self.changed.set()
 
     # ------------------------------------------------------------------ the tick
     def _ready(self, counts) -> bool:
@@ -490,37 +505,57 @@ class Robot:
         the plant is alive (its liveliness token), it waits for the init as long as the plant lives. A plant
         that is still loading or compiling its kernels is not a dead one; its own start-up timeout ends the
         run if the others never come."""
-        deadline = time.monotonic() + 3 * self.opts.timeout
-        self.token = None
-        while not self.started.is_set() and not self.finished.is_set():
-            if time.monotonic() > deadline and not (self.token is not None and self.plant_alive):
-                self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
-                break
-            self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
-            with self.lock:
-                heard_all = self.heard >= set(self.in_nb)
-            if self.token is None and heard_all and self.port.reaches_plant():
-                self.token = self.session.liveliness().declare_token(keys.alive(self.run, self.rid))
-                self.startup_s = time.monotonic() - self.t_start
-                logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
+        self.begin_startup()
+        while self.startup_step():
             self.started.wait(HELLO_EVERY_S)
             stopping.check()
-        self.last_activity = time.monotonic()
+
+    def begin_startup(self) -> None:
+        self.deadline = time.monotonic() + 3 * self.opts.timeout
+        self.token = None
+
+    def startup_step(self) -> bool:
+        """One round of :meth:`startup`: a hello, and the liveliness token once ready; False once started (or
+        ended)."""
+        if self.started.is_set() or self.finished.is_set():
+            self.last_activity = time.monotonic()
+            return False
+        if time.monotonic() > self.deadline and not (self.token is not None and self.plant_alive):
+            self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
+            return False
+        self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
+        with self.lock:
+            heard_all = self.heard >= set(self.in_nb)
+        if self.token is None and heard_all and self.port.reaches_plant():
+            self.token = self.session.liveliness().declare_token(keys.alive(self.run, self.rid))
+            self.startup_s = time.monotonic() - self.t_start
+            logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
+        return True
 
     def supervise(self) -> int:
-        next_status = 0.0
         while not self.finished.wait(0.25):
             stopping.check()
-            now = time.monotonic()
-            if now - self.last_activity > self.opts.timeout:
-                self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.opts.timeout} s")
-            if now >= next_status:
-                next_status = now + STATUS_EVERY_S
-                with self.lock:
-                    payload = None if self.finished.is_set() else self.status()
-                if payload is not None:
-                    self.port.put_input(payload)
-        if self.exit_reason:  # the plant's own stop is the plant's to explain; a vanished plant is this agent's
+            self.supervise_step()
+        return self.leave()
+
+    next_status = 0.0
+
+    def supervise_step(self, now: float | None = None) -> None:
+        """One look of :meth:`supervise`: a plant silent too long ends this agent; news goes in a status."""
+        now = time.monotonic() if now is None else now
+        if now - self.last_activity > self.opts.timeout:
+            self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.opts.timeout} s")
+        if now >= self.next_status:
+            self.next_status = now + STATUS_EVERY_S
+            with self.lock:
+                payload = None if self.finished.is_set() else self.status()
+            if payload is not None:
+                self.port.put_input(payload)
+
+    def leave(self) -> int:
+        """The ended agent says why (the plant's own stop is the plant's to explain; a vanished plant is this
+        agent's) and gives its exit status."""
+        if self.exit_reason:
             told = self.exit_reason.startswith("the plant stopped the run")
             logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
         return self.exit_code
@@ -557,65 +592,149 @@ def _wait_for_line() -> str:
     return sys.stdin.readline().strip()
 
 
+def _per_robot(values, ids, flag: str, default=None) -> list:
+    """``flag``'s values, one per robot of ``ids`` (in order), or ``default(rid)`` for each when it is absent."""
+    values = list(values or [])
+    if not values:
+        return [default(r) if default else None for r in ids]
+    if len(values) != len(ids):
+        raise EtswarmError(f"{flag}: give it once per robot of --id {procargs.robot_list(ids)} ({len(ids)}), "
+                           f"got {len(values)}")
+    return values
+
+
+def _links(values, ids) -> dict:
+    """``--link I=ENDPOINT`` as ``{I: [ENDPOINT, ...]}``, each I a robot of this process."""
+    out: dict = {}
+    for v in values:
+        i, sep, ep = str(v).partition("=")
+        try:
+            rid = int(i)
+        except ValueError:
+            rid = None
+        if not sep or not ep or rid not in ids:
+            raise EtswarmError(f"--link {v}: expected I=ENDPOINT with I one of this process's robots "
+                               f"({procargs.robot_list(ids)})")
+        out.setdefault(rid, []).append(ep)
+    return out
+
+
+def _design(args, scn) -> Design:
+    if args.lambda_m is not None and (args.mu is not None or scn.trigger.kind != "lyapunov"):
+        # handed the design quantities by the launcher: no eigen-solve here (a fresh agent starts faster)
+        return Design(lambda_M=args.lambda_m, mu=args.mu, mu_theory=None, lyapunov=None)
+    dsg = design(scn)
+    if args.lambda_m is not None:
+        dsg = Design(lambda_M=args.lambda_m, mu=dsg.mu, mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
+    return dsg
+
+
+def _sessions(args, scn, robots) -> list:
+    """A Zenoh session for each robot of the process, its own identity and access rules on its own port:
+    ``[(robot, session)]``. A session that cannot open closes those already open."""
+    from viz import rerun_log
+
+    ids = args.id
+    creds = _per_robot(args.credentials, ids, "--credentials")
+    listen = _per_robot(args.listen, ids, "--listen", lambda r: f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT + r}")
+    parts = _per_robot(args.rerun_part, ids, "--rerun-part")
+    connect = args.connect or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"]
+    group = []
+    try:
+        for robot, cred, lst, part in zip(robots, creds, listen, parts):
+            ep = startup.endpoints(scn, args.run, acl.agent_role(robot.rid), credentials=cred,
+                                   insecure=args.insecure, listen=[lst], connect=connect + robot.peer_links,
+                                   zenoh_config=args.zenoh_config, gossip_links=not robot.peer_links_only)
+            group.append((robot, startup.open_session(ep, scn, max_message_bytes=sizes.process_limit(
+                robot.sizes.agent()))))
+            # the plant logs every agent's estimates and broadcasts; only a realtime agent has figures of its own
+            if args.mode == "realtime":
+                robot.viz = rerun_log.process_logger(rerun_log.ViewerOptions.of(args, scn.dt, part=part), args.run,
+                                                     scn)
+    except BaseException:
+        for _, session in group:
+            session.close()
+        raise
+    return group
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format=f"agent {args.id}: %(levelname)s %(message)s")
+    who = procargs.robot_list(args.id)
+    logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format=f"agent {who}: %(levelname)s %(message)s")
     stopping.install(sigterm_exit=143)  # (again, for a caller of main(): python -m agent installs it first)
+    changed = threading.Event()
+    group, closed = [], set()
     try:
         if args.run is None:
             raise EtswarmError("--run is required for an agent (the plant prints its run id)")
         keys.check_run_id(args.run)
         scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
-        if not 1 <= args.id <= scn.n_robots:
-            raise EtswarmError(f"--id {args.id}: robots are numbered 1..{scn.n_robots}")
-        if args.lambda_m is not None and (args.mu is not None or scn.trigger.kind != "lyapunov"):
-            # handed the design quantities by the launcher: no eigen-solve here (a fresh agent starts faster)
-            dsg = Design(lambda_M=args.lambda_m, mu=args.mu, mu_theory=None, lyapunov=None)
-        else:
-            dsg = design(scn)
-            if args.lambda_m is not None:
-                dsg = Design(lambda_M=args.lambda_m, mu=dsg.mu, mu_theory=dsg.mu_theory, lyapunov=dsg.lyapunov)
-        robot = Robot(Options.of(args), scn, dsg)
-        from viz import rerun_log
-
+        bad = [r for r in args.id if not 1 <= r <= scn.n_robots]
+        if bad:
+            raise EtswarmError(f"--id {bad[0]}: robots are numbered 1..{scn.n_robots}")
+        if args.standby and len(args.id) > 1:
+            raise EtswarmError("--standby is for the fresh agent of one robot (a crash fault's restart)")
+        dsg = _design(args, scn)
+        robots = [Robot(Options.of(args, rid), scn, dsg, changed=changed) for rid in args.id]
+        for robot in robots:
+            robot.peer_links = _links(args.link, args.id).get(robot.rid, [])
         if args.standby:  # ready: say so (the plant starts the run once it is), sleep until its robot's crash
             print("ready", flush=True)
             if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
-            robot.t_start = time.monotonic()
-        # the plant logs every agent's estimates and broadcasts; only a realtime agent has figures of its own
-        robot.viz = (rerun_log.process_logger(rerun_log.ViewerOptions.of(args, scn.dt), args.run, scn)
-                     if args.mode == "realtime" else None)
-        ep = startup.endpoints(scn, args.run, acl.agent_role(args.id), credentials=args.credentials,
-                               insecure=args.insecure,
-                               listen=args.listen or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT + args.id}"],
-                               connect=args.connect or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"],
-                               zenoh_config=args.zenoh_config)
-        session = startup.open_session(ep, scn, max_message_bytes=sizes.process_limit(robot.sizes.agent()))
+            robots[0].t_start = time.monotonic()
+        group = _sessions(args, scn, robots)
     except startup.SessionFailed as exc:
-        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        print(f"agent {who}: error: {exc}", file=sys.stderr)
         return procargs.EXIT_PORT_TAKEN if exc.taken else 2
     except (EtswarmError, ValueError) as exc:
-        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        print(f"agent {who}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        robot.open(session)
-        # loading (on a fresh install: compiling) the kernels takes a while; the plant sees that this agent is
-        # on its way meanwhile, and waits for it rather than taking it for missing
-        starting = session.liveliness().declare_token(keys.starting(robot.run, robot.rid))
-        robot.local.warm_up()
-        robot.startup()
-        starting.undeclare()
-        if robot.realtime and not args.no_realtime_priority:
+        starting = []
+        for robot, session in group:
+            robot.open(session)
+            # loading (on a fresh install: compiling) the kernels takes a while; the plant sees that this agent
+            # is on its way meanwhile, and waits for it rather than taking it for missing
+            starting.append(session.liveliness().declare_token(keys.starting(robot.run, robot.rid)))
+        for robot in robots:
+            robot.local.warm_up()
+            robot.begin_startup()
+        while any([robot.startup_step() for robot in robots]):  # (every robot's round, then one wait)
+            time.sleep(HELLO_EVERY_S)
+            stopping.check()
+        for token in starting:
+            token.undeclare()
+        if robots[0].realtime and not args.no_realtime_priority:
             got = realtime_priority()
             if got.startswith("no realtime"):
-                print(f"agent {args.id}: {got}: its inputs may be late on a loaded machine", file=sys.stderr)
-        return robot.supervise()
+                print(f"agent {who}: {got}: its inputs may be late on a loaded machine", file=sys.stderr)
+        codes = {}
+        while len(codes) < len(group):
+            changed.wait(0.25)
+            changed.clear()
+            stopping.check()
+            for robot, session in group:
+                if robot.rid in codes:
+                    continue
+                if robot.finished.is_set():
+                    # an ended robot leaves the wire at once (a crash fault: its liveliness token goes, and its
+                    # port is free for its fresh agent), while the others of its process run on
+                    codes[robot.rid] = robot.leave()
+                    session.close()
+                    closed.add(robot.rid)
+                else:
+                    robot.supervise_step()
+        return max(codes.values(), key=lambda c: (c != 0, c))
     except KeyboardInterrupt:
         return 130
     finally:
-        session.close()
+        for robot, session in group:
+            if robot.rid not in closed:
+                session.close()
         if args.credentials:  # a run whose launcher is gone (killed): its credentials go with its processes
             from etswarm.wire import credentials
 
-            credentials.remove_own(args.credentials, whole_run=True)
+            for cred in args.credentials:
+                credentials.remove_own(cred, whole_run=True)

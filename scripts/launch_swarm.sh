@@ -36,10 +36,10 @@ stop_all() {
 }
 trap stop_all INT TERM
 
-echo "launch_swarm: run $RUN: plant on port $PORT, $N agents; observers: ${CRED_DIR:+$CRED_DIR/observer/observer.json5, }$OBSERVE" >&2
+echo "launch_swarm: run $RUN: plant on port $PORT, $N agents in $AGENT_PROCS processes; observers: ${CRED_DIR:+$CRED_DIR/observer/observer.json5, }$OBSERVE" >&2
 "${PLANT_CMD[@]}" &
 plant=$!
-for i in $(seq 1 "$N"); do
+for i in $(seq 1 "$AGENT_PROCS"); do
   eval "cmd=(\"\${AGENT_CMD_$i[@]}\")"
   "${cmd[@]}" &
   pids+=($!)

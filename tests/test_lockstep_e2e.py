@@ -342,13 +342,15 @@ def test_an_agent_that_cannot_start_ends_the_run_quickly(tmp_path, run_id):
 
     plan = launch.make_plan(e2e.THESIS, overrides=["duration=5.0"], out=str(tmp_path / "run"), run_id=run_id,
                             port=e2e.free_port(), plant_args=["--quiet", "--no-plots"])
-    agent_cmd = plan.agent_cmd
+    group_cmd = plan.group_cmd
 
-    def broken(robot):
-        cmd = agent_cmd(robot)
-        return cmd + ["--listen", "tcp/999.999.999.999:1"] if robot == 3 else cmd
+    def broken(robots, **kw):
+        cmd = group_cmd(robots, **kw)
+        if robots == [3]:
+            cmd[cmd.index("--listen") + 1] = "tcp/999.999.999.999:1"
+        return cmd
 
-    plan.agent_cmd = broken
+    plan.group_cmd = broken
     t0 = time.monotonic()
     status = launch.run(plan)
     took = time.monotonic() - t0

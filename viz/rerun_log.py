@@ -195,14 +195,23 @@ class ViewerOptions:
         self.view_agent = view_agent
 
     @classmethod
-    def of(cls, args, dt: float) -> "ViewerOptions":
+    def of(cls, args, dt: float, *, part=None) -> "ViewerOptions":
+        """The options of a process's command line; ``part``: this logger's part file, where a process runs
+        several (an agent process of a group: one per robot), instead of ``--rerun-part``."""
         from etswarm.app import procargs
 
         # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
         return cls(connect=args.rerun_connect, spawn=args.spawn, serve=args.serve, headless=args.headless,
-                   part=getattr(args, "rerun_part", None), save=args.save, every=procargs.rerun_every(args, dt),
+                   part=part if part is not None else _one(getattr(args, "rerun_part", None)), save=args.save, every=procargs.rerun_every(args, dt),
                    background=getattr(args, "mode", "lockstep") == "realtime",
                    view_agent=getattr(args, "view_agent", None))
+
+
+def _one(part):
+    """A process's ``--rerun-part``: one path, or (an agent process, where it may repeat) the first given."""
+    if isinstance(part, list):
+        return part[0] if part else None
+    return part
 
 
 def process_logger(opts: ViewerOptions, run_id: str, scn):

@@ -37,6 +37,16 @@ def _scenario_args(p: argparse.ArgumentParser, *, trigger: bool = True) -> None:
                         "of the machine's memory, or $ETSWARM_MEMORY_BUDGET)")
 
 
+def _group_size(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of agents, got {text!r}") from None
+    if not 1 <= k <= procargs.GROUP_MAX:
+        raise argparse.ArgumentTypeError(f"between 1 and {procargs.GROUP_MAX} agents per process, got {k}")
+    return k
+
+
 def _hosts_count(text: str) -> int:
     try:
         k = int(text)
@@ -102,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--hosts", type=_hosts_count, default=None, metavar="K",
                     help="run the processes on K hosts: network namespaces joined by a bridge (needs root or "
                          "CAP_NET_ADMIN; [deployment] in the scenario says more)")
+    la.add_argument("--agents-per-process", type=_group_size, default=None, metavar="K",
+                    help="run K agents in each agent process, each still its own robot on the wire (its own "
+                         "session, identity and access rules; default: [deployment] agents_per_process, 1)")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
     procargs.add_format(la)

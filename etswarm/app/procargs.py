@@ -61,6 +61,39 @@ def port_number(text: str) -> int:
     return v
 
 
+def robot_ids(text: str) -> list[int]:
+    """An argparse type: the robots of an agent process, 1-based: ``5``, ``5-8`` or ``5,6,9`` (at most
+    :data:`GROUP_MAX`, each once)."""
+    out: list[int] = []
+    try:
+        for part in str(text).split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if b < a or b - a >= GROUP_MAX:
+                raise ValueError
+            out += range(a, b + 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: robots are written 5, 5-8 or 5,6,9") from None
+    if not out or min(out) < 1 or len(set(out)) != len(out) or len(out) > GROUP_MAX:
+        raise argparse.ArgumentTypeError(f"{text!r}: robots are numbered from 1, each once, at most {GROUP_MAX}")
+    return out
+
+
+GROUP_MAX = 1024  # the most agents one process runs ([deployment] agents_per_process)
+
+
+def robot_list(robots) -> str:
+    """``robot_ids``'s text of a list of robots: consecutive runs as ``a-b`` (``[5, 6, 7, 9]`` -> ``5-7,9``)."""
+    parts, run = [], []
+    for r in list(robots) + [None]:
+        if run and (r is None or r != run[-1] + 1):
+            parts.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
+            run = []
+        if r is not None:
+            run.append(r)
+    return ",".join(parts)
+
+
 FIGURE_FORMATS = ("png", "pdf", "svg")  # what --format may ask for (PNG is always written)
 
 
@@ -86,7 +119,9 @@ def add_scenario(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
 
-def add_transport(p: argparse.ArgumentParser) -> None:
+def add_transport(p: argparse.ArgumentParser, *, per_robot: bool = False) -> None:
+    """The Zenoh and security flags of a run process; ``per_robot``: an agent process, which may run a group of
+    robots and then takes ``--listen``, ``--credentials`` and ``--rerun-part`` once per robot."""
     p.add_argument("--run", default=None, help="run id: namespaces every key (default: fresh for the plant)")
     p.add_argument("--zenoh-config", default=str(DEFAULT_SESSION), help="Zenoh JSON5 session file")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
@@ -95,11 +130,15 @@ def add_transport(p: argparse.ArgumentParser) -> None:
                    help="realtime mode: leave the scheduling as it is (by default the clock and the transport's "
                         "threads run at a realtime priority where the OS permits)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
-    p.add_argument("--rerun-part", default=None, metavar="PATH", help="save this process's part of the recording here")
+    p.add_argument("--rerun-part", default=[] if per_robot else None, action="append" if per_robot else "store",
+                   metavar="PATH", help="save this process's part of the recording here"
+                   + (" (once per robot of a group)" if per_robot else ""))
     g = p.add_argument_group("security (one of them)")
-    g.add_argument("--credentials", default=None, metavar="DIR",
+    g.add_argument("--credentials", default=[] if per_robot else None, action="append" if per_robot else "store",
+                   metavar="DIR",
                    help="the run's identities (etswarm credentials): TLS links with mutual authentication and access "
-                        "control derived from the graph")
+                        "control derived from the graph" + (" (once per robot of a group, each its own folder)"
+                                                            if per_robot else ""))
     g.add_argument("--insecure", action="store_true", help="plain TCP links, no identities, no access control")
     add_viewer(p, zenoh=True)  # --connect ENDPOINT (Zenoh) or --connect [URL] (rerun), --save, --spawn ...
 

@@ -350,6 +350,11 @@ class DeploymentModel(_Strict):
     lease_s: float = F(10.0, gt=0, le=3600, description="Zenoh's link lease: a silent link is dropped after it [s]")
     keep_alive: int = F(4, ge=1, le=100, description="keep-alives sent per lease")
     agent_timeout_s: float = F(10.0, gt=0, le=3600, description="an agent silent this long is declared dead [s]")
+    agents_per_process: int = F(1, ge=1, le=1024, description="agents run by each agent process (each still its "
+                                "own robot on the wire: its own session, identity and access rules)")
+    peer_links: Literal["mesh", "graph"] = F(
+        "mesh", description="mesh: every process links to every other (Zenoh's gossip, N(N-1)/2 links); graph: an "
+                            "agent links to the plant and its graph neighbours only (a big team)")
 
 
 class ThresholdModel(_Strict):

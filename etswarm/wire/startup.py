@@ -19,13 +19,15 @@ class Endpoints:
     connect: list
     rules: dict | None
     zenoh_config: str
+    gossip_links: bool = True  # False: links only to the endpoints given (``[deployment] peer_links = "graph"``)
 
 
 def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bool, listen, connect,
-              zenoh_config: str) -> Endpoints:
+              zenoh_config: str, gossip_links: bool = True) -> Endpoints:
     """The endpoints of ``role``'s process: TLS with the identities in ``credentials`` and the access rules of
     its role, or plain TCP with ``insecure`` (one of the two). ``listen`` and ``connect`` are endpoints with the
-    scheme written as ``{scheme}`` (``"{scheme}/127.0.0.1:7448"``). Every setting is checked here (EtswarmError
+    scheme written as ``{scheme}`` (``"{scheme}/127.0.0.1:7448"``); ``gossip_links`` False: the process links to
+    ``connect`` only, never to a peer it hears of (a big team's agents, ``[deployment] peer_links``). Every setting is checked here (EtswarmError
     or ValueError, one line)."""
     from etswarm.wire import acl, credentials as creds, transport
 
@@ -40,9 +42,9 @@ def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bo
     listen = [e.format(scheme=scheme) for e in listen]
     connect = [e.format(scheme=scheme) for e in connect]
     rules = acl.for_process(scn, run, role) if tls else None
-    transport.session_config(zenoh_config, listen=listen, connect=connect, tls=tls,
-                             access_control=rules)  # (a bad endpoint or setting is said now)
-    return Endpoints(scheme, tls, listen, connect, rules, zenoh_config)
+    transport.session_config(zenoh_config, listen=listen, connect=connect, tls=tls, access_control=rules,
+                             gossip_links=gossip_links)  # (a bad endpoint or setting is said now)
+    return Endpoints(scheme, tls, listen, connect, rules, zenoh_config, gossip_links)
 
 
 def open_session(ep: Endpoints, scn, *, max_message_bytes: int | None = None):
@@ -54,7 +56,7 @@ def open_session(ep: Endpoints, scn, *, max_message_bytes: int | None = None):
     try:
         return transport.open_session(ep.zenoh_config, listen=ep.listen, connect=ep.connect, tls=ep.tls,
                                       access_control=ep.rules, lease_s=dep.lease_s, keep_alive=dep.keep_alive,
-                                      max_message_bytes=max_message_bytes)
+                                      max_message_bytes=max_message_bytes, gossip_links=ep.gossip_links)
     except Exception as exc:  # zenoh raises ZError for a taken port or a bad endpoint
         taken = transport.port_taken(exc)
         where = ep.listen[0] if ep.listen else "?"

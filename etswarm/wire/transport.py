@@ -12,13 +12,15 @@ from threading import get_ident
 
 def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
                    access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None,
-                   max_message_bytes: int | None = None):
+                   max_message_bytes: int | None = None, gossip_links: bool = True):
     """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides, and for
     a secure run its TLS links (:func:`etswarm.wire.credentials.tls`) and access control (:mod:`etswarm.wire.acl`);
     ``lease_s``/``keep_alive``: how long a silent link lives and how many keep-alives a lease holds
     (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing);
     ``max_message_bytes``: the largest message the process takes (:mod:`etswarm.wire.sizes`), Zenoh's
-    defragmentation limit (a longer message is dropped while it is reassembled, before it costs its memory)."""
+    defragmentation limit (a longer message is dropped while it is reassembled, before it costs its memory);
+    ``gossip_links`` False: no link to a peer gossip tells of, only to ``connect`` (retried quickly: a neighbour
+    that starts later is linked within :data:`PEER_RETRY` ms, and one that restarts is linked again)."""
     import json
 
     import zenoh
@@ -34,6 +36,9 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if not gossip_links:
+        conf.insert_json5("scouting/gossip/autoconnect", "{router: [], peer: []}")
+        conf.insert_json5("connect/retry", PEER_RETRY)
     if tls is not None:
         for ep in [*listen, *connect]:
             if not str(ep).startswith("tls/"):
@@ -44,9 +49,12 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     return conf
 
 
+PEER_RETRY = "{period_init_ms: 50, period_max_ms: 1000, period_increase_factor: 2}"  # [ms] (see session_config)
+
+
 def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | None = None,
                  access_control: dict | None = None, lease_s: float | None = None, keep_alive: int | None = None,
-                 max_message_bytes: int | None = None):
+                 max_message_bytes: int | None = None, gossip_links: bool = True):
     """Open a Zenoh session (peer, loopback, multicast scouting off by the session file).
 
     Zenoh's receiving runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment sets it):
@@ -60,7 +68,7 @@ def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | 
 
     return zenoh.open(session_config(config_path, listen=listen, connect=connect, tls=tls,
                                      access_control=access_control, lease_s=lease_s, keep_alive=keep_alive,
-                                     max_message_bytes=max_message_bytes))
+                                     max_message_bytes=max_message_bytes, gossip_links=gossip_links))
 
 
 RUNTIME = "(rx: (worker_threads: 1))"  # Zenoh's runtime settings (RON), see open_session

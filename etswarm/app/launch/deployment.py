@@ -61,9 +61,11 @@ def deployment_guide(config, scn, hosts_spec, plan_kw: dict, *, insecure: bool =
     lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) else a for a in ["python", "-m", *plant]))
     for n in names:
         lines.append(f"# on host {n} (${where.var(n)}):")
-        for r in layout[n]:
-            lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) else a
-                                  for a in ["python", "-m", *plan.agent_cmd(r)[2:]]) + " &")
+        for g in plan.groups:
+            if where.host_of(g[0]) == n:
+                lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) and "=tls/$" not in a
+                                      and "=tcp/$" not in a else a
+                                      for a in ["python", "-m", *plan.group_cmd(g)[2:]]) + " &")
     lines += ["# 6. check the mesh came up: the plant's progress bar starts once every agent is in; an agent",
               "#    that cannot reach the plant says so and exits 2; `ss -tn state established '( sport = :"
               f"{plan.port} )'` on the plant host lists one link per agent"]

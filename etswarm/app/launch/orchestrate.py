@@ -43,6 +43,7 @@ class LaunchOptions:
     no_realtime_priority: bool = False
     agent_timeout: float | None = None  # [s]; None: [deployment] agent_timeout_s
     hosts: object = None  # K, or [deployment] hosts
+    agents_per_process: int | None = None  # None: [deployment] agents_per_process
     quiet: bool = False
     no_plots: bool = False
     format: list = dataclasses.field(default_factory=lambda: ["png"])
@@ -95,6 +96,10 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
 
         hosts.require_admin()
         hosts.plan_hosts(scn.n_robots, hosts_spec, dep_model.plant)  # (a wrong layout is said now)
+    if o.agents_per_process is not None and not (isinstance(o.agents_per_process, int)
+                                                 and 1 <= o.agents_per_process <= procargs.GROUP_MAX):
+        raise EtswarmError(f"agents_per_process must be a whole number 1..{procargs.GROUP_MAX}, got "
+                           f"{o.agents_per_process!r}")
     agent_timeout = o.agent_timeout if o.agent_timeout is not None else dep_model.agent_timeout_s
     plant_args = ["--agent-timeout", str(agent_timeout), "--format", ",".join(o.format), "--verdict-by-launcher"]
     plant_args += ["--no-realtime-priority"] * o.no_realtime_priority + ["--quiet"] * o.quiet
@@ -117,7 +122,7 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
                    agent_args=agent_args, connect=o.connect,
                    rerun_url=None if url is None else (viewers.VIEWER_URL if url == "default" else url),
                    rerun_serve=o.serve, rerun_save=o.save, rerun_every=o.rerun_every, rerun_off=o.no_rerun,
-                   mode=o.mode)
+                   mode=o.mode, agents_per_process=o.agents_per_process)
     if o.insecure:
         say("etswarm: --insecure: plain TCP links, no identities, no access control: any process that reaches an "
             "endpoint reads and writes the run")

@@ -12,6 +12,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from etswarm import scenario
 from etswarm.app import procargs
 from etswarm.app.launch.ports import pick_ports, ports_needed
@@ -44,6 +46,20 @@ class Plan:
     credentials: str | None = None  # the run's identities (a private directory); None: --insecure
     dims: int = 2  # the scenario's (the recording's blueprint is 3-D for a 3-D run)
     deployment: object = None  # etswarm.app.hosts.Deployment: the processes on hosts in namespaces (--hosts)
+    agents_per_process: int = 1  # robots each agent process runs ([deployment] agents_per_process)
+    peers: dict = field(default_factory=dict)  # robot -> its graph neighbours (peer_links = "graph"); {}: a mesh
+
+    @property
+    def groups(self) -> list[list[int]]:
+        """The robots of each agent process: consecutive robots, :attr:`agents_per_process` at most, never two
+        hosts' robots in one process."""
+        out: list[list[int]] = []
+        for r in range(1, self.n_robots + 1):
+            if out and len(out[-1]) < self.agents_per_process and self.address(out[-1][0]) == self.address(r):
+                out[-1].append(r)
+            else:
+                out.append([r])
+        return out
 
     def address(self, who) -> str:
         """Where ``"plant"`` or 1-based robot ``who`` listens: its host's address, else loopback."""
@@ -73,7 +89,8 @@ class Plan:
         agents = range(1, self.n_robots + 1) if self.mode == "realtime" else ()  # (their latency and age)
         return {"plant": str(d / "plant.rrd"), **{i: str(d / f"agent-{i}.rrd") for i in agents}}
 
-    def _viz_args(self, who) -> list[str]:
+    def _viz_args(self, who, robots=()) -> list[str]:
+        """The rerun flags of the plant (``who`` ``"plant"``) or of the agent process of ``robots``."""
         out = []
         if self.rerun_off or (who != "plant" and self.mode != "realtime"):  # (the plant logs the agents' reports)
             return out
@@ -81,8 +98,9 @@ class Plan:
             out.append("--serve")
         elif self.rerun_url or self.rerun_serve:
             out += ["--connect", self.rerun_url or "rerun+http://127.0.0.1:9876/proxy"]
-        if who in self.rerun_parts:
-            out += ["--rerun-part", self.rerun_parts[who]]
+        for part in [who] if who == "plant" else robots:
+            if part in self.rerun_parts:
+                out += ["--rerun-part", self.rerun_parts[part]]
         if self.rerun_every:
             out += ["--rerun-every", str(self.rerun_every)]
         return out
@@ -113,7 +131,7 @@ class Plan:
         if self.restarts:  # the plant starts the fresh agents of crash faults with a restart
             cmds = {}
             for r in self.restarts:
-                c = self.on_host(r, self.agent_cmd(r))
+                c = self.on_host(r, self.agent_cmd(r, fresh=True))
                 if "--rerun-part" in c:
                     at = c.index("--rerun-part") + 1
                     c[at] = c[at].replace(".rrd", ".rejoined.rrd")
@@ -123,14 +141,24 @@ class Plan:
             cmd += ["--connect", c]
         return cmd
 
-    def agent_cmd(self, robot: int) -> list[str]:
-        cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", str(robot),
-               "--run", self.run_id, "--listen", f"{self.scheme}/{self.address(robot)}:{self.port + robot}",
-               "--connect", f"{self.scheme}/{self.address('plant')}:{self.port}", "--mode", self.mode,
-               *self._security(robot),
-               "--lambda-m", repr(self.lambda_m),
-               *self.agent_args,
-               *self._viz_args(robot)]
+    def agent_cmd(self, robot: int, *, fresh: bool = False) -> list[str]:
+        """The command of the agent process of one robot; ``fresh``: a crash fault's restart, which links to
+        every graph neighbour itself (with ``peer_links = "graph"``), since the links to its predecessor died."""
+        return self.group_cmd([robot], fresh=fresh)
+
+    def group_cmd(self, robots: list[int], *, fresh: bool = False) -> list[str]:
+        """The command of the agent process of ``robots`` (a group, :attr:`groups`): each robot its own
+        ``--listen`` port, its own ``--credentials`` folder and its own links."""
+        cmd = [sys.executable, "-m", "agent", self.config, *self.scenario_args, "--id", procargs.robot_list(robots),
+               "--run", self.run_id]
+        for r in robots:
+            cmd += ["--listen", f"{self.scheme}/{self.address(r)}:{self.port + r}"]
+        cmd += ["--connect", f"{self.scheme}/{self.address('plant')}:{self.port}", "--mode", self.mode]
+        cmd += [a for r in robots for a in self._security(r)] if self.credentials else ["--insecure"]
+        for r in robots:  # one end of each graph link connects: the later robot, or a fresh agent to all its own
+            cmd += [a for j in self.peers.get(r, ()) if fresh or j < r
+                    for a in ("--link", f"{r}={self.scheme}/{self.address(j)}:{self.port + j}")]
+        cmd += ["--lambda-m", repr(self.lambda_m), *self.agent_args, *self._viz_args("agent", robots)]
         if self.mu is not None:
             cmd += ["--mu", repr(self.mu)]
         return cmd
@@ -138,13 +166,20 @@ class Plan:
 
 def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_id=None, port=None, block=None,
               plant_args=(), agent_args=(), connect=(), rerun_url=None, rerun_serve=False, rerun_save=None,
-              rerun_every=None, rerun_off=False, mode="lockstep", credentials=None) -> Plan:
+              rerun_every=None, rerun_off=False, mode="lockstep", credentials=None,
+              agents_per_process=None) -> Plan:
     """Validate the scenario, compute the design quantities once, choose run id, ports and run folder.
 
     ``block``: the :class:`PortBlock` the run holds; without it the ports are chosen free now (a plan for
-    the shell script, which starts the processes itself)."""
+    the shell script, which starts the processes itself); ``agents_per_process``: robots per agent process
+    (default ``[deployment] agents_per_process``)."""
     scn = scenario.load(config, overrides=overrides, trigger=trigger, tasks=tasks)
     dsg = design(scn)
+    dep = scn.model.deployment
+    peers = {}
+    if dep.peer_links == "graph":  # each robot's neighbours either way: the links its estimates travel
+        a = scn.adjacency != 0
+        peers = {i + 1: [int(j) + 1 for j in np.flatnonzero(a[i] | a[:, i])] for i in range(scn.n_robots)}
     run_id = keys.check_run_id(run_id) if run_id else keys.new_run_id()
     base = block.base if block is not None else pick_ports(port or procargs.DEFAULT_PORT, ports_needed(scn.n_robots),
                                                            explicit=port is not None)
@@ -163,7 +198,8 @@ def make_plan(config, *, trigger=None, tasks=None, overrides=(), out=None, run_i
                 rerun_save=rerun_save if (rerun_save or rerun_url or rerun_serve) else str(Path(out) / "recording.rrd"),
                 rerun_every=rerun_every, rerun_off=rerun_off,
                 restarts=[i + 1 for i in range(scn.n_robots) if scn.network.restart[i].any()], mode=mode,
-                credentials=None if credentials is None else str(credentials))
+                credentials=None if credentials is None else str(credentials),
+                agents_per_process=agents_per_process or dep.agents_per_process, peers=peers)
 
 
 def shell_plan(plan: Plan) -> str:
@@ -172,8 +208,10 @@ def shell_plan(plan: Plan) -> str:
              f"OUT={shlex.quote(plan.out)}", f"CRED_DIR={shlex.quote(plan.credentials or '')}",
              f"OBSERVE={shlex.quote(plan.observe_endpoint)}",
              f"PLANT_CMD=({' '.join(shlex.quote(c) for c in plan.plant_cmd())})"]
-    for i in range(1, plan.n_robots + 1):
-        lines.append(f"AGENT_CMD_{i}=({' '.join(shlex.quote(c) for c in plan.agent_cmd(i))})")
+    groups = plan.groups
+    lines.append(f"AGENT_PROCS={len(groups)}")
+    for i, g in enumerate(groups, start=1):
+        lines.append(f"AGENT_CMD_{i}=({' '.join(shlex.quote(c) for c in plan.group_cmd(g))})")
     merge = plan.merge_cmd()
     lines.append(f"MERGE_CMD=({' '.join(shlex.quote(c) for c in merge)})" if merge else "MERGE_CMD=()")
     return "\n".join(lines)

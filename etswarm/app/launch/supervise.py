@@ -1,4 +1,4 @@
-"""Start a plan's processes (the plant, one agent per robot), wait for the plant, leave no process behind."""
+"""Start a plan's processes (the plant, one agent process per group of robots), wait for the plant, leave no process behind."""
 
 from __future__ import annotations
 
@@ -52,9 +52,10 @@ def run(plan: Plan, *, env=None) -> int:
     closed = Path(plan.parts_closed) if plan.parts_closed else None
     taken = None
     try:
-        for i in range(1, plan.n_robots + 1):
+        groups = plan.groups
+        for g in groups:
             with stopping.held_stops():
-                agents.append(subprocess.Popen(plan.on_host(i, plan.agent_cmd(i)), env=env, start_new_session=True))
+                agents.append(subprocess.Popen(plan.on_host(g[0], plan.group_cmd(g)), env=env, start_new_session=True))
         status = None
         while status is None:
             try:
@@ -65,15 +66,16 @@ def run(plan: Plan, *, env=None) -> int:
                 # every part is complete while the plant still writes its run folder: merge meanwhile
                 # (a session of its own: a Ctrl-C now must not cut the recording short)
                 merging = subprocess.Popen(merge, env=env, start_new_session=True)
-            for i, a in enumerate(agents, start=1):
+            for g, a in zip(groups, agents):
                 if status is None and a.poll() in (2, procargs.EXIT_PORT_TAKEN):
                     # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now.
                     # (An agent that dies later is the plant's to notice, by liveliness, and to record.)
+                    who = f"agent {g[0]}" if len(g) == 1 else f"the agent process of robots {procargs.robot_list(g)}"
                     if a.returncode == procargs.EXIT_PORT_TAKEN:
-                        taken = PortTaken(plan.port + i, f"agent {i}'s")
+                        taken = PortTaken(plan.port + g[0], f"{who}'s")
                         stop([plant], signal.SIGKILL, 5.0)  # nothing ran yet: nothing to save
                     else:
-                        print(f"etswarm: agent {i} could not start (status 2); stopping the run", file=sys.stderr)
+                        print(f"etswarm: {who} could not start (status 2); stopping the run", file=sys.stderr)
                         stop([plant], signal.SIGTERM, 15.0)
                     status = plant.poll() or 1
                     break
