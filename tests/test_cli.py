@@ -188,6 +188,10 @@ def test_hostile_config_values_are_one_line_and_exit_2(tmp_path, sets, needles):
     (["launch", THESIS, "--port", "70000"], ["--port", "65535"]),
     (["launch", THESIS, "--port", "0"], ["--port", "1024"]),
     (["launch", THESIS, "--agent-timeout", "-1"], ["--agent-timeout"]),
+    (["launch", THESIS, "--agents-per-process", "0"], ["--agents-per-process", "between 1 and"]),
+    (["launch", THESIS, "--agents-per-process", "two"], ["--agents-per-process", "number of agents"]),
+    (["launch", THESIS, "--set", "deployment.agents_per_process=0"], ["agents_per_process"]),
+    (["launch", THESIS, "--set", "deployment.peer_links='star'"], ["peer_links"]),
     (["simulate", THESIS, "--memory-budget", "lots"], ["--memory-budget", "not a size"]),
 ])
 def test_hostile_command_lines_are_one_line_and_exit_2(tmp_path, argv, needles):
@@ -204,6 +208,13 @@ def test_hostile_command_lines_are_one_line_and_exit_2(tmp_path, argv, needles):
     ("agent", ["--id", "1", "--timeout", "-1"], ["--timeout"]),
     ("agent", ["--id", "9", "--run", "r"], ["--id 9"]),
     ("agent", ["--id", "1", "--run", "r", "--set", "dt=0"], ["dt"]),
+    ("agent", ["--id", "3-1", "--run", "r"], ["--id", "5-8"]),
+    ("agent", ["--id", "1,1", "--run", "r"], ["--id", "each once"]),
+    ("agent", ["--id", "1-2", "--run", "r", "--insecure", "--listen", "tcp/127.0.0.1:7448"],
+     ["--listen", "once per robot of --id 1-2"]),
+    ("agent", ["--id", "1-2", "--run", "r", "--credentials", "x"], ["--credentials", "once per robot"]),
+    ("agent", ["--id", "1-2", "--run", "r", "--insecure", "--link", "3=tcp/127.0.0.1:7450"], ["--link 3="]),
+    ("agent", ["--id", "1-4", "--run", "r", "--standby"], ["--standby", "one robot"]),
 ])
 def test_the_processes_give_one_line_errors_too(tmp_path, who, argv, needles):
     proc = subprocess.run([sys.executable, "-m", who, str(THESIS), *argv], capture_output=True, text=True,

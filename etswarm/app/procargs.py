@@ -67,8 +67,8 @@ def robot_ids(text: str) -> list[int]:
     out: list[int] = []
     try:
         for part in str(text).split(","):
-            lo, _, hi = part.strip().partition("-")
-            a, b = int(lo), int(hi) if hi else int(lo)
+            lo, dash, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if dash else int(lo)
             if b < a or b - a >= GROUP_MAX:
                 raise ValueError
             out += range(a, b + 1)

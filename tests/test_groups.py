@@ -1,0 +1,102 @@
+"""Several agents per process (docs/guide/big-teams.md): the robot lists of a process, the groups of a plan and
+each group's command line, checked against the graph written out here, without processes."""
+
+import argparse
+import random
+
+import numpy as np
+import pytest
+
+from etswarm import scenario
+from etswarm.app import procargs
+from etswarm.app.launch import plan as plans
+
+import e2e
+
+
+@pytest.mark.parametrize("text,robots", [("5", [5]), ("5-8", [5, 6, 7, 8]), ("1,3-4,9", [1, 3, 4, 9]),
+                                         (" 2 , 7 ", [2, 7])])
+def test_a_process_is_given_its_robots_as_numbers_and_ranges(text, robots):
+    assert procargs.robot_ids(text) == robots
+
+
+@pytest.mark.parametrize("text", ["0", "3-1", "1,1", "1-3,2", "x", "", "1-", "-2", f"1-{procargs.GROUP_MAX + 1}"])
+def test_a_wrong_robot_list_is_refused(text):
+    with pytest.raises(argparse.ArgumentTypeError):
+        procargs.robot_ids(text)
+
+
+def test_a_robot_list_is_written_so_that_it_reads_back():
+    rng = random.Random(3)
+    for _ in range(200):
+        robots = sorted(rng.sample(range(1, 60), rng.randint(1, 20)))
+        text = procargs.robot_list(robots)
+        assert procargs.robot_ids(text) == robots
+        assert text.count(",") == sum(1 for a, b in zip(robots, robots[1:]) if b != a + 1)  # runs, not items
+
+
+def _plan(config=e2e.THESIS, **kw):
+    return plans.make_plan(config, out="run", port=20000, **kw)
+
+
+def test_a_plan_groups_consecutive_robots_k_at_a_time():
+    p = _plan(overrides=["robots.initial_positions={random = 'uniform', count = 10, low = -1.0, high = 1.0}",
+                         "graph.kind='ring'", "tasks.formation_shape={shape = 'circle', scale = 1.0}"],
+              agents_per_process=4)
+    assert p.groups == [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10]]
+    assert _plan().groups == [[1], [2], [3], [4]]  # (the default: one robot a process)
+
+
+def test_a_group_never_spans_two_hosts():
+    class Hosts:  # robots 1..3 on one host, 4..10 on another
+        def address(self, who):
+            return "10.0.0.1" if who in (1, 2, 3) else "10.0.0.2"
+
+        def prefix(self, who):
+            return []
+
+    p = _plan(overrides=["robots.initial_positions={random = 'uniform', count = 10, low = -1.0, high = 1.0}",
+                         "graph.kind='ring'", "tasks.formation_shape={shape = 'circle', scale = 1.0}"],
+              agents_per_process=4)
+    p.deployment = Hosts()
+    assert p.groups == [[1, 2, 3], [4, 5, 6, 7], [8, 9, 10]]
+
+
+def _values(cmd, flag):
+    return [cmd[k + 1] for k, a in enumerate(cmd) if a == flag]
+
+
+def test_each_robot_of_a_group_keeps_its_own_port_and_identity():
+    p = _plan(credentials="/creds", agents_per_process=2)
+    cmd = p.group_cmd([3, 4])
+    assert _values(cmd, "--id") == ["3-4"]
+    assert _values(cmd, "--listen") == ["tls/127.0.0.1:20003", "tls/127.0.0.1:20004"]
+    assert _values(cmd, "--credentials") == ["/creds/agent-3", "/creds/agent-4"]  # never the run's whole set
+    assert _values(cmd, "--connect") == ["tls/127.0.0.1:20000"]
+    insecure = _plan(agents_per_process=2).group_cmd([1, 2])
+    assert insecure.count("--insecure") == 1 and "--credentials" not in insecure
+    assert _values(insecure, "--listen") == ["tcp/127.0.0.1:20001", "tcp/127.0.0.1:20002"]
+    # the shell script starts the same processes: one command per group
+    text = plans.shell_plan(p)
+    assert "AGENT_PROCS=2" in text and "AGENT_CMD_2=" in text and "AGENT_CMD_3=" not in text
+
+
+def test_graph_links_join_each_pair_of_neighbours_once_and_a_fresh_agent_to_all_of_its_own():
+    p = _plan("swarm-64", agents_per_process=4)
+    scn = scenario.load("swarm-64")
+    a = scn.adjacency != 0
+    neighbour_pairs = {(min(i, j) + 1, max(i, j) + 1) for i, j in zip(*np.nonzero(a | a.T))}
+    linked = []
+    for g in p.groups:
+        cmd = p.group_cmd(g)
+        for v in _values(cmd, "--link"):
+            r, ep = v.split("=")
+            assert int(r) in g
+            linked.append(tuple(sorted((int(r), int(ep.rsplit(":", 1)[1]) - 20000))))
+    assert len(linked) == len(set(linked)) and set(linked) == neighbour_pairs  # each pair once, no other
+    assert len(neighbour_pairs) < 64 * 63 // 2 // 10  # (the mesh it replaces is ten times larger)
+    fresh = p.agent_cmd(40, fresh=True)
+    mine = {int(v.rsplit(":", 1)[1]) - 20000 for v in _values(fresh, "--link")}
+    assert mine == {j + 1 for j in np.flatnonzero(a[39] | a[:, 39])}
+    # a mesh run (the default) links by gossip: no --link at all
+    assert "--link" not in _plan(agents_per_process=2).group_cmd([1, 2])
