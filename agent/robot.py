@@ -42,6 +42,9 @@ from etswarm.engine.local import LocalAgent
 logger = logging.getLogger("agent")
 
 HELLO_EVERY_S = 0.02
+# once ready (every in-neighbour heard), an agent says hello this often [s], for neighbours still starting: a
+# team of hundreds saying hello every 20 ms until the init kept both cores busy with hellos alone
+READY_HELLO_EVERY_S = 0.25
 EXIT_PLANT_GONE = 3
 STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
 VANISH_GRACE_S = 0.5  # a vanished plant's own stop message may come this much later [s]
@@ -513,6 +516,7 @@ class Robot:
     def begin_startup(self) -> None:
         self.deadline = time.monotonic() + 3 * self.opts.timeout
         self.token = None
+        self.next_hello = 0.0
 
     def startup_step(self) -> bool:
         """One round of :meth:`startup`: a hello, and the liveliness token once ready; False once started (or
@@ -520,10 +524,19 @@ class Robot:
         if self.started.is_set() or self.finished.is_set():
             self.last_activity = time.monotonic()
             return False
-        if time.monotonic() > self.deadline and not (self.token is not None and self.plant_alive):
-            self._end(EXIT_PLANT_GONE, "start-up timed out (no plant, or a neighbour never said hello)")
+        now = time.monotonic()
+        if now > self.deadline and not self.plant_alive:  # (a live plant ends a start-up that goes wrong)
+            with self.lock:
+                silent = sorted(set(self.in_nb) - self.heard)
+            why = (f"no hello from in-neighbours {silent[:8]}" if silent else
+                   "no plant" if not self.plant_alive else
+                   "the plant is there, its subscriber to this robot's input never matched"
+                   if not self.port.reaches_plant() else "no plant")
+            self._end(EXIT_PLANT_GONE, f"start-up timed out ({why})")
             return False
-        self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
+        if now >= self.next_hello:
+            self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
+            self.next_hello = now + (READY_HELLO_EVERY_S if self.token is not None else 0.0)
         with self.lock:
             heard_all = self.heard >= set(self.in_nb)
         if self.token is None and heard_all and self.port.reaches_plant():

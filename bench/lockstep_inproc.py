@@ -83,6 +83,11 @@ class _Sample:
 
 
 class _Session:
+    class info:  # noqa: N801 - zenoh's attribute name
+        @staticmethod
+        def zid():
+            return "bench"
+
     def liveliness(self):
         return self
 
@@ -107,7 +112,7 @@ def one_run(n, duration):
     plant.open(session)
     agents = []
     for i in range(1, n + 1):
-        a = robot.Robot(robot.parse_args([str(THESIS), "--id", str(i), "--run", "bench"]), scn, dsg)
+        a = robot.Robot(robot.Options.of(robot.parse_args([str(THESIS), "--id", str(i), "--run", "bench"])), scn, dsg)
         a.local.warm_up()
         a.open(session)
         a.heard = set(a.in_nb)

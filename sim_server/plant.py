@@ -224,7 +224,9 @@ class Plant:
                 self.run.finish()  # the main thread ends the run now, not at its next look
 
     # ------------------------------------------------------------------ set-up and the main thread
-    def open(self, session):
+    def open(self, session, token=None):
+        """Subscribe and publish on ``session``; ``token``: the plant's liveliness token if ``main`` declared it
+        already (as soon as the session was open, before the plant's own start-up work)."""
         run = self.run_id
         self.session = session
         self.port.open(session, run, self.scn.n_robots)
@@ -236,7 +238,7 @@ class Plant:
                                                                     history=True)
         self.sub_sessions = session.liveliness().declare_subscriber(keys.all_sessions(run), self.on_session,
                                                                     history=True)
-        self.token = session.liveliness().declare_token(keys.alive(run, "plant"))
+        self.token = token if token is not None else session.liveliness().declare_token(keys.alive(run, "plant"))
 
     def start(self):
         """Wait for every agent's token and for each state publisher to reach its agent, then send init. An
@@ -416,7 +418,6 @@ def main(argv=None) -> int:
     stopping.install()  # (again, for a caller of main(): python -m sim_server installs it before its imports)
     try:
         scn = scenario.load(args.config, overrides=args.overrides, trigger=args.trigger, tasks=args.tasks)
-        dsg = design(scn)
         if args.run is None:
             args.run = keys.new_run_id()
         keys.check_run_id(args.run)
@@ -432,6 +433,15 @@ def main(argv=None) -> int:
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return EXIT_PORT_TAKEN if exc.taken else 2
     except (EtswarmError, ValueError) as exc:
+        print(f"sim_server: error: {exc}", file=sys.stderr)
+        return 2
+    # the agents see the plant is there while it computes the design (seconds for hundreds of robots, longer on
+    # a machine its agents keep busy): a ready agent waits for a live plant, and starts up on its own meanwhile
+    token = session.liveliness().declare_token(keys.alive(args.run, "plant"))
+    try:
+        dsg = design(scn)
+    except (EtswarmError, ValueError) as exc:
+        session.close()
         print(f"sim_server: error: {exc}", file=sys.stderr)
         return 2
     bar = Progress(dt=scn.dt, enabled=not args.quiet, unit="ticks")
@@ -454,7 +464,7 @@ def main(argv=None) -> int:
     status, error, missing = 0, None, []
     t_start = time.monotonic()
     try:
-        plant.open(session)
+        plant.open(session, token)
         plant.real.start()
         plant.execute()
     except RunAborted as exc:

@@ -76,14 +76,15 @@ def test_64_robots_in_16_secure_processes_of_4_equal_the_batch_engine(tmp_path, 
     e2e.assert_no_process_left(run_id)
 
 
-@pytest.mark.parametrize("fault", [
-    '{kind = "crash", robot = 3, at = 0.4, restart = 0.9}',  # robot 4 shares its process
-    '{kind = "crash", robot = 2, at = 0.6, policy = "last"}',  # robot 1 shares its process; 2 never returns
+@pytest.mark.parametrize("fault,links", [
+    # robot 4 shares its process; the fresh agent of 3 links to its neighbours 2 and 4 itself (graph links)
+    ('{kind = "crash", robot = 3, at = 0.4, restart = 0.9}', "graph"),
+    ('{kind = "crash", robot = 2, at = 0.6, policy = "last"}', "mesh"),  # robot 1 shares its process; 2 stays down
 ])
-def test_a_crash_of_one_agent_of_a_group_leaves_the_others_running(tmp_path, run_id, fault):
+def test_a_crash_of_one_agent_of_a_group_leaves_the_others_running(tmp_path, run_id, fault, links):
     """Two robots a process: the crash fault ends one robot's session only; its process partner keeps reporting
     every step (the plant would end the run otherwise), and the run equals the batch engine."""
-    sets = ["duration=1.5", f"faults=[{fault}]"]
+    sets = ["duration=1.5", f"faults=[{fault}]", f"deployment.peer_links='{links}'"]
     proc = e2e.run_launch(tmp_path / "run", run_id, *[a for s in sets for a in ("--set", s)], "--trigger", "always",
                           "--agents-per-process", "2")
     assert proc.returncode == 0, proc.stderr

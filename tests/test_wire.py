@@ -254,10 +254,38 @@ def test_a_layout_matches_nothing_but_its_own_valid_messages():
         assert layout.match(payload[:fired] + bytes([byte]) + payload[fired + 1:]) is None
 
 
+def test_a_large_estimate_layout_matches_nothing_but_its_own_valid_messages():
+    """64 robots in 3-D (checked by numpy, region by region): every byte of the header and tail changed, and
+    values in the array, give exactly what decode() gives."""
+    layout = layouts.estimate_layout(64, 3)
+    a = np.random.default_rng(1).normal(size=(64, 3))
+    payload = layout.encode(7, 20, 5, a)
+    start = payload.index(a.tobytes())
+    end = start + a.nbytes
+    for pos in [*range(start), *range(start, end, 37), *range(end, len(payload))]:
+        for flip in (0x01, 0x80, 0xFF):
+            bad = bytearray(payload)
+            bad[pos] ^= flip
+            bad = bytes(bad)
+            got = layout.match(bad)
+            try:
+                full = wire.decode(bad)
+            except WireError:
+                assert got is None, pos
+                continue
+            if got is not None:
+                assert list(got[:3]) == [full.sender, full.step, full.seq]
+                assert np.array_equal(full.arrays["xhat"], layout.message(got).arrays["xhat"])
+            elif start <= pos < end:  # a changed value matches, unless it is no longer finite
+                assert not np.isfinite(full.arrays["xhat"]).all(), pos
+    assert layout.match(payload) is not None
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_a_layout_never_passes_a_non_finite_value(bad):
-    layout = layouts.estimate_layout(4, 2)
-    a = np.zeros((4, 2))
+@pytest.mark.parametrize("shape", [(4, 2), (64, 3)])  # (the small one checked by a sum, the large by numpy)
+def test_a_layout_never_passes_a_non_finite_value(bad, shape):
+    layout = layouts.estimate_layout(*shape)
+    a = np.zeros(shape)
     a[3, 0] = bad
     payload = layout.encode(1, 2, 3, a)
     assert layout.match(payload) is None

@@ -20,7 +20,7 @@ from etswarm.network import accounting, links as netlinks
 from etswarm.maths import trigger as triggers
 from etswarm.maths.analysis import Design
 from etswarm.maths.observer import advance, residuals
-from etswarm.engine import robots as robot_setup, triggers as trigger_setup
+from etswarm.engine import fastcall, robots as robot_setup, triggers as trigger_setup
 
 
 @njit(cache=True, error_model="numpy")
@@ -176,6 +176,7 @@ class LocalAgent:
                            (self.det_params, *self.det.arrays()) if self.det_on else None,
                            self.act_faults,
                            self.own_robot.kernel_args() if self.own_robot is not None else None)
+        self._tick_call = fastcall.resolve(_tick, (0, True, *self._tick_args))  # (its arguments' types are fixed)
 
     def _init_links(self, scn, robot):
         """The link model of this agent's in-links (docs/guide/faults.md), applied on receipt as the batch engine does."""
@@ -359,7 +360,7 @@ class LocalAgent:
         """
         self._check_step(k, self.scn.steps - 1)
         self._set_own(x_own)
-        _tick(k, deliver, *self._tick_args)
+        self._tick_call(int(k), bool(deliver), *self._tick_args)
         fired = bool(self.fired[0])
         if fired:
             self.broadcasts += 1

@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from etswarm.engine import compiling
+from etswarm.engine import compiling, fastcall
 from etswarm.errors import PluginError
 from etswarm.maths import robots as models
 from etswarm.scenario import plugins
@@ -92,6 +92,7 @@ class Bodies:
         self.state[0] = setup.z
         self.saturated = np.zeros((scn.steps + 1, scn.n_robots), dtype=np.bool_)
         self.saturated_steps = np.zeros(scn.n_robots, dtype=np.int64)
+        self._advance = None
 
     @property
     def z(self) -> np.ndarray:
@@ -101,8 +102,10 @@ class Bodies:
     def step(self, k: int, u, x) -> None:
         """From step k to k+1 under the applied inputs ``u`` (N, n) [m/s]; writes the points into ``x`` (N, n)."""
         s = self.setup
-        models.advance(s.step, s.z, np.ascontiguousarray(u, dtype=np.float64), self.dt, s.params, s.y,
-                       s.saturated)
+        args = (s.step, s.z, np.ascontiguousarray(u, dtype=np.float64), self.dt, s.params, s.y, s.saturated)
+        if self._advance is None:  # (typed once: the step pointer made numba's dispatch cost more than the step)
+            self._advance = fastcall.resolve(models.advance, args)
+        self._advance(*args)
         x[...] = s.y
         self.saturated[k] = s.saturated
         self.saturated_steps += s.saturated

@@ -116,6 +116,15 @@ class Layout:
             else:
                 skip += struct.calcsize(">" + c)
         self._floats = struct.Struct("<" + "".join(floats)) if floats else None
+        # the same check for a large estimate (hundreds of robots) in numpy: (offset, count) of each array
+        self._spans, at = [], 0
+        for f, c in pieces:
+            at += len(f)
+            width = struct.calcsize(">" + c)
+            if c.endswith("s"):
+                self._spans.append((at, width // 8))
+            at += width
+        self._big = sum(n for _, n in self._spans) > BIG_FLOATS
         self.size = self._pack.size
         mask, want = bytearray(), bytearray()
         for f, c in pieces + [(tail, "")]:
@@ -129,6 +138,11 @@ class Layout:
                 mask += bytes(width)
                 want += bytes(width)
         self._mask, self._want = int.from_bytes(mask, "big"), int.from_bytes(want, "big")
+        # the bytes between the arrays, each compared alone: the arrays' own bytes are free, and one integer of
+        # a whole 6 kB estimate cost more than the rest of its check
+        edges = [0] + [e for o, n in self._spans for e in (o, o + 8 * n)] + [len(mask)]
+        self._regions = [(a, b, int.from_bytes(mask[a:b], "big"), int.from_bytes(want[a:b], "big"))
+                         for a, b in zip(edges[::2], edges[1::2]) if b > a]
         self._specialise()
 
     def _bytes(self, a, s: int) -> bytes:
@@ -171,9 +185,16 @@ class Layout:
     def match(self, payload: bytes):
         """The validated values of ``payload`` if it is a message of this layout (arrays as raw bytes,
         bools as bools), else ``None``: then :func:`decode` it."""
-        if len(payload) != self.size or int.from_bytes(payload, "big") & self._mask != self._want:
+        if len(payload) != self.size:
             return None
-        if self._floats is not None:
+        for a, b, mask, want in self._regions:
+            if int.from_bytes(payload[a:b], "big") & mask != want:
+                return None
+        if self._big:
+            for at, n in self._spans:
+                if not np.isfinite(np.frombuffer(payload, "<f8", n, at)).all():
+                    return None  # decode() names it: nonfinite
+        elif self._floats is not None:
             if not all_finite(self._floats.unpack_from(payload)):
                 return None  # decode() names it: nonfinite
         vals = self._values.unpack(payload)
@@ -208,6 +229,7 @@ class Layout:
         return out
 
 
+BIG_FLOATS = 64  # a message of more array values than this is checked finite by numpy (faster above it)
 _ABSENT = object()
 _MAKE = {"int": int, "float": float, "bool": bool}  # a meta value of a layout's type, from what decode read
 
