@@ -50,7 +50,7 @@ def test_a_plan_groups_consecutive_robots_k_at_a_time():
 def test_a_group_never_spans_two_hosts():
     class Hosts:  # robots 1..3 on one host, 4..10 on another
         def address(self, who):
-            return "10.0.0.1" if who in (1, 2, 3) else "10.0.0.2"
+            return "10.0.0.9" if who == "plant" else "10.0.0.1" if who in (1, 2, 3) else "10.0.0.2"
 
         def prefix(self, who):
             return []
@@ -60,6 +60,14 @@ def test_a_group_never_spans_two_hosts():
               agents_per_process=4)
     p.deployment = Hosts()
     assert p.groups == [[1, 2, 3], [4, 5, 6, 7], [8, 9, 10]]
+
+    class RoundRobin(Hosts):  # how --hosts 2 spreads them: odd robots on one host, even on the other
+        def address(self, who):
+            return "10.0.0.9" if who == "plant" else f"10.0.0.{who % 2 + 1}"
+
+    p.deployment = RoundRobin()
+    assert p.groups == [[1, 3, 5, 7], [2, 4, 6, 8], [9], [10]]
+    assert _values(p.group_cmd([1, 3, 5, 7]), "--id") == ["1,3,5,7"]
 
 
 def _values(cmd, flag):

@@ -51,14 +51,16 @@ class Plan:
 
     @property
     def groups(self) -> list[list[int]]:
-        """The robots of each agent process: consecutive robots, :attr:`agents_per_process` at most, never two
-        hosts' robots in one process."""
+        """The robots of each agent process: each host's robots in order, :attr:`agents_per_process` at a
+        time, never two hosts' robots in one process."""
+        open_group: dict = {}  # host address -> its group still filling
         out: list[list[int]] = []
         for r in range(1, self.n_robots + 1):
-            if out and len(out[-1]) < self.agents_per_process and self.address(out[-1][0]) == self.address(r):
-                out[-1].append(r)
-            else:
-                out.append([r])
+            g = open_group.get(self.address(r))
+            if g is None or len(g) == self.agents_per_process:
+                g = open_group[self.address(r)] = []
+                out.append(g)
+            g.append(r)
         return out
 
     def address(self, who) -> str:
