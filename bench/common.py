@@ -15,3 +15,13 @@ def ring_team_overrides(n_robots: int, seed: int = 0) -> list[str]:
     ang = 2 * np.pi * np.arange(n_robots) / n_robots
     offsets = np.c_[1.5 * np.cos(ang), 1.5 * np.sin(ang)].round(6).tolist()
     return [f"robots.initial_positions={pos}", f"tasks.formation_shape.offsets={offsets}"]
+
+
+def free_base(start: int, count: int) -> int:
+    """The first base port from ``start`` (steps of 100) whose ``count`` loopback ports are free now."""
+    from etswarm.app import launch
+
+    b = start
+    while not all(launch.port_free(b + i) for i in range(count)):
+        b += 100
+    return b

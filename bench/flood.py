@@ -19,20 +19,12 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ROOT, THESIS  # noqa: E402
+from common import ROOT, THESIS, free_base  # noqa: E402
 
 from etswarm import scenario  # noqa: E402
-from etswarm.app import launch  # noqa: E402
 from etswarm.wire import credentials, keys, sizes  # noqa: E402
 
 HUGE = 100_000_000  # [bytes]
-
-
-def free_base(start, count):
-    b = start
-    while not all(launch.port_free(b + i) for i in range(count)):
-        b += 100
-    return b
 
 
 def flooder(endpoint, folder, run_id, stop, sent):

@@ -24,16 +24,8 @@ from pathlib import Path
 import psutil
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ROOT  # noqa: E402
+from common import ROOT, free_base  # noqa: E402
 
-from etswarm.app import launch  # noqa: E402
-
-
-def free_base(start, count):
-    b = start
-    while not all(launch.port_free(b + i) for i in range(count)):
-        b += 100
-    return b
 
 
 def links_in(base, count) -> int:

@@ -22,16 +22,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ROOT, THESIS, ring_team_overrides  # noqa: E402
+from common import ROOT, THESIS, ring_team_overrides, free_base  # noqa: E402
 
-from etswarm.app import launch  # noqa: E402
-
-
-def free_base(start, count):
-    b = start
-    while not all(launch.port_free(b + i) for i in range(count)):
-        b += 100
-    return b
 
 
 def runtime(n, duration, extra=()):

@@ -20,20 +20,12 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ROOT, ring_team_overrides  # noqa: E402
+from common import ROOT, ring_team_overrides, free_base  # noqa: E402
 
 from etswarm.engine import batch  # noqa: E402
-from etswarm.app import launch
 from etswarm import scenario
 
 REALTIME = ROOT / "config" / "thesis-realtime.toml"
-
-
-def free_base(start, count):
-    b = start
-    while not all(launch.port_free(b + i) for i in range(count)):
-        b += 100
-    return b
 
 
 def one(n, dt, duration, record=True):
