@@ -147,6 +147,7 @@ class Robot:
         self.exit_reason = None
         self.exit_code = 0
         self.last_activity = time.monotonic()
+        self.next_status = 0.0  # when the next status may go to the plant (monotonic) [s]
         self.seq_input = 0
         self.t_start = time.monotonic()
         self.startup_s = None
@@ -500,26 +501,21 @@ class Robot:
         else:
             self.plant_alive = True
 
-    def startup(self):
-        """Hello on the estimate key until every in-neighbour's hello arrived and the plant's subscriber
-        matches; then declare the liveliness token and keep saying hello until the plant's init.
-
-        The start-up deadline is for a plant or a neighbour that never shows up: once this agent is ready and
-        the plant is alive (its liveliness token), it waits for the init as long as the plant lives. A plant
-        that is still loading or compiling its kernels is not a dead one; its own start-up timeout ends the
-        run if the others never come."""
-        self.begin_startup()
-        while self.startup_step():
-            self.started.wait(HELLO_EVERY_S)
-            stopping.check()
-
     def begin_startup(self) -> None:
+        """Begin the start-up (then :meth:`startup_step` until it says False): hello on the estimate key until
+        every in-neighbour's hello arrived and the plant's subscriber matches; then declare the liveliness token
+        and keep saying hello, less often, until the plant's init.
+
+        The start-up deadline is for a plant that never shows up: while the plant is alive (its liveliness
+        token) this agent waits for the init as long as the plant lives. A plant that is still computing its
+        design, or an agent still loading or compiling its kernels, is not a dead one; the plant's own start-up
+        timeout ends the run if some agent never gets ready."""
         self.deadline = time.monotonic() + 3 * self.opts.timeout
         self.token = None
         self.next_hello = 0.0
 
     def startup_step(self) -> bool:
-        """One round of :meth:`startup`: a hello, and the liveliness token once ready; False once started (or
+        """One round of the start-up: a hello, and the liveliness token once ready; False once started (or
         ended)."""
         if self.started.is_set() or self.finished.is_set():
             self.last_activity = time.monotonic()
@@ -528,10 +524,7 @@ class Robot:
         if now > self.deadline and not self.plant_alive:  # (a live plant ends a start-up that goes wrong)
             with self.lock:
                 silent = sorted(set(self.in_nb) - self.heard)
-            why = (f"no hello from in-neighbours {silent[:8]}" if silent else
-                   "no plant" if not self.plant_alive else
-                   "the plant is there, its subscriber to this robot's input never matched"
-                   if not self.port.reaches_plant() else "no plant")
+            why = f"no hello from in-neighbours {silent[:8]}" if silent else "no plant"
             self._end(EXIT_PLANT_GONE, f"start-up timed out ({why})")
             return False
         if now >= self.next_hello:
@@ -545,16 +538,9 @@ class Robot:
             logger.info("robot %d ready after %.3f s", self.rid, self.startup_s)
         return True
 
-    def supervise(self) -> int:
-        while not self.finished.wait(0.25):
-            stopping.check()
-            self.supervise_step()
-        return self.leave()
-
-    next_status = 0.0
-
     def supervise_step(self, now: float | None = None) -> None:
-        """One look of :meth:`supervise`: a plant silent too long ends this agent; news goes in a status."""
+        """One look at a running agent (its process's main loop, four times a second): a plant silent too long
+        ends it; news goes to the plant in a status."""
         now = time.monotonic() if now is None else now
         if now - self.last_activity > self.opts.timeout:
             self._end(EXIT_PLANT_GONE, f"no message from the plant for {self.opts.timeout} s")

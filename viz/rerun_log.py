@@ -202,7 +202,8 @@ class ViewerOptions:
 
         # a realtime process logs from a sender thread: its clock (plant) or its ticks (agent) never wait for rerun
         return cls(connect=args.rerun_connect, spawn=args.spawn, serve=args.serve, headless=args.headless,
-                   part=part if part is not None else _one(getattr(args, "rerun_part", None)), save=args.save, every=procargs.rerun_every(args, dt),
+                   part=part if part is not None else _one(getattr(args, "rerun_part", None)), save=args.save,
+                   every=procargs.rerun_every(args, dt),
                    background=getattr(args, "mode", "lockstep") == "realtime",
                    view_agent=getattr(args, "view_agent", None))
 

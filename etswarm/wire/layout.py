@@ -137,7 +137,6 @@ class Layout:
                 width = struct.calcsize(">" + c)
                 mask += bytes(width)
                 want += bytes(width)
-        self._mask, self._want = int.from_bytes(mask, "big"), int.from_bytes(want, "big")
         # the bytes between the arrays, each compared alone: the arrays' own bytes are free, and one integer of
         # a whole 6 kB estimate cost more than the rest of its check
         edges = [0] + [e for o, n in self._spans for e in (o, o + 8 * n)] + [len(mask)]

@@ -27,7 +27,8 @@ def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bo
     """The endpoints of ``role``'s process: TLS with the identities in ``credentials`` and the access rules of
     its role, or plain TCP with ``insecure`` (one of the two). ``listen`` and ``connect`` are endpoints with the
     scheme written as ``{scheme}`` (``"{scheme}/127.0.0.1:7448"``); ``gossip_links`` False: the process links to
-    ``connect`` only, never to a peer it hears of (a big team's agents, ``[deployment] peer_links``). Every setting is checked here (EtswarmError
+    ``connect`` only, never to a peer it hears of (a big team, ``[deployment] peer_links``). Every setting is
+    checked here (EtswarmError
     or ValueError, one line)."""
     from etswarm.wire import acl, credentials as creds, transport
 

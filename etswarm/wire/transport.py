@@ -36,8 +36,8 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if not gossip_links:  # (no gossip at all: at N = 256 its traffic alone, and the simultaneous opens of two peers
-        conf.insert_json5("scouting/gossip/enabled", "false")  # that each heard of the other, kept links from coming up)
+    if not gossip_links:  # no gossip at all: at N = 256 its traffic, and two peers that heard of each other
+        conf.insert_json5("scouting/gossip/enabled", "false")  # opening links at once, kept links from coming up
         conf.insert_json5("scouting/gossip/autoconnect", "{router: [], peer: []}")
         conf.insert_json5("connect/retry", PEER_RETRY)
     if tls is not None:

@@ -1,4 +1,4 @@
-"""Start a plan's processes (the plant, one agent process per group of robots), wait for the plant, leave no process behind."""
+"""Start a plan's processes (the plant, an agent process per group of robots), wait for the plant, leave none behind."""
 
 from __future__ import annotations
 
