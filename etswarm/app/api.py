@@ -258,7 +258,7 @@ def launch(scenario="thesis", *, mode: str = "lockstep", out=None, insecure: boo
            plots: bool = True, recording: bool = True, hosts=None, port: int | None = None,
            agent_timeout_s: float | None = None, say=None, **options) -> Run:
     """Run the scenario as real processes over Zenoh (``etswarm launch``): a plant server and one agent process
-    per robot, on this machine (or on ``hosts`` network namespaces), lockstep (the same numbers as
+    per robot (or per ``agents_per_process=K`` robots, each still its own session and identity), on this machine (or on ``hosts`` network namespaces), lockstep (the same numbers as
     :func:`simulate`, bit for bit) or realtime (on the wall clock). Waits for the run and returns it, read back
     from its folder.
 
