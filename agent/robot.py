@@ -148,6 +148,7 @@ class Robot:
         self.exit_code = 0
         self.last_activity = time.monotonic()
         self.next_status = 0.0  # when the next status may go to the plant (monotonic) [s]
+        self.token = None  # its liveliness token, declared once it is ready (every in-neighbour heard)
         self.seq_input = 0
         self.t_start = time.monotonic()
         self.startup_s = None
@@ -522,10 +523,7 @@ class Robot:
             return False
         now = time.monotonic()
         if now > self.deadline and not self.plant_alive:  # (a live plant ends a start-up that goes wrong)
-            with self.lock:
-                silent = sorted(set(self.in_nb) - self.heard)
-            why = f"no hello from in-neighbours {silent[:8]}" if silent else "no plant"
-            self._end(EXIT_PLANT_GONE, f"start-up timed out ({why})")
+            self._end(EXIT_PLANT_GONE, f"start-up timed out ({self.unready()})")
             return False
         if now >= self.next_hello:
             self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
@@ -557,7 +555,20 @@ class Robot:
         if self.exit_reason:
             told = self.exit_reason.startswith("the plant stopped the run")
             logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
+            if told and not self.started.is_set() and self.token is None:
+                logger.warning("robot %d was not ready when the plant stopped the run: %s", self.rid, self.unready())
         return self.exit_code
+
+    def unready(self) -> str:
+        """What this agent's start-up still waits for (its liveliness token is not declared)."""
+        with self.lock:
+            silent = sorted(set(self.in_nb) - self.heard)
+        what = [f"no hello from in-neighbours {silent[:8]}"] if silent else []
+        if not self.plant_alive:
+            what.append("the plant's liveliness token never seen")
+        elif not self.port.reaches_plant():
+            what.append("its input never matched the plant's subscriber")
+        return "; ".join(what) or "nothing (ready, its token not declared yet)"
 
 
 def _oversize(payload: bytes, limit: int) -> wire.WireError:

@@ -108,3 +108,32 @@ def test_graph_links_join_each_pair_of_neighbours_once_and_a_fresh_agent_to_all_
     assert mine == {j + 1 for j in np.flatnonzero(a[39] | a[:, 39])}
     # a mesh run (the default) links by gossip: no --link at all
     assert "--link" not in _plan(agents_per_process=2).group_cmd([1, 2])
+
+
+def test_an_agent_that_never_got_ready_says_what_it_waited_for():
+    """What a robot of a big team tells when the run ends before it is ready: the in-neighbours it never heard,
+    and whether it saw the plant and reached its subscriber (each checked against what it was given)."""
+    from agent import robot as robot_mod
+    from etswarm.maths.analysis import design
+
+    class Port:
+        matched = False
+
+        def put_estimate(self, payload):
+            pass
+
+        def reaches_plant(self):
+            return self.matched
+
+    scn = scenario.load("swarm-64", overrides=["duration=0.01"])
+    args = robot_mod.parse_args(["swarm-64", "--id", "10", "--run", "r"])
+    port = Port()
+    r = robot_mod.Robot(robot_mod.Options.of(args), scn, design(scn), port=port)
+    want = sorted(int(j) + 1 for j in np.flatnonzero(scn.adjacency[9]))
+    assert r.in_nb == want and len(want) >= 2
+    assert r.unready() == f"no hello from in-neighbours {want}; the plant's liveliness token never seen"
+    r.heard = set(want[:-1])
+    r.plant_alive = True
+    assert r.unready() == f"no hello from in-neighbours {want[-1:]}; its input never matched the plant's subscriber"
+    r.heard, port.matched = set(want), True
+    assert r.unready().startswith("nothing")
