@@ -555,8 +555,8 @@ class Robot:
         if self.exit_reason:
             told = self.exit_reason.startswith("the plant stopped the run")
             logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
-            if told and not self.started.is_set() and self.token is None:
-                logger.warning("robot %d was not ready when the plant stopped the run: %s", self.rid, self.unready())
+            if not self.started.is_set() and self.token is None:
+                logger.warning("robot %d was not ready: %s", self.rid, self.unready())
         return self.exit_code
 
     def unready(self) -> str:
