@@ -115,9 +115,6 @@ class Robot:
     def __init__(self, opts: Options, scn, dsg: Design, port=None, changed: threading.Event | None = None):
         self.opts = opts
         self.changed = changed  # set when this robot ends (its group's process closes its session at once)
-        # a big team's links (docs/guide/big-teams.md): the plant's and its graph neighbours' only, not a mesh
-        self.peer_links_only = scn.model.deployment.peer_links == "graph"
-        self.peer_links: list = []  # endpoints of the neighbours this robot's session links to (--link)
         self.scn = scn
         self.rid = opts.id  # 1-based on the wire
         self.port = port if port is not None else ZenohPort()
@@ -639,8 +636,9 @@ def _design(args, scn) -> Design:
     return dsg
 
 
-def _sessions(args, scn, robots) -> list:
-    """A Zenoh session for each robot of the process, its own identity and access rules on its own port:
+def _sessions(args, scn, robots, links: dict) -> list:
+    """A Zenoh session for each robot of the process, its own identity and access rules on its own port, linked
+    also to its ``links`` (``--link``: a big team's graph neighbours, docs/guide/big-teams.md):
     ``[(robot, session)]``. A session that cannot open closes those already open."""
     from viz import rerun_log
 
@@ -653,8 +651,8 @@ def _sessions(args, scn, robots) -> list:
     try:
         for robot, cred, lst, part in zip(robots, creds, listen, parts):
             ep = startup.endpoints(scn, args.run, acl.agent_role(robot.rid), credentials=cred,
-                                   insecure=args.insecure, listen=[lst], connect=connect + robot.peer_links,
-                                   zenoh_config=args.zenoh_config, gossip_links=not robot.peer_links_only)
+                                   insecure=args.insecure, listen=[lst], connect=connect + links.get(robot.rid, []),
+                                   zenoh_config=args.zenoh_config)
             group.append((robot, startup.open_session(ep, scn, max_message_bytes=sizes.process_limit(
                 robot.sizes.agent()))))
             # the plant logs every agent's estimates and broadcasts; only a realtime agent has figures of its own
@@ -674,7 +672,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format=f"agent {who}: %(levelname)s %(message)s")
     stopping.install(sigterm_exit=143)  # (again, for a caller of main(): python -m agent installs it first)
     changed = threading.Event()
-    group, closed = [], set()
+    group, codes = [], {}  # codes: the exit status of each robot that ended (its session closed)
     try:
         if args.run is None:
             raise EtswarmError("--run is required for an agent (the plant prints its run id)")
@@ -686,15 +684,14 @@ def main(argv=None) -> int:
         if args.standby and len(args.id) > 1:
             raise EtswarmError("--standby is for the fresh agent of one robot (a crash fault's restart)")
         dsg = _design(args, scn)
+        links = _links(args.link, args.id)
         robots = [Robot(Options.of(args, rid), scn, dsg, changed=changed) for rid in args.id]
-        for robot in robots:
-            robot.peer_links = _links(args.link, args.id).get(robot.rid, [])
         if args.standby:  # ready: say so (the plant starts the run once it is), sleep until its robot's crash
             print("ready", flush=True)
             if _wait_for_line() != "go":
                 return EXIT_PLANT_GONE  # the plant ended without needing it
             robots[0].t_start = time.monotonic()
-        group = _sessions(args, scn, robots)
+        group = _sessions(args, scn, robots, links)
     except startup.SessionFailed as exc:
         print(f"agent {who}: error: {exc}", file=sys.stderr)
         return procargs.EXIT_PORT_TAKEN if exc.taken else 2
@@ -720,7 +717,6 @@ def main(argv=None) -> int:
             got = realtime_priority()
             if got.startswith("no realtime"):
                 print(f"agent {who}: {got}: its inputs may be late on a loaded machine", file=sys.stderr)
-        codes = {}
         while len(codes) < len(group):
             changed.wait(0.25)
             changed.clear()
@@ -733,7 +729,6 @@ def main(argv=None) -> int:
                     # port is free for its fresh agent), while the others of its process run on
                     codes[robot.rid] = robot.leave()
                     session.close()
-                    closed.add(robot.rid)
                 else:
                     robot.supervise_step()
         return max(codes.values(), key=lambda c: (c != 0, c))
@@ -741,7 +736,7 @@ def main(argv=None) -> int:
         return 130
     finally:
         for robot, session in group:
-            if robot.rid not in closed:
+            if robot.rid not in codes:
                 session.close()
         if args.credentials:  # a run whose launcher is gone (killed): its credentials go with its processes
             from etswarm.wire import credentials

@@ -423,8 +423,7 @@ def main(argv=None) -> int:
         keys.check_run_id(args.run)
         ep = startup.endpoints(scn, args.run, acl.PLANT, credentials=args.credentials, insecure=args.insecure,
                                listen=args.listen or [f"{{scheme}}/127.0.0.1:{procargs.DEFAULT_PORT}"],
-                               connect=args.connect, zenoh_config=args.zenoh_config,
-                               gossip_links=scn.model.deployment.peer_links != "graph")
+                               connect=args.connect, zenoh_config=args.zenoh_config)
         if args.observe:
             transport.session_config(args.zenoh_config, listen=[args.observe], tls=ep.tls)
         out = runfolder.fresh_out(args.out) if args.out else runfolder.new_run_dir("runs", f"{scn.name}-{args.mode}")

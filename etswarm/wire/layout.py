@@ -106,17 +106,8 @@ class Layout:
             m = typ[1] if typ.__class__ is tuple else None
             self._metas.append((name, at, m))
             at += 1 if m is None else m
-        # the array bytes as little-endian doubles, everything else skipped: one read for the finite check
-        floats, skip = [], 0
-        for f, c in pieces:
-            skip += len(f)
-            if c.endswith("s"):
-                floats.append(f"{skip}x{int(c[:-1]) // 8}d")
-                skip = 0
-            else:
-                skip += struct.calcsize(">" + c)
-        self._floats = struct.Struct("<" + "".join(floats)) if floats else None
-        # the same check for a large estimate (hundreds of robots) in numpy: (offset, count) of each array
+        # (offset, count) of each array's doubles: the finite check reads them, in numpy for a large estimate
+        # (hundreds of robots), else in one struct read of the arrays as little-endian doubles, the rest skipped
         self._spans, at = [], 0
         for f, c in pieces:
             at += len(f)
@@ -124,6 +115,11 @@ class Layout:
             if c.endswith("s"):
                 self._spans.append((at, width // 8))
             at += width
+        floats, end = [], 0
+        for o, n in self._spans:
+            floats.append(f"{o - end}x{n}d")
+            end = o + 8 * n
+        self._floats = struct.Struct("<" + "".join(floats)) if floats else None
         self._big = sum(n for _, n in self._spans) > BIG_FLOATS
         self.size = self._pack.size
         mask, want = bytearray(), bytearray()

@@ -23,11 +23,11 @@ class Endpoints:
 
 
 def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bool, listen, connect,
-              zenoh_config: str, gossip_links: bool = True) -> Endpoints:
+              zenoh_config: str) -> Endpoints:
     """The endpoints of ``role``'s process: TLS with the identities in ``credentials`` and the access rules of
     its role, or plain TCP with ``insecure`` (one of the two). ``listen`` and ``connect`` are endpoints with the
-    scheme written as ``{scheme}`` (``"{scheme}/127.0.0.1:7448"``); ``gossip_links`` False: the process links to
-    ``connect`` only, never to a peer it hears of (a big team, ``[deployment] peer_links``). Every setting is
+    scheme written as ``{scheme}`` (``"{scheme}/127.0.0.1:7448"``). With ``[deployment] peer_links = "graph"``
+    the process links to ``connect`` only, never to a peer it hears of (a big team). Every setting is
     checked here (EtswarmError
     or ValueError, one line)."""
     from etswarm.wire import acl, credentials as creds, transport
@@ -43,6 +43,7 @@ def endpoints(scn, run: str, role: str, *, credentials: str | None, insecure: bo
     listen = [e.format(scheme=scheme) for e in listen]
     connect = [e.format(scheme=scheme) for e in connect]
     rules = acl.for_process(scn, run, role) if tls else None
+    gossip_links = scn.model.deployment.peer_links != "graph"
     transport.session_config(zenoh_config, listen=listen, connect=connect, tls=tls, access_control=rules,
                              gossip_links=gossip_links)  # (a bad endpoint or setting is said now)
     return Endpoints(scheme, tls, listen, connect, rules, zenoh_config, gossip_links)

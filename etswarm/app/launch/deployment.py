@@ -59,9 +59,10 @@ def deployment_guide(config, scn, hosts_spec, plan_kw: dict, *, insecure: bool =
     lines.append(f"# on {'the plant host' if plant_host == 'p' else 'host 1'} ($PLANT_HOST):")
     plant = [a for a in plan.plant_cmd()[2:] if a != "--verdict-by-launcher"]  # (no launcher: it says it)
     lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) else a for a in ["python", "-m", *plant]))
+    groups = plan.groups
     for n in names:
         lines.append(f"# on host {n} (${where.var(n)}):")
-        for g in plan.groups:
+        for g in groups:
             if where.host_of(g[0]) == n:
                 lines.append(" ".join(q(a) if not a.startswith(("tls/$", "tcp/$")) and "=tls/$" not in a
                                       and "=tcp/$" not in a else a
