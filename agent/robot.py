@@ -552,8 +552,9 @@ class Robot:
         if self.exit_reason:
             told = self.exit_reason.startswith("the plant stopped the run")
             logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
-            if not self.started.is_set() and self.token is None:
-                logger.warning("robot %d was not ready: %s", self.rid, self.unready())
+            if not self.started.is_set() and self.token is None:  # (a stop told by the plant is not news)
+                logger.log(logging.INFO if told else logging.WARNING, "robot %d was not ready: %s", self.rid,
+                           self.unready())
         return self.exit_code
 
     def unready(self) -> str:

@@ -2,6 +2,7 @@
 each group's command line, checked against the graph written out here, without processes."""
 
 import argparse
+import logging
 import random
 
 import numpy as np
@@ -137,3 +138,28 @@ def test_an_agent_that_never_got_ready_says_what_it_waited_for():
     assert r.unready() == f"no hello from in-neighbours {want[-1:]}; its input never matched the plant's subscriber"
     r.heard, port.matched = set(want), True
     assert r.unready().startswith("nothing")
+
+
+@pytest.mark.parametrize("reason, level", [("the plant stopped the run: interrupted", logging.INFO),
+                                           ("start-up timed out (no plant)", logging.WARNING)])
+def test_an_unready_robot_warns_only_when_the_plant_did_not_tell_it_to_stop(caplog, reason, level):
+    """A Ctrl-C of a launch stops agents still starting: the plant said why, so their not-ready line is detail
+    (INFO); a robot that gave up on its own warns."""
+    from agent import robot as robot_mod
+    from etswarm.maths.analysis import design
+
+    class Port:
+        def put_estimate(self, payload):
+            pass
+
+        def reaches_plant(self):
+            return False
+
+    scn = scenario.load("thesis", overrides=["duration=0.01"])
+    r = robot_mod.Robot(robot_mod.Options.of(robot_mod.parse_args(["thesis", "--id", "2", "--run", "r"])), scn,
+                        design(scn), port=Port())
+    r.exit_code, r.exit_reason = 3, reason
+    with caplog.at_level(logging.DEBUG, logger=robot_mod.logger.name):
+        r.leave()
+    unready = [rec for rec in caplog.records if "was not ready" in rec.getMessage()]
+    assert len(unready) == 1 and unready[0].levelno == level
