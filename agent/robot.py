@@ -699,6 +699,12 @@ def main(argv=None) -> int:
     except (EtswarmError, ValueError) as exc:
         print(f"agent {who}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # (a file it needs, its credentials say: unreadable)
+        print(f"agent {who}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return 2
+    except Exception:  # a bug: its traceback, and a status the launcher ends the run on at once
+        logger.exception("agent %s could not start", who)
+        return procargs.EXIT_START_FAILED
     try:
         starting = []
         for robot, session in group:

@@ -50,6 +50,8 @@ logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
 STARTING_WAIT_S = 600.0  # how long agents that are still loading (compiling) their kernels are waited for [s]
+# an agent's start-up token gone while its liveliness token is not there for this long: its process ended [s]
+STARTING_GONE_S = 2.0
 EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN  # another process took the listen port: the launcher takes another
 
 
@@ -168,6 +170,7 @@ class Plant:
             self.reports.broadcasts_since = []
         self.t0 = time.monotonic()
         self.starting: set = set()  # agents whose start-up token is there: on their way (etswarm.wire.keys.starting)
+        self.left_starting: dict = {}  # robot -> when its start-up token went (monotonic) [s]
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
         self.identities = Identities()  # the sessions of each identity, and sessions nobody owns
         self.suspected: set = set()  # senders already reported as suspect during the run
@@ -203,8 +206,13 @@ class Plant:
 
         who = str(sample.key_expr).rsplit("/", 1)[-1]
         if who.isdigit():
+            robot, put = int(who), sample.kind == zenoh.SampleKind.PUT
             with self.run.lock:
-                (self.starting.add if sample.kind == zenoh.SampleKind.PUT else self.starting.discard)(int(who))
+                (self.starting.add if put else self.starting.discard)(robot)
+                if put:
+                    self.left_starting.pop(robot, None)
+                else:  # ready (its liveliness token came first), or its process ended while it started
+                    self.left_starting[robot] = time.monotonic()
 
     def on_input(self, who: int, payload: bytes) -> None:
         """A message on robot ``who``'s input key."""
@@ -252,6 +260,13 @@ class Plant:
             if ready and all(self.port.reaches(i) for i in range(self.scn.n_robots)) and sup.standbys_ready():
                 break
             now = time.monotonic()
+            with run.lock:
+                ended = sorted(r for r, t in self.left_starting.items()
+                               if r not in sup.alive and now - t > STARTING_GONE_S)
+            if ended:  # (not worth the whole start-up timeout: it will not come back)
+                who = f"agent {ended[0]}" if len(ended) == 1 else f"agents {ended}"
+                raise RunAborted(f"start-up failed: {who} ended before the run began (its process exited; its own "
+                                 "error says why)", ended)
             if now - t0 > self.opts.startup_timeout:
                 with run.lock:
                     missing = sup.never_joined()

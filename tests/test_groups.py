@@ -163,3 +163,25 @@ def test_an_unready_robot_warns_only_when_the_plant_did_not_tell_it_to_stop(capl
         r.leave()
     unready = [rec for rec in caplog.records if "was not ready" in rec.getMessage()]
     assert len(unready) == 1 and unready[0].levelno == level
+
+
+def test_an_agent_that_fails_by_its_own_error_before_its_sessions_says_so_with_its_own_status():
+    """A bug in an agent's start (here its sessions' set-up raising) is not bad input: its traceback is kept,
+    and its status (EXIT_START_FAILED) is the one the launcher ends the run on at once; an unreadable file is
+    one line and status 2."""
+    import subprocess
+    import sys
+
+    code = ("import sys, agent.robot as r\n"
+            "def boom(*a): raise {exc}\n"
+            "r._sessions = boom\n"
+            "sys.exit(r.main(['thesis', '--id', '2', '--run', 'r1', '--insecure']))\n")
+    for exc, status in (("RuntimeError('a bug')", procargs.EXIT_START_FAILED),
+                        ("FileNotFoundError(2, 'No such file or directory', '/nowhere/cert.pem')", 2)):
+        p = subprocess.run([sys.executable, "-c", code.format(exc=exc)], capture_output=True, text=True,
+                           cwd=e2e.ROOT, timeout=120)
+        assert p.returncode == status, p.stderr
+        if status == 2:
+            assert p.stderr.strip() == "agent 2: error: No such file or directory: /nowhere/cert.pem", p.stderr
+        else:
+            assert "could not start" in p.stderr and "RuntimeError: a bug" in p.stderr, p.stderr

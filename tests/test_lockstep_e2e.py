@@ -418,3 +418,46 @@ def test_fault_detection_and_accommodation_in_agents_equal_the_batch_engine(tmp_
     batch_summary = summarize(res)
     assert summary["detection"] == json.loads(json.dumps(batch_summary["detection"]))
     e2e.assert_no_process_left(run_id)
+
+
+def test_an_agent_that_dies_while_it_starts_ends_the_start_up_at_once(tmp_path, run_id):
+    """An agent whose process ends while it starts (here killed: its in-neighbour 4 never came, so it was still
+    waiting) is noticed by its start-up token going: the plant ends the start-up with that agent named, long
+    before its start-up timeout, and leaves a readable run folder."""
+    from etswarm.wire import keys, transport
+
+    base = e2e.free_port()
+    plant_ep = f"tcp/127.0.0.1:{base}"
+    out = tmp_path / "run"
+    plant = subprocess.Popen([sys.executable, "-m", "sim_server", str(e2e.THESIS), "--run", run_id, "--listen",
+                              plant_ep, "--out", str(out), "--insecure", "--quiet", "--no-plots", "--no-rerun",
+                              "--startup-timeout", "300"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             cwd=e2e.ROOT, start_new_session=True)
+    agents = {i: subprocess.Popen([sys.executable, "-m", "agent", str(e2e.THESIS), "--id", str(i), "--run", run_id,
+                                   "--listen", f"tcp/127.0.0.1:{base + i}", "--connect", plant_ep, "--insecure"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=e2e.ROOT,
+                                  start_new_session=True)
+              for i in (1, 2, 3)}
+    session = transport.open_session(str(e2e.SESSION), listen=[f"tcp/127.0.0.1:{base + 9}"], connect=[plant_ep])
+    seen = []
+    sub = session.liveliness().declare_subscriber(keys.starting(run_id, 1), lambda s: seen.append(str(s.kind)),
+                                                  history=True)
+    try:
+        deadline = time.monotonic() + 90
+        while not seen:
+            assert time.monotonic() < deadline and plant.poll() is None, "agent 1 never declared its start-up token"
+            time.sleep(0.05)
+        e2e.terminate(agents[1], signal.SIGKILL)
+        _, err = plant.communicate(timeout=60)  # (the start-up timeout would be 300 s)
+    finally:
+        sub.undeclare()
+        session.close()
+        for p in [plant, *agents.values()]:
+            e2e.terminate(p, signal.SIGKILL)
+            p.communicate(timeout=10)
+    assert plant.returncode != 0, err
+    assert "agent 1 ended before the run began" in err, err
+    assert "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False and "agent 1 ended" in summary.get("error", ""), summary
+    e2e.assert_no_process_left(run_id)

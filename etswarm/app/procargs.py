@@ -8,6 +8,7 @@ from pathlib import Path
 DEFAULT_PORT = 7447
 EXIT_PORT_TAKEN = 98  # a run process whose listen port was taken (the launcher takes the next block)
 EXIT_USAGE = 2
+EXIT_START_FAILED = 97  # a run process that failed before its sessions were up by an error of its own (a bug)
 VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where a local rerun viewer listens
 DEFAULT_SESSION = Path(__file__).resolve().parents[1] / "config" / "zenoh-session.json5"  # package data
 

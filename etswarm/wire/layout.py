@@ -133,9 +133,11 @@ class Layout:
                 width = struct.calcsize(">" + c)
                 mask += bytes(width)
                 want += bytes(width)
-        # the bytes between the arrays, each compared alone: the arrays' own bytes are free, and one integer of
-        # a whole 6 kB estimate cost more than the rest of its check
+        # a small message is compared as one integer (one call); a large one region by region between its
+        # arrays, whose own bytes are free: one integer of a whole 6 kB estimate cost more than the rest of its check
         edges = [0] + [e for o, n in self._spans for e in (o, o + 8 * n)] + [len(mask)]
+        if len(mask) <= WHOLE_BYTES:
+            edges = [0, len(mask)]
         self._regions = [(a, b, int.from_bytes(mask[a:b], "big"), int.from_bytes(want[a:b], "big"))
                          for a, b in zip(edges[::2], edges[1::2]) if b > a]
         self._specialise()
@@ -225,6 +227,7 @@ class Layout:
 
 
 BIG_FLOATS = 64  # a message of more array values than this is checked finite by numpy (faster above it)
+WHOLE_BYTES = 1024  # a message up to this size has its fixed bytes compared as one integer (faster up to it)
 _ABSENT = object()
 _MAKE = {"int": int, "float": float, "bool": bool}  # a meta value of a layout's type, from what decode read
 

@@ -67,7 +67,7 @@ def run(plan: Plan, *, env=None) -> int:
                 # (a session of its own: a Ctrl-C now must not cut the recording short)
                 merging = subprocess.Popen(merge, env=env, start_new_session=True)
             for g, a in zip(groups, agents):
-                if status is None and a.poll() in (2, procargs.EXIT_PORT_TAKEN):
+                if status is None and a.poll() in (2, procargs.EXIT_START_FAILED, procargs.EXIT_PORT_TAKEN):
                     # an agent that cannot even start (bad endpoint, port taken) never joins: end the run now.
                     # (An agent that dies later is the plant's to notice, by liveliness, and to record.)
                     who = f"agent {g[0]}" if len(g) == 1 else f"the agent process of robots {procargs.robot_list(g)}"
@@ -75,7 +75,8 @@ def run(plan: Plan, *, env=None) -> int:
                         taken = PortTaken(plan.port + g[0], f"{who}'s")
                         stop([plant], signal.SIGKILL, 5.0)  # nothing ran yet: nothing to save
                     else:
-                        print(f"etswarm: {who} could not start (status 2); stopping the run", file=sys.stderr)
+                        print(f"etswarm: {who} could not start (status {a.returncode}); stopping the run",
+                              file=sys.stderr)
                         stop([plant], signal.SIGTERM, 15.0)
                     status = plant.poll() or 1
                     break
