@@ -172,3 +172,16 @@ def test_analysis_refuses_huge_dense_problems():
 def test_group_eigenvalues():
     groups = analysis.group_eigenvalues(np.array([0.0, -1.0, -1.0 + 1e-9, -2.0, 0.0]), multiplicity=2)
     assert groups == [(-2.0, 2), (-1.0, 4), (0.0, 4)]
+
+
+@pytest.mark.parametrize("gains", [dict(ko=3, k1=1, k2=1, s1=1, s2=1), dict(ko=2, k1=0.6, k2=1.9, s1=1, s2=1)])
+def test_a_large_teams_lambda_m_is_the_same_every_time(monkeypatch, gains):
+    """ARPACK (robot blocks, or the whole operator) starts from its own random vector unless given one: λ_M,
+    and with it every threshold of (2.69), then differed in the last digits from one run to the next."""
+    a, _ = graph.repair(graph.erdos_renyi(30, 0.15, np.random.default_rng(7)), np.arange(30.0)[:, None])
+    monkeypatch.setattr(analysis, "DENSE_LIMIT", 10)
+    monkeypatch.setattr(analysis, "BLOCK_DENSE_LIMIT", 5)
+    np.random.seed(1)  # (ARPACK's own start draws from numpy's global state: two different draws below)
+    first = analysis.lambda_max(a, **gains)
+    np.random.seed(2)
+    assert analysis.lambda_max(a, **gains) == first  # bit for bit

@@ -151,10 +151,17 @@ def block_lambda_max(adjacency, j: int, *, ko: float, kc: float) -> float:
     if m.shape[0] <= BLOCK_DENSE_LIMIT:
         return float(np.linalg.eigvals(m.toarray()).real.max())
     try:
-        vals = scipy.sparse.linalg.eigs(m, k=1, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12)
+        vals = scipy.sparse.linalg.eigs(m, k=1, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12,
+                                        v0=start_vector(m.shape[0]))
     except scipy.sparse.linalg.ArpackNoConvergence as exc:  # pragma: no cover - solver dependent
         raise AnalysisError(f"the sparse eigen-solver did not converge for lambda_M (robot {j + 1}'s block)") from exc
     return float(vals.real.max())
+
+
+def start_vector(size: int) -> np.ndarray:
+    """ARPACK's starting vector, the same every time: its own is random, and λ_M then differs in the last
+    digits from run to run (and so every threshold of (2.69), and a borderline broadcast)."""
+    return np.random.default_rng(0).uniform(0.5, 1.5, size)
 
 
 def dense_bytes(n_robots: int) -> int:
@@ -191,7 +198,8 @@ def lambda_max(adjacency, *, ko: float, k1: float, k2: float, s1: int, s2: int) 
 
     logger.info("lambda_M for N=%d by sparse eigen-solver", n_robots)
     try:
-        vals = scipy.sparse.linalg.eigs(m, k=4, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12)
+        vals = scipy.sparse.linalg.eigs(m, k=4, which="LR", return_eigenvectors=False, maxiter=20000, tol=1e-12,
+                                        v0=start_vector(m.shape[0]))
     except scipy.sparse.linalg.ArpackNoConvergence as exc:  # pragma: no cover - solver dependent
         raise AnalysisError(f"the sparse eigen-solver did not converge for lambda_M (N = {n_robots})") from exc
     return float(vals.real.max())

@@ -72,14 +72,50 @@ def new_run_dir(base: str | Path, name: str) -> Path:
 
 
 def write_events(path: Path, res) -> None:
-    """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N, floats exact (repr)."""
+    """``events.csv``: ``step,t,robot,delta_norm,threshold``, robots 1..N, floats exact (repr).
+
+    Written a chunk of rows at a time, each value's text made once: a step's ``step,t,`` once for all its
+    rows and each distinct threshold once (the estimation-error trigger's is the same for every robot at a
+    step), since ``repr`` of a float is most of the cost (a big team broadcasts millions of times)."""
     n = res.steps_done
     steps, robots = np.nonzero(res.fired[:n])
+    head = [f"{k},{t!r}," for k, t in enumerate(res.t[:n].tolist())]
+    names = [f"{r}," for r in range(1, res.fired.shape[1] + 1)]
     with open(path, "w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(("step", "t", "robot", "delta_norm", "threshold"))
-        w.writerows(zip(steps.tolist(), res.t[steps].tolist(), (robots + 1).tolist(),
-                        res.delta_norm[steps, robots].tolist(), res.threshold[steps, robots].tolist()))
+        f.write("step,t,robot,delta_norm,threshold\n")
+        for a in range(0, len(steps), EVENTS_CHUNK):
+            k, r = steps[a:a + EVENTS_CHUNK], robots[a:a + EVENTS_CHUNK]
+            level, at = np.unique(res.threshold[k, r], return_inverse=True)
+            level = [f",{v!r}\n" for v in level.tolist()]
+            f.write("".join([head[i] + names[j] + repr(d) + level[q] for i, j, d, q in
+                             zip(k.tolist(), r.tolist(), res.delta_norm[k, r].tolist(), at.ravel().tolist())]))
+
+
+EVENTS_CHUNK = 1 << 16  # rows of events.csv made and written at a time (bounded memory for millions)
+#: An array up to this size is compressed in ``timeseries.npz`` whatever it holds; above it, only if a sample
+#: of its bytes compresses to :data:`NPZ_WORTH` of its size or less [bytes]. A run's states and estimates are
+#: float noise to zlib (8 % smaller for 13 s of CPU at N = 256), its flags and stamps compress to nothing.
+NPZ_SMALL, NPZ_SAMPLE, NPZ_WORTH = 1 << 20, 1 << 18, 0.8
+
+
+def write_npz(path: Path, arrays: dict) -> None:
+    """``arrays`` as ``path`` in NumPy's ``.npz`` format (``np.load`` reads it), each array compressed only if
+    that is worth it (:data:`NPZ_SMALL`, :data:`NPZ_WORTH`)."""
+    import zipfile
+    import zlib
+
+    with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
+        for name, value in arrays.items():
+            a = np.asanyarray(value)
+            packed = a.nbytes <= NPZ_SMALL
+            if not packed:
+                sample = np.ascontiguousarray(a.reshape(-1)[:NPZ_SAMPLE // max(a.itemsize, 1)]).tobytes()
+                packed = len(zlib.compress(sample, 1)) <= NPZ_WORTH * len(sample)
+            info = zipfile.ZipInfo(name + ".npy", date_time=_dt.datetime.now().timetuple()[:6])
+            info.compress_type = zipfile.ZIP_DEFLATED if packed else zipfile.ZIP_STORED
+            info.external_attr = 0o644 << 16  # (rw-r--r-- when unzipped, as np.savez writes it)
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, a, allow_pickle=False)
 
 
 def _atomic_json(path: Path, data: dict) -> None:
@@ -205,7 +241,7 @@ def _write(res, out: Path, extra_summary, plots, extra_series, helper, on_data, 
     resolved = tomli_w.dumps(res.scenario.to_dict())
     (out / "config.toml").write_text(f"# resolved scenario (from {res.scenario.source})\n" + resolved)
     ts = {**timeseries(res), **(extra_series or {})}
-    np.savez_compressed(out / "timeseries.npz", **ts)
+    write_npz(out / "timeseries.npz", ts)
     write_events(out / "events.csv", res)
     summary = summarize(res, extra=extra_summary)
     summary["provenance"] = provenance.collect(resolved)
@@ -235,7 +271,7 @@ def write_ensemble(ens, out_dir: str | Path, *, plots: bool = True, formats=("pn
     (out / "config.toml").write_text(f"# resolved scenario (from {scn.source}); run over seeds "
                                      f"{ens.seeds[0]}..{ens.seeds[-1]}, shown with the first\n" + resolved)
     t = scn.times()[:ens.series["centroid_error"].shape[1]]
-    np.savez_compressed(out / "timeseries.npz", t=t, seeds=np.asarray(ens.seeds, dtype=np.int64), **ens.series)
+    write_npz(out / "timeseries.npz", {"t": t, "seeds": np.asarray(ens.seeds, dtype=np.int64), **ens.series})
     cols = list(ens.rows[0])
     with open(out / "ensemble.csv", "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
