@@ -4,7 +4,8 @@ exponents, and the issue's goals for the batch engine and ``etswarm analyze``.
 The team is ``config/swarm-256.toml``'s at every N: 3-D, drawn uniformly in a cube whose side grows as N^(1/3)
 (the same density, so about the same number of neighbours), a random geometric graph of 2 m repaired to be
 strongly connected, a sphere formation. Each part is the difference of two engine runs of the same steps
-(engine wall time, ``wall_time_s``, after a warm-up, median of ``--repeat``):
+(engine wall time, ``wall_time_s``, after a warm-up, median of ``--repeat``; from
+:data:`etswarm.engine.batch.THREADS_MIN_ROBOTS` robots on with the observer step on threads, as a run of its own):
 
 - observer + controller: the ``always`` trigger without history (every agent broadcasts every step);
 - trigger: ``estimation_error`` against ``periodic`` with a period longer than the run (no broadcast);
@@ -49,7 +50,7 @@ def team(n: int, *, steps: int, trigger="estimation_error", network=None) -> sce
 def engine_s(scn, dsg, repeat: int, *, history: bool = True) -> float:
     times = []
     for _ in range(repeat):
-        eng = batch.BatchEngine(scn, dsg=dsg, keep_history=history)
+        eng = batch.BatchEngine(scn, dsg=dsg, keep_history=history, threads=batch.threads_pay(scn))
         eng.run()
         times.append(eng.wall_time_s)
     return statistics.median(times)
@@ -76,9 +77,11 @@ def main():
 
     t0 = time.perf_counter()
     warm = team(4, steps=10)
-    for trig in ("always", "estimation_error", "periodic"):
-        batch.simulate(team(4, steps=10, trigger=trig))
-    batch.simulate(team(4, steps=10, network={"loss": 0.1, "delay_steps": 2}))
+    for threads in (False, True):  # (every kernel the sizes below run, on threads too: compiled before timing)
+        for trig in ("always", "estimation_error", "periodic"):
+            for history in (True, False):
+                batch.BatchEngine(team(4, steps=10, trigger=trig), keep_history=history, threads=threads).run()
+        batch.BatchEngine(team(4, steps=10, network={"loss": 0.1, "delay_steps": 2}), threads=threads).run()
     batch.BatchEngine(warm, keep_history=False).run()
     print(f"warm-up (kernel cache / compile): {time.perf_counter() - t0:.1f} s")
 

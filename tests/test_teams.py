@@ -217,3 +217,47 @@ def test_a_shape_or_a_graph_kind_set_over_a_file_replaces_what_the_file_gives():
     assert scenario.load("swarm-64").model.tasks.formation_shape.offsets is None  # (its include gives offsets)
     with pytest.raises(ScenarioError, match="values must be at most"):
         scenario.load("swarm-64", overrides=['tasks.formation_shape.shape="grid"', "tasks.formation_shape.scale=1e9"])
+
+
+@pytest.mark.parametrize("network", [None, {"loss": 0.2, "delay_steps": 2}])
+def test_the_threaded_observer_step_gives_the_same_bits(network):
+    """A big team's batch run shares the observer step among threads (etswarm.maths.observer.advance_threads):
+    the same run with and without, on a perfect network (the senders' last broadcasts) and a lossy, delayed
+    one (the held values), bit for bit; and a big team's own run uses it."""
+    from etswarm.engine import batch
+
+    sets = ["duration=0.05", "robots.initial_positions={random = 'uniform', count = 24, low = -2.0, high = 2.0}"]
+    if network:
+        sets += [f"network.{k}={v}" for k, v in network.items()]
+    scn = scenario.load("swarm-64", overrides=sets)
+    plain = batch.BatchEngine(scn).run()
+    threaded = batch.BatchEngine(scn, threads=True).run()
+    for name in ("x", "fired", "estimation_error", "delta_norm"):
+        assert np.array_equal(getattr(plain, name), getattr(threaded, name)), name
+    assert plain.fired.sum() > 24
+    assert not batch.threads_pay(scn)
+    assert batch.threads_pay(scenario.load("swarm-256", overrides=["duration=0.01"])) == (
+        __import__("numba").config.NUMBA_NUM_THREADS > 1)
+
+
+def test_a_threaded_kernel_compiled_after_another_loads_from_the_cache_and_runs(tmp_path):
+    """The threaded observer step is compiled into each kernel that calls it, never loaded from numba's cache
+    on its own: a kernel linked against a cache-loaded copy crashed (segmentation fault) when it was loaded
+    from the cache in turn. Three processes on an empty cache: one kernel, a second kernel, the second again."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from etswarm import scenario\n"
+            "from etswarm.engine import batch\n"
+            "sets = ['duration=0.02', \"robots.initial_positions={random = 'uniform', count = 12, low = -2.0, "
+            "high = 2.0}\"] + sys.argv[1:]\n"
+            "scn = scenario.load('swarm-64', overrides=sets)\n"
+            "a, b = batch.BatchEngine(scn, threads=True).run(), batch.BatchEngine(scn).run()\n"
+            "print(np.array_equal(a.x, b.x) and np.array_equal(a.fired, b.fired))\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    for extra in ([], ["noise.position_std=0.01"], ["noise.position_std=0.01"]):
+        p = subprocess.run([sys.executable, "-c", code, *extra], capture_output=True, text=True, env=env,
+                           timeout=300)
+        assert p.returncode == 0 and p.stdout.strip() == "True", (extra, p.returncode, p.stderr[-2000:])

@@ -88,7 +88,7 @@ def simulate(scenario="thesis", *, progress=False, record_every: int | None = No
     from etswarm.engine import batch, summary
 
     scn = load(scenario, **values) if values else _scenario(scenario)
-    engine = batch.BatchEngine(scn, record_every=record_every,
+    engine = batch.BatchEngine(scn, record_every=record_every, threads=batch.threads_pay(scn),
                                frame_bytes=frame_bytes(scn) if scn.model.channel.kind == "shared" else None)
     call, bar = _bar(progress, dt=scn.dt)
     try:

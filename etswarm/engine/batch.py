@@ -34,7 +34,7 @@ from etswarm.network import accounting, links as netlinks, medium as shared
 from etswarm.maths import trigger as triggers
 from etswarm.maths.analysis import Design, design
 from etswarm.maths.metrics import aggregate_step, finish_aggregates, record_step
-from etswarm.maths.observer import advance, residuals
+from etswarm.maths.observer import advance, advance_threads, residuals
 from etswarm.engine import robots as robot_setup, triggers as trigger_setup
 from etswarm.engine.channel import SharedChannel
 from etswarm.engine.record import Recorder, RobotRecord, RunResult, diverged
@@ -52,7 +52,7 @@ __all__ = ["BatchEngine", "RunResult", "simulate"]
 @njit(cache=True, error_model="numpy")
 def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate, tstate0, dyn, gains, s1d, s1d_dot,
                 offsets, ids, topo, xhat0, bound, st, rec, hist, lean, net, noise_k, act, det, robot, robot_hist,
-                med):
+                med, threads):
     """Run steps ``k_begin .. k_end-1`` of docs/how-it-is-computed.md on the state arrays, in place.
 
     Every part a run may lack is an argument that is None then, so that its code is pruned before numba
@@ -83,7 +83,9 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
       latched, bhat, then the records res_hist (rows like the error records) and alarm_hist (K+1 rows)), or
       None;
     - ``med``: a shared medium (:class:`etswarm.network.medium.MediumState`), which then carries every broadcast
-      instead of the links (``net`` is None with it), or None.
+      instead of the links (``net`` is None with it), or None;
+    - ``threads``: None, or True to share the observer step's agents among numba's threads
+      (:func:`etswarm.maths.observer.advance_threads`, the same bits; a big team's).
 
     Returns the step it stopped before: ``k_end``, or with history, the first step whose positions are not
     finite or beyond ``bound`` [m] (the run diverged; the steps before it are recorded).
@@ -194,9 +196,16 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
                 if down[i, k]:
                     copy_rows(xhat, i, frozen, i)
         if net is None and med is None and det is None:  # a perfect network: each link holds its sender's last
-            advance(xhat, ids, xm, last, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app, link_src)
-        else:
+            if threads is None:
+                advance(xhat, ids, xm, last, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app,
+                        link_src)
+            else:
+                advance_threads(xhat, ids, xm, last, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt,
+                                u_app, link_src)
+        elif threads is None:
             advance(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
+        else:
+            advance_threads(xhat, ids, xm, held, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app)
         if det is not None:
             detection.accommodate(dt, ko, ids, det_r, det_alarm, gone, det_params, det_latched, det_bhat, u_app)
         if net is not None:  # a crashed agent computes nothing; its robot follows the crash policy
@@ -243,13 +252,28 @@ def copy_rows(src, i, dst, j):
             dst[j, r, d] = src[i, r, d]
 
 
+#: From this many robots on, a run of its own shares the observer step among the cores (below it, a step is too
+#: short for the threads' start, and a small run should not wait for the threaded kernel's compile).
+THREADS_MIN_ROBOTS = 128
+
+
+def threads_pay(scn) -> bool:
+    """Whether a run of ``scn`` on its own (not one of a sweep's or ensemble's workers) should use threads."""
+    import numba
+
+    return scn.n_robots >= THREADS_MIN_ROBOTS and numba.config.NUMBA_NUM_THREADS > 1
+
+
 class BatchEngine:
     """The state of one batch run, stepped in chunks (so a run can report progress and be interrupted)."""
 
     def __init__(self, scn, *, dsg: Design | None = None, record_every: int | None = None, keep_history: bool = True,
-                 frame_bytes: int | None = None):
+                 frame_bytes: int | None = None, threads: bool = False):
         """``frame_bytes``: a broadcast's frame on a shared medium (the estimate message on the wire and the
-        channel's overhead; :func:`etswarm.app.api.frame_bytes`), needed only with ``channel.kind = "shared"``."""
+        channel's overhead; :func:`etswarm.app.api.frame_bytes`), needed only with ``channel.kind = "shared"``.
+        ``threads``: share the observer step among numba's threads (:func:`threads_pay` says when that is
+        worth it; never in a pool of worker processes, which share the cores already)."""
+        self.threads = True if threads else None
         scenario.require_shared_alone(scn)
         self.scn = scn
         self.design = dsg if dsg is not None else design(scn)
@@ -326,7 +350,7 @@ class BatchEngine:
                              None if rec.keep_history else rec.agg_sq,
                              self.net.kernel_args(), self.noise, self.actuator, det, self.robot_args,
                              self.robot_hist if rec.keep_history else None,
-                             None if self.medium is None else self.medium.kernel_args())
+                             None if self.medium is None else self.medium.kernel_args(), self.threads)
         self.wall_time_s += time.perf_counter() - t0
         ran = k_stop - self.k
         self.k = k_stop

@@ -10,7 +10,7 @@ and ``Π_i x`` agent i's own measured position only.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from etswarm.maths.controller import input_component, task_means
 
@@ -130,15 +130,41 @@ def advance(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s
     mean_x = np.empty(dims)
     mean_f = np.empty(dims)
     for m in range(n_agents):
-        i = ids[m]
-        xm = xhat[m].reshape(n_robots * dims)
-        brackets(xhat, m, i, x_own, held, in_ptr[m], in_ptr[m + 1], src, acc)
-        for d in range(dims):  # (each dimension's means read that dimension only, none of it updated yet)
-            mean_x[d], mean_f[d] = task_means(xhat, m, offsets, d)
-        for j in range(n_robots):
-            for d in range(dims):
-                q = j * dims + d
-                u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x[d], mean_f[d], offsets[j, d], xm[q])
-                if j == i:
-                    u_out[m, d] = u
-                xm[q] = euler(xm[q], dt, rate(ko, acc[q], u))
+        advance_agent(m, xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out, src,
+                      acc, mean_x, mean_f)
+
+
+@njit(error_model="numpy", parallel=True)  # (not cached itself: see the docstring)
+def advance_threads(xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out,
+                    src=None):
+    """:func:`advance` with the agents shared among numba's threads (``prange``): each agent's arithmetic is the
+    same, in the same order, so the numbers are the same bits. Agent m writes only ``xhat[m]`` and ``u_out[m]``
+    and reads only its own estimate and the held values, never another agent's estimate: no race. For a big
+    team, whose step outweighs the threads' start (the batch engine chooses).
+
+    Not cached itself, only inside its caller's cache: a kernel compiled against this function loaded from
+    numba's cache crashed when it was loaded from the cache in turn (numba 0.68; tested in tests/test_teams.py)."""
+    n_agents, n_robots, dims = xhat.shape
+    for m in prange(n_agents):
+        advance_agent(m, xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out, src,
+                      np.empty(n_robots * dims), np.empty(dims), np.empty(dims))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def advance_agent(m, xhat, ids, x_own, held, in_ptr, s1d, s1d_dot, offsets, k1, k2, s1, s2, ko, dt, u_out, src, acc,
+                  mean_x, mean_f):
+    """Agent m's share of :func:`advance` (its bracket, means, inputs and Euler step), with its scratch arrays
+    ``acc`` (N n,) and ``mean_x``/``mean_f`` (n,)."""
+    n_robots, dims = xhat.shape[1], xhat.shape[2]
+    i = ids[m]
+    xm = xhat[m].reshape(n_robots * dims)
+    brackets(xhat, m, i, x_own, held, in_ptr[m], in_ptr[m + 1], src, acc)
+    for d in range(dims):  # (each dimension's means read that dimension only, none of it updated yet)
+        mean_x[d], mean_f[d] = task_means(xhat, m, offsets, d)
+    for j in range(n_robots):
+        for d in range(dims):
+            q = j * dims + d
+            u = input_component(s1, s2, k1, k2, s1d[d], s1d_dot[d], mean_x[d], mean_f[d], offsets[j, d], xm[q])
+            if j == i:
+                u_out[m, d] = u
+            xm[q] = euler(xm[q], dt, rate(ko, acc[q], u))
