@@ -141,7 +141,10 @@ def main():
                         ("trigger", "estimation-error trigger"), ("links", "link model (loss, delay)"),
                         ("recording", "recording")):
         ys = [r[part] for r in rows]
-        ax.loglog(ns, [max(y, 1e-4) for y in ys], "o-", label=f"{label}, N^{fit(ns, ys):.2f}")
+        a = fit(ns, ys)
+        kept = [(n, y) for n, y in zip(ns, ys) if y > 0]  # (a part measured as a difference may vanish in noise)
+        if kept:
+            ax.loglog(*zip(*kept), "o-", label=f"{label}, N^{a:.2f}" if np.isfinite(a) else f"{label} (in the noise)")
     ax.set_xlabel("robots N")
     ax.set_ylabel("batch engine time per step [ms]")
     ax.set_title("Cost of a step as the team grows (3-D random geometric graph, 2 cores)", fontsize=10)
