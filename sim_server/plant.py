@@ -50,8 +50,8 @@ logger = logging.getLogger("sim_server")
 
 EXIT_FAILED = 1
 STARTING_WAIT_S = 600.0  # how long agents that are still loading (compiling) their kernels are waited for [s]
-# an agent's start-up token gone while its liveliness token is not there for this long: its process ended [s]
-STARTING_GONE_S = 2.0
+# an agent's start-up token gone, and no liveliness token for this long: its process ended [s]
+STARTING_GONE_S = 5.0  # (a link that drops and comes back must not end a start-up)
 EXIT_PORT_TAKEN = procargs.EXIT_PORT_TAKEN  # another process took the listen port: the launcher takes another
 
 
