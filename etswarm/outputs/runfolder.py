@@ -94,7 +94,8 @@ def write_events(path: Path, res) -> None:
 EVENTS_CHUNK = 1 << 16  # rows of events.csv made and written at a time (bounded memory for millions)
 #: An array up to this size is compressed in ``timeseries.npz`` whatever it holds; above it, only if a sample
 #: of its bytes compresses to :data:`NPZ_WORTH` of its size or less [bytes]. A run's states and estimates are
-#: float noise to zlib (8 % smaller for 13 s of CPU at N = 256), its flags and stamps compress to nothing.
+#: float noise to zlib (a big team's cost seconds and saved little: docs/benchmarks.md); its flags and stamps
+#: compress to nothing.
 NPZ_SMALL, NPZ_SAMPLE, NPZ_WORTH = 1 << 20, 1 << 18, 0.8
 
 
