@@ -1,5 +1,6 @@
 """Several agents per process (docs/guide/big-teams.md): the robot lists of a process, the groups of a plan and
-each group's command line, checked against the graph written out here, without processes."""
+each group's command line, checked against the graph written out here, without processes; and what an agent
+that never got ready or failed at its start says (one agent process, alone)."""
 
 import argparse
 import logging
