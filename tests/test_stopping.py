@@ -83,3 +83,32 @@ def test_an_exit_that_is_not_exit_now_keeps_its_status(tmp_path):
     code = "from etswarm.runtime import stopping\nstopping.arm_fast_exit()\nimport sys\nsys.exit(2)\n"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=30)
     assert out.returncode == 2, out.stderr
+
+
+CALLBACK = """
+import ctypes, sys, time
+from etswarm.runtime import stopping
+if sys.argv[1] == "kept":
+    stopping.interrupts_survive_callbacks()
+def cb():
+    raise KeyboardInterrupt  # (what a Ctrl-C inside llvmlite's callback, numba compiling, amounts to)
+try:
+    ctypes.CFUNCTYPE(None)(cb)()
+    for _ in range(200):
+        time.sleep(0.01)
+    print("lost")
+except KeyboardInterrupt:
+    print("interrupted")
+"""
+
+
+def test_a_ctrl_c_inside_a_ctypes_callback_is_raised_again_not_printed_and_lost():
+    """A Ctrl-C during the first run's compile may land in a ctypes callback: Python prints it as an ignored
+    exception with a traceback and drops it. With the hook the CLI installs it comes back, quietly."""
+    out = {}
+    for how in ("kept", "default"):
+        p = subprocess.run([sys.executable, "-c", CALLBACK, how], capture_output=True, text=True, cwd=ROOT,
+                           timeout=60)
+        out[how] = (p.stdout.strip(), p.stderr)
+    assert out["kept"] == ("interrupted", ""), out["kept"]
+    assert out["default"][0] == "lost" and "Traceback" in out["default"][1]  # (what it guards against)

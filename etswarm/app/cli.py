@@ -208,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     try:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # from here on Ctrl-C is a KeyboardInterrupt
+        from etswarm.runtime import stopping
+
+        stopping.interrupts_survive_callbacks()  # (also inside numba's compiler's callbacks)
         parser = build_parser()
         args = parser.parse_args(argv)
         logging.basicConfig(level=logging.WARNING - 10 * args.verbose, format="%(levelname)s %(name)s: %(message)s")

@@ -174,6 +174,26 @@ _exit_code: list = [None]  # the status the last exit handler leaves with (set b
 _armed = threading.Event()
 
 
+def interrupts_survive_callbacks() -> None:
+    """Keep a Ctrl-C that lands inside a ctypes callback (llvmlite's, while numba compiles or caches a kernel
+    on a fresh install): Python would print it as an ignored exception, traceback and all, and lose it. It is
+    raised again in the main thread instead, a moment later from another thread (raised now, it would land in
+    this hook, still inside the callback), and taken there once Python runs outside a callback: one line."""
+    import _thread
+
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            later = threading.Timer(0.01, _thread.interrupt_main)
+            later.daemon = True
+            later.start()
+            return
+        previous(unraisable)
+
+    sys.unraisablehook = hook
+
+
 def arm_fast_exit() -> None:
     """Register the exit handler that ends the process without the interpreter's teardown. It must be the
     first handler registered (handlers run last-registered first), so call this before the imports whose
