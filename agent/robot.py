@@ -551,10 +551,10 @@ class Robot:
         agent's) and gives its exit status."""
         if self.exit_reason:
             told = self.exit_reason.startswith("the plant stopped the run")
-            logger.log(logging.INFO if told else logging.WARNING, "robot %d exiting: %s", self.rid, self.exit_reason)
-            if not self.started.is_set() and self.token is None:  # (a stop told by the plant is not news)
-                logger.log(logging.INFO if told else logging.WARNING, "robot %d was not ready: %s", self.rid,
-                           self.unready())
+            level = logging.INFO if told else logging.WARNING  # (a stop told by the plant is not news)
+            logger.log(level, "robot %d exiting: %s", self.rid, self.exit_reason)
+            if not self.started.is_set() and self.token is None:
+                logger.log(level, "robot %d was not ready: %s", self.rid, self.unready())
         return self.exit_code
 
     def unready(self) -> str:

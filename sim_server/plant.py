@@ -169,8 +169,9 @@ class Plant:
             self.clock.medium = self.steps.medium = self.medium
             self.reports.broadcasts_since = []
         self.t0 = time.monotonic()
-        self.starting: set = set()  # agents whose start-up token is there: on their way (etswarm.wire.keys.starting)
-        self.left_starting: dict = {}  # robot -> when its start-up token went (monotonic) [s]
+        # each robot whose start-up token was seen (etswarm.wire.keys.starting): None while it is there (the agent
+        # is on its way), else when it went (monotonic) [s]
+        self.start_tokens: dict = {}
         self.priority = None  # realtime: what the OS granted the clock and the transport (realtime_priority)
         self.identities = Identities()  # the sessions of each identity, and sessions nobody owns
         self.suspected: set = set()  # senders already reported as suspect during the run
@@ -206,13 +207,9 @@ class Plant:
 
         who = str(sample.key_expr).rsplit("/", 1)[-1]
         if who.isdigit():
-            robot, put = int(who), sample.kind == zenoh.SampleKind.PUT
+            gone = sample.kind != zenoh.SampleKind.PUT  # (ready: its liveliness token came first; or it ended)
             with self.run.lock:
-                (self.starting.add if put else self.starting.discard)(robot)
-                if put:
-                    self.left_starting.pop(robot, None)
-                else:  # ready (its liveliness token came first), or its process ended while it started
-                    self.left_starting[robot] = time.monotonic()
+                self.start_tokens[int(who)] = time.monotonic() if gone else None
 
     def on_input(self, who: int, payload: bytes) -> None:
         """A message on robot ``who``'s input key."""
@@ -261,8 +258,8 @@ class Plant:
                 break
             now = time.monotonic()
             with run.lock:
-                ended = sorted(r for r, t in self.left_starting.items()
-                               if r not in sup.alive and now - t > STARTING_GONE_S)
+                ended = sorted(r for r, t in self.start_tokens.items()
+                               if t is not None and r not in sup.alive and now - t > STARTING_GONE_S)
             if ended:  # (not worth the whole start-up timeout: it will not come back)
                 who = f"agent {ended[0]}" if len(ended) == 1 else f"agents {ended}"
                 raise RunAborted(f"start-up failed: {who} ended before the run began (its process exited; its own "
@@ -270,7 +267,8 @@ class Plant:
             if now - t0 > self.opts.startup_timeout:
                 with run.lock:
                     missing = sup.never_joined()
-                    on_the_way = sorted(set(missing) & self.starting)
+                    on_the_way = sorted(r for r in missing
+                                        if r in self.start_tokens and self.start_tokens[r] is None)
                     sleepy = sorted(r for r in sup.sleeping if r not in sup.ready)
                 if not missing and sleepy:
                     raise RunAborted(f"start-up timed out: the agents started ahead of the crashes of robots {sleepy} "

@@ -135,9 +135,8 @@ class Layout:
                 want += bytes(width)
         # a small message is compared as one integer (one call); a large one region by region between its
         # arrays, whose own bytes are free: one integer of a whole 6 kB estimate cost more than the rest of its check
-        edges = [0] + [e for o, n in self._spans for e in (o, o + 8 * n)] + [len(mask)]
-        if len(mask) <= WHOLE_BYTES:
-            edges = [0, len(mask)]
+        edges = [0, len(mask)] if len(mask) <= WHOLE_BYTES else \
+            [0] + [e for o, n in self._spans for e in (o, o + 8 * n)] + [len(mask)]
         self._regions = [(a, b, int.from_bytes(mask[a:b], "big"), int.from_bytes(want[a:b], "big"))
                          for a, b in zip(edges[::2], edges[1::2]) if b > a]
         self._specialise()
