@@ -85,9 +85,11 @@ def simulate(scenario="thesis", *, progress=False, record_every: int | None = No
         ``summary.json``), ``run.save(folder)`` and ``run.figure(name)``. A Ctrl-C ends the run early: the
         steps done come back, ``run.complete`` False.
     """
+    from etswarm.app import prewarm
     from etswarm.engine import batch, summary
 
     scn = load(scenario, **values) if values else _scenario(scenario)
+    prewarm.start(scn)  # a first run after an install: the observer step compiles on the other core meanwhile
     engine = batch.BatchEngine(scn, record_every=record_every, threads=batch.threads_pay(scn),
                                frame_bytes=frame_bytes(scn) if scn.model.channel.kind == "shared" else None)
     call, bar = _bar(progress, dt=scn.dt)

@@ -195,7 +195,7 @@ def _step_range(k_begin, k_end, n_steps, dt, trig, check_every, tparams, tstate,
             for i in range(n_agents):
                 if down[i, k]:
                     copy_rows(xhat, i, frozen, i)
-        if net is None and med is None and det is None:  # a perfect network: each link holds its sender's last
+        if net is None and med is None and det is None:  # reads_last: each link holds its sender's last broadcast
             if threads is None:
                 advance(xhat, ids, xm, last, in_ptr, s1d[k], s1d_dot[k], offsets, k1, k2, s1, s2, ko, dt, u_app,
                         link_src)
@@ -255,6 +255,14 @@ def copy_rows(src, i, dst, j):
 #: From this many robots on, a run of its own shares the observer step among the cores (below it, a step is too
 #: short for the threads' start, and a small run should not wait for the threaded kernel's compile).
 THREADS_MIN_ROBOTS = 128
+
+
+def reads_last(scn) -> bool:
+    """Whether the step kernel of ``scn`` reads each link's held value from its sender's last broadcast (a
+    perfect network, no detectors, no shared medium: the kernel's ``net``, ``det`` and ``med`` all None), not
+    from the link's own held value: the two forms of its observer step."""
+    return (scn.network is None or not scn.network.active) and scn.detection is None \
+        and scn.model.channel.kind != "shared"
 
 
 def threads_pay(scn) -> bool:

@@ -1,4 +1,4 @@
-"""A compiled kernel called many times with arguments of the same types, without numba's per-call dispatch.
+"""Compiled kernels called many times without numba's per-call dispatch, and what numba's cache holds of them.
 
 numba's dispatcher types every argument of every call to pick the compiled
 version. For a kernel that takes a function pointer (a trigger, a robot
@@ -22,3 +22,17 @@ def resolve(dispatcher, args: tuple):
         dispatcher.compile(sig)
         cres = dispatcher.overloads[sig]
     return cres.entry_point
+
+
+def in_cache(dispatcher, args: tuple) -> bool:
+    """Whether the version of ``dispatcher`` for the types of ``args`` is compiled in this process or listed in
+    numba's on-disk cache index (current for the source). Nothing is compiled or loaded: only the index is
+    read, with numba's own reader, which is not public, so anything unexpected (another numba, the JIT
+    disabled) answers True, "nothing to do"."""
+    try:
+        index = dispatcher._cache._cache_file._load_index()  # {} when absent or stale (the source changed)
+        # the signature numba compiles for these arguments (an omitted default is a type of its own)
+        sig = tuple(dispatcher.fold_argument_types(tuple(map(dispatcher.typeof_pyval, args)), {})[1])
+        return sig in dispatcher.overloads or any(key[0] == sig for key in index)
+    except Exception:  # noqa: BLE001 - a question for speed only: whatever goes wrong, say it is there
+        return True
