@@ -301,6 +301,8 @@ class Plant:
             with run.lock:
                 self.sup.check_lockstep(time.monotonic(), self.reports.got, self.intake.finals)
             self.look()
+        self.next_look = 0.0  # a last look: what became reportable in the run's last second is said too
+        self.look()
         if run.error:
             raise RunAborted(run.error, run.missing)
 

@@ -247,7 +247,8 @@ def _every_folder(run_id) -> dict:
 
 
 def test_an_insider_with_agent_2s_identity_is_held_to_agent_2s_rights(tmp_path, run_id):
-    launch = e2e.SecureLaunch(tmp_path, run_id, 3.0)
+    # (5 s: its two sessions of robot 2 must outlast the plant's grace of 2 s before the run ends)
+    launch = e2e.SecureLaunch(tmp_path, run_id, 5.0)
     insider = quiet = None
     try:
         held = _every_folder(run_id)
@@ -270,7 +271,7 @@ def test_an_insider_with_agent_2s_identity_is_held_to_agent_2s_rights(tmp_path, 
         assert hears_1.count() > 0  # connected, and let through where the graph says
         assert hears_4.count() == 0 and states.count() == 0
         assert [s.count() for s in inputs] == [0, 0, 0]
-        summary = _equal_to_simulate(launch.out, 3.0)  # (complete: the forged stop ended nothing)
+        summary = _equal_to_simulate(launch.out, 5.0)  # (complete: the forged stop ended nothing)
         ids = summary["identities"]
         assert [d["robot"] for d in ids["duplicates"]] == ["2"]
         assert str(insider.info.zid()) in ids["duplicates"][0]["sessions"]
