@@ -54,6 +54,11 @@ def test_rows_equal_individual_runs(trigger):
     # a graph with fan-out (every robot sends to three) and points with different centroid paths in one batch
     ("estimation_error", "tasks.centroid_path.duration=4.0,8.0", ["graph.kind=\"complete\""]),
     ("lyapunov", "gains.formation=0.5,3.0", ["trigger.mu=0.05", "robots.initial_estimates=\"true\""]),
+    # 7 robots in 3-D: sums over the team whose length is not a multiple of the lanes (etswarm.maths.sums)
+    ("estimation_error", "trigger.sigma=0.3,0.8", [
+        "dims=3", 'robots.initial_positions={random="uniform", count=7, low=-2.0, high=2.0}',
+        'tasks.formation_shape={shape="sphere", scale=2.0}', 'graph.kind="ring"',
+        "tasks.centroid_path.start=[0, 0, 0]", "tasks.centroid_path.goal=[4, 3, 1]"]),
 ])
 def test_rows_equal_individual_runs_for_every_kind_task_graph_and_path(trigger, param, sets):
     """The sweep kernel (points batched, laid out points-last) gives each point what simulate gives, exactly."""

@@ -18,6 +18,7 @@ from etswarm.maths import trigger as triggers
 from etswarm.maths.controller import input_component
 from etswarm.maths.metrics import AGG_MAX_CENTROID, AGG_MAX_FORMATION, AGG_SUM_WORST
 from etswarm.maths.observer import euler, rate
+from etswarm.maths.sums import LANES, combine
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -53,8 +54,9 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
     operation runs over all points in one contiguous loop the compiler
     vectorises. The formulas are the shared ones (``triggers.time_threshold``
     and ``decide``, ``controller.input_component``, ``observer.rate`` and
-    ``euler``, the recorder's sums), taken in the same order per point, so a
-    point's numbers equal ``etswarm simulate``'s bit for bit (tested).
+    ``euler``, the recorder's sums), taken in the same order per point (the long
+    sums in the lanes of :mod:`etswarm.maths.sums`), so a point's numbers equal
+    ``etswarm simulate``'s bit for bit (tested).
     """
     n_points = params.shape[0]
     n_robots, dims = x0.shape[1], x0.shape[2]
@@ -92,6 +94,8 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
     est_sq = np.empty((n_robots, n_points))  # ||x - ^i x̂||² of this step
     scratch = np.empty(n_points)
     mean_x = np.empty(n_points)
+    lanes = np.empty((LANES, n_points))  # the lanes of a sum over the team (etswarm.maths.sums), per point
+    lanes_f = np.empty((LANES, n_points))
     mean_f = np.empty(n_points)
     cx = np.empty(n_points)
     u = np.empty((n_robots, dims, n_points))
@@ -108,12 +112,15 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
                                                pr[triggers.P_OMEGA0, p], pr[triggers.P_OMEGA_RATE, p], t, n_robots)
         for m in range(ids.shape[0]):
             i = ids[m]
-            ssq[:] = 0.0
+            lanes[:] = 0.0  # triggers.delta_sq: term (j, d) in lane (j n + d) % 4
             for j in range(n_robots):
                 for d in range(dims):
+                    lane = lanes[(j * dims + d) % LANES]
                     for p in range(n_points):
                         diff = last[m, j, d, p] - xhat[m, j, d, p]
-                        ssq[p] += diff * diff
+                        lane[p] += diff * diff
+            for p in range(n_points):
+                ssq[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p])
             if kind == triggers.LYAPUNOV:
                 e2[:] = 0.0
                 for d in range(dims):
@@ -141,12 +148,15 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
         worst[:] = 0.0
         for i in range(n_robots):
             acc = est_sq[i]
-            acc[:] = 0.0
+            lanes[:] = 0.0  # metrics.estimation_error_sq, in lanes as triggers.delta_sq
             for j in range(n_robots):
                 for d in range(dims):
+                    lane = lanes[(j * dims + d) % LANES]
                     for p in range(n_points):
                         diff = x[j, d, p] - xhat[i, j, d, p]
-                        acc[p] += diff * diff
+                        lane[p] += diff * diff
+            for p in range(n_points):
+                acc[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p])
             for p in range(n_points):
                 if acc[p] > worst[p]:
                     worst[p] = acc[p]
@@ -178,15 +188,16 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
             i = ids[m]
             e0, e1 = in_ptr[m], in_ptr[m + 1]
             for d in range(dims):
-                mean_x[:] = 0.0
-                mean_f[:] = 0.0
+                lanes[:] = 0.0  # controller.task_means: robot j in lane j % 4
+                lanes_f[:] = 0.0
                 for j in range(n_robots):
+                    lx, lf = lanes[j % LANES], lanes_f[j % LANES]
                     for p in range(n_points):
-                        mean_x[p] += xhat[m, j, d, p]
-                        mean_f[p] += off[j, d, p] - xhat[m, j, d, p]
+                        lx[p] += xhat[m, j, d, p]
+                        lf[p] += off[j, d, p] - xhat[m, j, d, p]
                 for p in range(n_points):
-                    mean_x[p] = mean_x[p] / n_robots
-                    mean_f[p] = mean_f[p] / n_robots
+                    mean_x[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p]) / n_robots
+                    mean_f[p] = combine(lanes_f[0, p], lanes_f[1, p], lanes_f[2, p], lanes_f[3, p]) / n_robots
                 for j in range(n_robots):
                     for p in range(n_points):
                         xh = xhat[m, j, d, p]

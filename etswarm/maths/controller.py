@@ -18,17 +18,41 @@ from __future__ import annotations
 
 from numba import njit
 
+from etswarm.maths.sums import combine
+
 
 @njit(cache=True, error_model="numpy", inline="always")
 def task_means(xhat, m, offsets, d):
-    """``(J1 ^m x̂)_d`` and ``mean_l (f_l - ^m x̂_l)_d``: the two means (2.43) needs, for dimension d."""
+    """``(J1 ^m x̂)_d`` and ``mean_l (f_l - ^m x̂_l)_d``: the two means (2.43) needs, for dimension d, each
+    sum with robot j in lane ``j % 4`` (:mod:`etswarm.maths.sums`)."""
     n_robots = xhat.shape[1]
-    mean_x = 0.0
-    mean_f = 0.0
-    for j in range(n_robots):
-        mean_x += xhat[m, j, d]
-        mean_f += offsets[j, d] - xhat[m, j, d]
-    return mean_x / n_robots, mean_f / n_robots
+    n4 = n_robots - n_robots % 4
+    x0 = x1 = x2 = x3 = 0.0
+    f0 = f1 = f2 = f3 = 0.0
+    for j in range(0, n4, 4):
+        a0 = xhat[m, j, d]
+        a1 = xhat[m, j + 1, d]
+        a2 = xhat[m, j + 2, d]
+        a3 = xhat[m, j + 3, d]
+        x0 += a0
+        x1 += a1
+        x2 += a2
+        x3 += a3
+        f0 += offsets[j, d] - a0
+        f1 += offsets[j + 1, d] - a1
+        f2 += offsets[j + 2, d] - a2
+        f3 += offsets[j + 3, d] - a3
+    r = n_robots - n4
+    if r > 0:
+        x0 += xhat[m, n4, d]
+        f0 += offsets[n4, d] - xhat[m, n4, d]
+    if r > 1:
+        x1 += xhat[m, n4 + 1, d]
+        f1 += offsets[n4 + 1, d] - xhat[m, n4 + 1, d]
+    if r > 2:
+        x2 += xhat[m, n4 + 2, d]
+        f2 += offsets[n4 + 2, d] - xhat[m, n4 + 2, d]
+    return combine(x0, x1, x2, x3) / n_robots, combine(f0, f1, f2, f3) / n_robots
 
 
 @njit(cache=True, error_model="numpy", inline="always")

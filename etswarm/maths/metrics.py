@@ -7,6 +7,8 @@ import math
 import numpy as np
 from numba import njit
 
+from etswarm.maths.sums import sq_dist
+
 # layout of the running aggregates after the N per-robot maxima of ||x - ^i x̂||
 AGG_MAX_CENTROID, AGG_MAX_FORMATION, AGG_SUM_WORST = 0, 1, 2
 N_AGG = 3
@@ -19,14 +21,10 @@ def new_aggregates(n_robots: int) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def estimation_error_sq(x, xhat, i):
-    """``||x - ^i x̂||²`` of agent i [m²]."""
-    n_robots, dims = x.shape
-    s_err = 0.0
-    for j in range(n_robots):
-        for d in range(dims):
-            diff = x[j, d] - xhat[i, j, d]
-            s_err += diff * diff
-    return s_err
+    """``||x - ^i x̂||²`` of agent i [m²], x (N, n) and xhat (M, N, n) C-contiguous, summed in lanes
+    (:func:`etswarm.maths.sums.sq_dist`)."""
+    size = x.shape[0] * x.shape[1]
+    return sq_dist(x.reshape(size), xhat[i].reshape(size))
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -53,6 +53,7 @@ import numpy as np
 from numba import njit, types
 
 from etswarm.maths import pointers
+from etswarm.maths.sums import sq_dist
 
 ALWAYS, PERIODIC, ESTIMATION_ERROR, LYAPUNOV = 0, 1, 2, 3
 KIND_CODES = {"always": ALWAYS, "periodic": PERIODIC, "estimation_error": ESTIMATION_ERROR, "lyapunov": LYAPUNOV}
@@ -112,13 +113,10 @@ def decide(kind, k, s, e2, thr_t, period, mu):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def delta_sq(xhat, last):
-    """``‖δ‖² = ‖last − xhat‖²`` of one agent [m²]."""
-    s = 0.0
-    for j in range(xhat.shape[0]):
-        for d in range(xhat.shape[1]):
-            diff = last[j, d] - xhat[j, d]
-            s += diff * diff
-    return s
+    """``‖δ‖² = ‖last − xhat‖²`` of one agent [m²], both (N, n) C-contiguous, summed in lanes
+    (:func:`etswarm.maths.sums.sq_dist`)."""
+    size = xhat.shape[0] * xhat.shape[1]
+    return sq_dist(last.reshape(size), xhat.reshape(size))
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -1,0 +1,49 @@
+"""Long sums over a team in a fixed order of four lanes: the kernels' reductions (docs/how-it-is-computed.md).
+
+A plain ``s += v`` over N n terms is one chain of dependent additions, each waiting for the last (the
+compiler may not reorder floating-point sums), which made a few sums over a team a large part of a big
+team's step. Here term q goes to lane ``q mod 4`` in increasing q, and the lanes are added as ``(s0 + s1) +
+(s2 + s3)`` (:func:`combine`): four independent chains, and one order on every machine, which the sweeps'
+kernel (:mod:`etswarm.engine.points`, points-last) follows term by term to give the same bits.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+#: Number of lanes; term q of a sum goes to lane ``q % LANES``.
+LANES = 4
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def combine(s0, s1, s2, s3):
+    """The sum of the four lanes, in the one order every kernel uses."""
+    return (s0 + s1) + (s2 + s3)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sq_dist(a, b):
+    """``Σ_q (a_q − b_q)²`` of two 1-D arrays of one length, term q in lane ``q % 4``."""
+    n = a.shape[0]
+    n4 = n - n % 4
+    s0 = s1 = s2 = s3 = 0.0
+    for q in range(0, n4, 4):
+        d0 = a[q] - b[q]
+        d1 = a[q + 1] - b[q + 1]
+        d2 = a[q + 2] - b[q + 2]
+        d3 = a[q + 3] - b[q + 3]
+        s0 += d0 * d0
+        s1 += d1 * d1
+        s2 += d2 * d2
+        s3 += d3 * d3
+    r = n - n4
+    if r > 0:
+        d0 = a[n4] - b[n4]
+        s0 += d0 * d0
+    if r > 1:
+        d1 = a[n4 + 1] - b[n4 + 1]
+        s1 += d1 * d1
+    if r > 2:
+        d2 = a[n4 + 2] - b[n4 + 2]
+        s2 += d2 * d2
+    return combine(s0, s1, s2, s3)
