@@ -17,21 +17,18 @@ def lanes_in_python(terms):
 
 
 @njit(cache=False)
-def _sq_dist(a, b):
-    return sums.sq_dist(a, b)
-
-
-@njit(cache=False)
 def _means(xhat, m, offsets, d):
     return controller.task_means(xhat, m, offsets, d)
 
 
-@pytest.mark.parametrize("size", range(0, 11))
-def test_sq_dist_is_the_four_lane_sum_of_every_length(size):
-    rng = np.random.default_rng(size)
-    a, b = rng.normal(size=size) * 10.0 ** rng.integers(-8, 8, size), rng.normal(size=size)
-    got = _sq_dist(a, b)
-    assert got == lanes_in_python((a - b) ** 2)
+@pytest.mark.parametrize("n_rows", range(0, 8))
+@pytest.mark.parametrize("n_cols", [1, 2, 3])
+def test_sq_dist_is_the_four_lane_sum_of_every_size(n_rows, n_cols):
+    rng = np.random.default_rng(n_rows * 10 + n_cols)
+    a = rng.normal(size=(n_rows, n_cols)) * 10.0 ** rng.integers(-8, 8, (n_rows, n_cols))
+    b = rng.normal(size=(n_rows, n_cols))
+    got = sums.sq_dist(a, b)
+    assert got == lanes_in_python(((a - b) ** 2).ravel())  # the flat, row-major order
     assert got == pytest.approx(float(np.sum((a - b) ** 2)), rel=1e-12)
 
 
@@ -42,7 +39,7 @@ def test_the_four_lanes_differ_from_one_chain():
     chain = 0.0
     for v in a * a:
         chain += v
-    assert _sq_dist(a, b) == lanes_in_python(a * a) != chain
+    assert sums.sq_dist(a, b) == lanes_in_python(a * a) != chain
 
 
 @pytest.mark.parametrize("n_robots", [1, 4, 5, 7])

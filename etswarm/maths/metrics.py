@@ -23,8 +23,7 @@ def new_aggregates(n_robots: int) -> np.ndarray:
 def estimation_error_sq(x, xhat, i):
     """``||x - ^i x̂||²`` of agent i [m²], x (N, n) and xhat (M, N, n) C-contiguous, summed in lanes
     (:func:`etswarm.maths.sums.sq_dist`)."""
-    size = x.shape[0] * x.shape[1]
-    return sq_dist(x.reshape(size), xhat[i].reshape(size))
+    return sq_dist(x, xhat[i])
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -21,29 +21,33 @@ def combine(s0, s1, s2, s3):
     return (s0 + s1) + (s2 + s3)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def sq_dist(a, b):
-    """``Σ_q (a_q − b_q)²`` of two 1-D arrays of one length, term q in lane ``q % 4``."""
-    n = a.shape[0]
+    """``Σ_q (a_q − b_q)²`` of two C-contiguous arrays of one shape (a robot's (N, n) rows), term q of their
+    flat (row-major) order in lane ``q % 4``. Called, not inlined: compiled once (inlined in each kernel that
+    uses it, it cost each about 0.3 s more to compile, for the same speed)."""
+    n = a.size
+    fa = a.reshape(n)
+    fb = b.reshape(n)
     n4 = n - n % 4
     s0 = s1 = s2 = s3 = 0.0
     for q in range(0, n4, 4):
-        d0 = a[q] - b[q]
-        d1 = a[q + 1] - b[q + 1]
-        d2 = a[q + 2] - b[q + 2]
-        d3 = a[q + 3] - b[q + 3]
+        d0 = fa[q] - fb[q]
+        d1 = fa[q + 1] - fb[q + 1]
+        d2 = fa[q + 2] - fb[q + 2]
+        d3 = fa[q + 3] - fb[q + 3]
         s0 += d0 * d0
         s1 += d1 * d1
         s2 += d2 * d2
         s3 += d3 * d3
     r = n - n4
     if r > 0:
-        d0 = a[n4] - b[n4]
+        d0 = fa[n4] - fb[n4]
         s0 += d0 * d0
     if r > 1:
-        d1 = a[n4 + 1] - b[n4 + 1]
+        d1 = fa[n4 + 1] - fb[n4 + 1]
         s1 += d1 * d1
     if r > 2:
-        d2 = a[n4 + 2] - b[n4 + 2]
+        d2 = fa[n4 + 2] - fb[n4 + 2]
         s2 += d2 * d2
     return combine(s0, s1, s2, s3)

@@ -115,8 +115,7 @@ def decide(kind, k, s, e2, thr_t, period, mu):
 def delta_sq(xhat, last):
     """``‖δ‖² = ‖last − xhat‖²`` of one agent [m²], both (N, n) C-contiguous, summed in lanes
     (:func:`etswarm.maths.sums.sq_dist`)."""
-    size = xhat.shape[0] * xhat.shape[1]
-    return sq_dist(last.reshape(size), xhat.reshape(size))
+    return sq_dist(last, xhat)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
