@@ -13,7 +13,6 @@ the step itself, as it always did. A warm cache starts no helper.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import threading
@@ -63,11 +62,10 @@ def start(scn) -> subprocess.Popen | None:
     name = variant(scn)
     if name is None or cached(name):
         return None
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)  # (this etswarm, wherever)
+    from etswarm.app import procargs
+
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "etswarm.app.prewarm", name], env=env,
+        proc = subprocess.Popen([sys.executable, "-m", "etswarm.app.prewarm", name], env=procargs.child_env(),
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     except OSError:
         return None
