@@ -64,3 +64,14 @@ def _delta_sq(xhat, last):
 @njit(cache=False)
 def _est_sq(x, xhat, i):
     return metrics.estimation_error_sq(x, xhat, i)
+
+
+@pytest.mark.parametrize("n_robots", [1, 4, 7])
+def test_the_points_last_sum_is_sq_dist_point_by_point(n_robots):
+    """The sweeps' form (points last) gives each point what sq_dist gives it alone, bit for bit."""
+    rng = np.random.default_rng(n_robots)
+    a, b = rng.normal(size=(2, n_robots, 3, 5)) * 10.0 ** rng.integers(-8, 8, (2, n_robots, 3, 5))
+    out = np.full(5, np.nan)
+    sums.sq_dist_points(a, b, np.empty((sums.LANES, 5)), out)
+    assert out.tolist() == [sums.sq_dist(np.ascontiguousarray(a[..., p]), np.ascontiguousarray(b[..., p]))
+                            for p in range(5)]

@@ -18,7 +18,7 @@ from etswarm.maths import trigger as triggers
 from etswarm.maths.controller import input_component
 from etswarm.maths.metrics import AGG_MAX_CENTROID, AGG_MAX_FORMATION, AGG_SUM_WORST
 from etswarm.maths.observer import euler, rate
-from etswarm.maths.sums import LANES, combine
+from etswarm.maths.sums import LANES, combine, sq_dist_points
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -112,15 +112,7 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
                                                pr[triggers.P_OMEGA0, p], pr[triggers.P_OMEGA_RATE, p], t, n_robots)
         for m in range(ids.shape[0]):
             i = ids[m]
-            lanes[:] = 0.0  # triggers.delta_sq: term (j, d) in lane (j n + d) % 4
-            for j in range(n_robots):
-                for d in range(dims):
-                    lane = lanes[(j * dims + d) % LANES]
-                    for p in range(n_points):
-                        diff = last[m, j, d, p] - xhat[m, j, d, p]
-                        lane[p] += diff * diff
-            for p in range(n_points):
-                ssq[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p])
+            sq_dist_points(last[m], xhat[m], lanes, ssq)  # triggers.delta_sq
             if kind == triggers.LYAPUNOV:
                 e2[:] = 0.0
                 for d in range(dims):
@@ -148,15 +140,7 @@ def run_points(n_steps, dt, kind, params, gains, s1, s2, path_idx, s1d_u, s1d_do
         worst[:] = 0.0
         for i in range(n_robots):
             acc = est_sq[i]
-            lanes[:] = 0.0  # metrics.estimation_error_sq, in lanes as triggers.delta_sq
-            for j in range(n_robots):
-                for d in range(dims):
-                    lane = lanes[(j * dims + d) % LANES]
-                    for p in range(n_points):
-                        diff = x[j, d, p] - xhat[i, j, d, p]
-                        lane[p] += diff * diff
-            for p in range(n_points):
-                acc[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p])
+            sq_dist_points(x, xhat[i], lanes, acc)  # metrics.estimation_error_sq
             for p in range(n_points):
                 if acc[p] > worst[p]:
                     worst[p] = acc[p]

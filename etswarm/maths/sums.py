@@ -51,3 +51,19 @@ def sq_dist(a, b):
         d2 = fa[n4 + 2] - fb[n4 + 2]
         s2 += d2 * d2
     return combine(s0, s1, s2, s3)
+
+
+@njit(cache=True, error_model="numpy")
+def sq_dist_points(a, b, lanes, out):
+    """:func:`sq_dist` of P points at once, laid out points-last (the sweeps' kernel): ``a``, ``b`` (N, n, P),
+    ``out`` (P,) written, each point's terms in :func:`sq_dist`'s order and lanes; ``lanes`` (4, P) scratch."""
+    n_rows, n_cols, n_points = a.shape
+    lanes[:] = 0.0
+    for j in range(n_rows):
+        for d in range(n_cols):
+            lane = lanes[(j * n_cols + d) % LANES]
+            for p in range(n_points):
+                diff = a[j, d, p] - b[j, d, p]
+                lane[p] += diff * diff
+    for p in range(n_points):
+        out[p] = combine(lanes[0, p], lanes[1, p], lanes[2, p], lanes[3, p])
