@@ -3,12 +3,17 @@ default (the command returns once the data is written; the figures and recording
 the same with ``--wait``, and ``--no-plots --no-rerun`` against the plain NumPy script of the same run
 (``bench/numpy_script.py``), interleaved.
 
+Python's bytecode caches are written and used as after ``pip install`` (which compiles them): the bench drops
+``PYTHONDONTWRITEBYTECODE`` from its children's environment, since a shell that sets it makes every run
+compile etswarm's modules from source again (about 0.1-0.2 s a run on a 2-core machine).
+
 Prints figures; asserts nothing.
 
     python bench/first_run.py [--repeat 5]
 """
 
 import argparse
+import importlib.util
 import os
 import statistics
 import subprocess
@@ -37,7 +42,14 @@ def main():
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     etswarm = [sys.executable, "-m", "etswarm", "simulate", "thesis", "--quiet"]
-    env = {k: v for k, v in os.environ.items() if k != "ETSWARM_WAIT"}
+    env = {k: v for k, v in os.environ.items() if k not in ("ETSWARM_WAIT", "PYTHONDONTWRITEBYTECODE")}
+    if "PYTHONDONTWRITEBYTECODE" in os.environ:
+        print("(PYTHONDONTWRITEBYTECODE is set here; the runs below write and use bytecode caches as an install does)")
+    for package in ("etswarm", "agent", "sim_server", "viz"):  # as pip does at install
+        spec = importlib.util.find_spec(package)
+        if spec is not None and spec.submodule_search_locations:
+            subprocess.run([sys.executable, "-m", "compileall", "-q", *spec.submodule_search_locations], env=env,
+                           check=True, stdout=subprocess.DEVNULL)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cold = []
@@ -53,7 +65,7 @@ def main():
             rows["--wait"].append(_time(etswarm + ["--wait"], env=env, cwd=tmp))
             rows["--no-plots --no-rerun"].append(_time(etswarm + ["--no-plots", "--no-rerun"], env=env, cwd=tmp))
             rows["numpy script"].append(_time([sys.executable, str(HERE / "numpy_script.py"),
-                                               str(tmp / "numpy.npz")], cwd=tmp))
+                                               str(tmp / "numpy.npz")], env=env, cwd=tmp))
     print(f"etswarm simulate thesis, whole command, wall [s] (median, min-max of {args.repeat}):")
     print(f"  first run, empty kernel cache  {statistics.median(cold):6.2f}  ({min(cold):.2f}-{max(cold):.2f}, "
           f"{len(cold)} runs)")

@@ -28,7 +28,10 @@ Shapes are numpy's: N robots in n dimensions, K + 1 samples; units are SI (m, s,
 The names below are loaded on first use, so ``import etswarm`` is quick and loads neither numba nor zenoh.
 """
 
+from etswarm import blasprobe
 from etswarm.errors import EtswarmError, PluginError, ScenarioError
+
+blasprobe.install()  # numba's registries would import scipy.linalg (a quarter of a warm run's imports) unasked
 
 __all__ = ["load", "simulate", "open_run", "analyze", "sweep", "ensemble", "launch", "examples", "Run", "Table",
            "Scenario", "trigger", "TriggerPlugin", "robot", "RobotModel", "EtswarmError", "ScenarioError", "PluginError", "__version__"]
