@@ -1,6 +1,7 @@
 """The lockstep runtime's own Python per tick, with the transport taken out.
 
     python bench/lockstep_inproc.py [--n 4] [--duration 3] [--repeat 3]
+    python bench/lockstep_inproc.py --config config/swarm-256.toml --duration 0.02 --repeat 1
 
 The real plant (sim_server.plant.Plant) and the real agents (agent.robot.Robot)
 of one run, in one process, their publishers and subscribers joined by a queue
@@ -98,21 +99,23 @@ class _Session:
         return None
 
 
-def one_run(n, duration):
+def one_run(n, duration, config=None):
     q = Queue()
     transport.reliable_publisher, transport.subscribe = q.publisher, q.subscribe  # the transport, replaced
     from agent import robot
     from sim_server import plant as plant_mod
 
-    sets = [f"duration={duration}"] + (ring_team_overrides(n) if n != 4 else [])
-    scn = scenario.load(THESIS, overrides=sets)
+    sets = [f"duration={duration}"] + (ring_team_overrides(n) if n != 4 and config is None else [])
+    config = THESIS if config is None else config
+    scn = scenario.load(config, overrides=sets)
+    n = scn.n_robots
     dsg = design(scn)
-    plant = plant_mod.Plant(plant_mod.parse_args([str(THESIS), "--run", "bench", "--quiet"]), scn, dsg, None)
+    plant = plant_mod.Plant(plant_mod.parse_args([str(config), "--run", "bench", "--quiet"]), scn, dsg, None)
     session = _Session()
     plant.open(session)
     agents = []
     for i in range(1, n + 1):
-        a = robot.Robot(robot.Options.of(robot.parse_args([str(THESIS), "--id", str(i), "--run", "bench"])), scn, dsg)
+        a = robot.Robot(robot.Options.of(robot.parse_args([str(config), "--id", str(i), "--run", "bench"])), scn, dsg)
         a.local.warm_up()
         a.open(session)
         a.heard = set(a.in_nb)
@@ -130,7 +133,7 @@ def one_run(n, duration):
     ref = batch.simulate(scn, dsg=dsg)
     equal = bool(res.complete and np.array_equal(res.x, ref.x) and np.array_equal(res.fired, ref.fired))
     per_tick = {k: 1e6 * v / scn.steps for k, v in q.cpu.items()}
-    return 1e6 * cpu / scn.steps, per_tick, equal, float(res.fired[1:].mean())
+    return 1e6 * cpu / scn.steps, per_tick, equal, float(res.fired[1:].mean()), n
 
 
 def main():
@@ -138,10 +141,12 @@ def main():
     ap.add_argument("--n", type=int, default=4)
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds (1 ms steps)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--config", help="a scenario file (its own team; --n is then ignored)")
     args = ap.parse_args()
-    runs = [one_run(args.n, args.duration) for _ in range(args.repeat)]
+    runs = [one_run(args.n, args.duration, args.config) for _ in range(args.repeat)]
+    args.n = runs[0][4]
     best = min(runs, key=lambda r: r[0])
-    total, parts, equal, ratio = best
+    total, parts, equal, ratio, _ = best
     print(f"N = {args.n}, {args.duration:g} s: {total:.0f} us of CPU per tick in one process (all runs: "
           f"{', '.join(f'{r[0]:.0f}' for r in runs)}); plant (inputs and its tick) {parts.get('input', 0):.0f}, "
           f"agents (states and their ticks) {parts.get('state', 0):.0f}, estimates {parts.get('estimate', 0):.0f}; "

@@ -16,7 +16,8 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     """A ``zenoh.Config`` from the project's JSON5 session file plus ``--listen/--connect`` overrides, and for
     a secure run its TLS links (:func:`etswarm.wire.credentials.tls`) and access control (:mod:`etswarm.wire.acl`);
     ``lease_s``/``keep_alive``: how long a silent link lives and how many keep-alives a lease holds
-    (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing);
+    (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing); a
+    reliable put that finds the link's queue full waits as long (:data:`BLOCK_WAIT_KEY`);
     ``max_message_bytes``: the largest message the process takes (:mod:`etswarm.wire.sizes`), Zenoh's
     defragmentation limit (a longer message is dropped while it is reassembled, before it costs its memory);
     ``gossip_links`` False: no link to a peer gossip tells of, only to ``connect`` (retried quickly: a neighbour
@@ -28,6 +29,10 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     conf = zenoh.Config.from_file(str(config_path)) if config_path else zenoh.Config()
     if lease_s is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(int(round(lease_s * 1000))))
+        # a reliable put that finds no room waits as long as a silent link lives, not Zenoh's 5 s: past that
+        # wait Zenoh closes the link, and what was queued on it is lost (a receiver busy for 5-10 s, as 256
+        # robots on 2 cores can be, or a real outage under the lease, must not lose messages)
+        conf.insert_json5(BLOCK_WAIT_KEY, json.dumps(int(round(lease_s * 1e6))))
     if keep_alive is not None:
         conf.insert_json5("transport/link/tx/keep_alive", json.dumps(int(keep_alive)))
     if max_message_bytes is not None:
@@ -50,6 +55,7 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     return conf
 
 
+BLOCK_WAIT_KEY = "transport/link/tx/queue/congestion_control/block/wait_before_close"  # [µs]
 PEER_RETRY = "{period_init_ms: 50, period_max_ms: 1000, period_increase_factor: 2}"  # [ms] (see session_config)
 
 
@@ -67,6 +73,8 @@ def open_session(config_path: str | None, *, listen=(), connect=(), tls: dict | 
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     import zenoh
 
+    if os.environ.get("RUST_LOG"):  # Zenoh's own log, on stderr, only when asked for (docs/guide/launch.md)
+        zenoh.try_init_log_from_env()
     return zenoh.open(session_config(config_path, listen=listen, connect=connect, tls=tls,
                                      access_control=access_control, lease_s=lease_s, keep_alive=keep_alive,
                                      max_message_bytes=max_message_bytes, gossip_links=gossip_links))
