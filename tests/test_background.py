@@ -83,3 +83,28 @@ def test_a_failure_in_the_background_is_said_in_the_log_and_the_marker_goes(tmp_
     lines = (out / background.LOG).read_text().splitlines()
     assert lines and all(line.startswith("etswarm: the figures were not drawn") for line in lines), lines
     assert "Traceback" not in (out / background.LOG).read_text()
+
+
+def _launch(out, *extra, env=None):
+    env = {k: v for k, v in os.environ.items() if k != "ETSWARM_WAIT"} if env is None else env
+    return subprocess.run(e2e.ETSWARM.split() + ["launch", str(e2e.THESIS), "--set", "duration=0.3", "--quiet",
+                                                 "--no-rerun", "--insecure", "--port", str(e2e.free_port(8)),
+                                                 "--out", str(out), *extra],
+                          capture_output=True, text=True, timeout=180, env=env)
+
+
+def test_a_launch_draws_its_figures_in_the_background_and_with_wait_before_returning(tmp_path):
+    """Real plant and agent processes over Zenoh; the figures are drawn from the written folder."""
+    out = tmp_path / "later"
+    proc = _launch(out)
+    assert proc.returncode == 0, proc.stderr
+    assert "in the background" in proc.stderr and "--wait" in proc.stderr
+    assert json.loads((out / "summary.json").read_text())["steps_done"] == 301  # the data is there at once
+    assert background.wait(out, timeout_s=120), "the background figures were never finished"
+    assert {p.name for p in (out / "plots").glob("*.png")} >= FIGURES
+    assert all(_not_blank(p) for p in (out / "plots").glob("*.png"))
+    now = tmp_path / "now"
+    proc = _launch(now, "--wait")
+    assert proc.returncode == 0, proc.stderr
+    assert "background" not in proc.stderr and not background.pending(now)
+    assert {p.name for p in (now / "plots").glob("*.png")} >= FIGURES

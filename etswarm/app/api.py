@@ -299,6 +299,7 @@ def launch(scenario="thesis", *, mode: str = "lockstep", out=None, insecure: boo
         Path(config).write_text(f"# resolved scenario (from {scn.source})\n" + tomli_w.dumps(scn.to_dict()))
         stem = scn.name
     folder = Path(out) if out is not None else runfolder.new_run_dir("runs", f"{stem}-{mode}")
+    options.setdefault("wait", True)  # the returned run's folder holds its figures (the command draws them later)
     opts = LaunchOptions(config=config, mode=mode, out=str(folder), insecure=insecure, quiet=quiet,
                          no_plots=not plots, no_rerun=not recording, hosts=hosts, port=port,
                          agent_timeout=agent_timeout_s, **options)

@@ -117,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "session, identity and access rules; default: [deployment] agents_per_process, 1)")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.add_argument("--no-plots", action="store_true")
+    la.add_argument("--wait", action="store_true",
+                    help="draw the figures before returning (default: in the background once the run folder's data "
+                         "is written; also ETSWARM_WAIT=1)")
     procargs.add_format(la)
     la.add_argument("--print-plan", action="store_true", help=argparse.SUPPRESS)
     la.add_argument("--plan", dest="print_plan", action="store_true",

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from etswarm import scenario
-from etswarm.app import procargs
+from etswarm.app import background, procargs
 from etswarm.app.launch import plan as plans
 from etswarm.app.launch import ports, supervise, viewers
 from etswarm.errors import EtswarmError, PortTaken
@@ -46,6 +46,7 @@ class LaunchOptions:
     agents_per_process: int | None = None  # None: [deployment] agents_per_process
     quiet: bool = False
     no_plots: bool = False
+    wait: bool = False  # the figures drawn before returning (else in the background: etswarm.app.background)
     format: list = dataclasses.field(default_factory=lambda: ["png"])
     print_plan: bool = False
     insecure: bool = False
@@ -103,7 +104,9 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     agent_timeout = o.agent_timeout if o.agent_timeout is not None else dep_model.agent_timeout_s
     plant_args = ["--agent-timeout", str(agent_timeout), "--format", ",".join(o.format), "--verdict-by-launcher"]
     plant_args += ["--no-realtime-priority"] * o.no_realtime_priority + ["--quiet"] * o.quiet
-    plant_args += ["--no-plots"] * o.no_plots
+    # the figures are drawn after the run by a detached process, as for simulate, unless asked to wait
+    later = not (o.no_plots or o.print_plan or background.wanted_wait(o.wait))
+    plant_args += ["--no-plots"] * (o.no_plots or later)
     # an agent waits longer for the plant than the plant for an agent: the plant decides who is missing
     agent_args = ["--timeout", str(agent_timeout + AGENT_TIMEOUT_MARGIN_S)]
     agent_args += ["--no-realtime-priority"] * o.no_realtime_priority
@@ -150,7 +153,7 @@ def launch(o: LaunchOptions, *, say=_stderr) -> int:
     credentials.cleanup()  # what killed launches left
     cred = None if o.insecure else issue(scn, owned=not o.keep_credentials)
     try:
-        status = _attempts(o, scn, plan_kw, cred, hosts_spec, real, say)
+        status = _attempts(o, scn, plan_kw, cred, hosts_spec, real, say, later)
         if viewer is not None:
             viewers.keep_serving(viewer, say=say)
         return status
@@ -244,7 +247,7 @@ def _hosts_done(dep, plan) -> None:
         dep.remove()
 
 
-def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say) -> int:
+def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say, later=False) -> int:
     out, skip = o.out, set()
     for _attempt in range(LAUNCH_ATTEMPTS):
         block = ports.PortBlock.take(o.port or procargs.DEFAULT_PORT, ports.ports_needed(scn.n_robots),
@@ -269,6 +272,8 @@ def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say) -> int:
                 if dep is not None:
                     _hosts_done(dep, plan)
             _realtime_verdict(plan, say)
+            if later:
+                _figures_later(plan.out, o.format, say)
             return status
         except PortTaken as exc:
             if o.port is not None:
@@ -279,6 +284,25 @@ def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say) -> int:
         finally:
             block.release()
     raise EtswarmError(f"no block of free ports held after {LAUNCH_ATTEMPTS} attempts")
+
+
+def _figures_later(out, formats, say) -> None:
+    """A launched run's figures, drawn from its written folder by a detached process
+    (:mod:`etswarm.app.background`); here, if that process cannot start. Nothing for a run that never stepped."""
+    try:
+        steps = json.loads((Path(out) / "summary.json").read_text()).get("steps_done", 0)
+    except (OSError, ValueError):
+        return  # (no folder to draw from: the run's own lines said why)
+    if steps < 2:
+        return
+    pid = background.start(out, plots=True, formats=formats)
+    if pid is not None:
+        say(f"etswarm: the figures (plots/) are being drawn in the background (process {pid}, a few seconds; the "
+            f"run folder holds {background.PENDING} until they are; --wait waits for them)")
+        return
+    say("etswarm: could not start a background process: drawing the figures now")
+    if background.main([str(out), "--plots", "--format", *formats]) != 0:
+        say(f"etswarm: see {Path(out) / background.LOG}")
 
 
 def _realtime_verdict(plan, say) -> None:
