@@ -45,6 +45,10 @@ HELLO_EVERY_S = 0.02
 # once ready (every in-neighbour heard), an agent says hello this often [s], for neighbours still starting: a
 # team of hundreds saying hello every 20 ms until the init kept both cores busy with hellos alone
 READY_HELLO_EVERY_S = 0.25
+# before then the hellos thin out from every round to that pace, each gap this much longer than the last: a
+# link that comes up is confirmed within a gap, and 256 robots still waiting for their links no longer put
+# 12 800 hellos a second (each handled in Python by every out-neighbour) while their TLS handshakes need the cores
+HELLO_BACKOFF = 1.5
 EXIT_PLANT_GONE = 3
 STOP_GRACE_S = 0.1  # realtime: how long an agent still takes in-flight estimates after the plant's stop [s]
 VANISH_GRACE_S = 0.5  # a vanished plant's own stop message may come this much later [s]
@@ -511,6 +515,7 @@ class Robot:
         self.deadline = time.monotonic() + 3 * self.opts.timeout
         self.token = None
         self.next_hello = 0.0
+        self.hello_gap = 0.0  # [s] until the next hello while not ready (0: the next round)
 
     def startup_step(self) -> bool:
         """One round of the start-up: a hello, and the liveliness token once ready; False once started (or
@@ -524,7 +529,9 @@ class Robot:
             return False
         if now >= self.next_hello:
             self.port.put_estimate(wire.encode("hello", self.rid, 0, 0))
-            self.next_hello = now + (READY_HELLO_EVERY_S if self.token is not None else 0.0)
+            self.hello_gap = READY_HELLO_EVERY_S if self.token is not None else \
+                min(READY_HELLO_EVERY_S, max(HELLO_EVERY_S, self.hello_gap * HELLO_BACKOFF))
+            self.next_hello = now + self.hello_gap
         with self.lock:
             heard_all = self.heard >= set(self.in_nb)
         if self.token is None and heard_all and self.port.reaches_plant():

@@ -186,3 +186,39 @@ def test_an_agent_that_fails_by_its_own_error_before_its_sessions_says_so_with_i
             assert p.stderr.strip() == "agent 2: error: No such file or directory: /nowhere/cert.pem", p.stderr
         else:
             assert "could not start" in p.stderr and "RuntimeError: a bug" in p.stderr, p.stderr
+
+
+def test_a_robot_waiting_for_its_links_says_hello_ever_less_often_down_to_the_ready_pace(monkeypatch):
+    """While not ready a robot's hellos thin out from every start-up round (a link that comes up at once is
+    confirmed at once) to READY_HELLO_EVERY_S: 256 robots waiting for their links put 12 800 hellos a second
+    at one a round, each handled in Python by every out-neighbour, while their TLS handshakes need the cores."""
+    from agent import robot as robot_mod
+    from etswarm.maths.analysis import design
+
+    class Port:
+        def __init__(self):
+            self.sent = []
+
+        def put_estimate(self, payload):
+            self.sent.append(clock[0])
+
+        def reaches_plant(self):
+            return False  # never ready: the plant's subscriber is not matched
+
+    clock = [100.0]
+    monkeypatch.setattr(robot_mod.time, "monotonic", lambda: clock[0])
+    scn = scenario.load("thesis", overrides=["duration=0.01"])
+    port = Port()
+    r = robot_mod.Robot(robot_mod.Options.of(robot_mod.parse_args(["thesis", "--id", "2", "--run", "r"])), scn,
+                        design(scn), port=port)
+    r.begin_startup()
+    r.plant_alive = True
+    rounds = int(5.0 / robot_mod.HELLO_EVERY_S)
+    for _ in range(rounds):  # 5 s of start-up rounds, one every HELLO_EVERY_S
+        assert r.startup_step()
+        clock[0] += robot_mod.HELLO_EVERY_S
+    gaps = np.diff(port.sent)
+    assert gaps[0] <= 2 * robot_mod.HELLO_EVERY_S + 1e-9  # the first hellos come a round or two apart
+    assert np.all(np.diff(gaps) >= -1e-9) and gaps.max() <= robot_mod.READY_HELLO_EVERY_S + robot_mod.HELLO_EVERY_S
+    assert len(port.sent) < rounds / 5  # one a round would be 250 in these 5 s
+    assert gaps[-1] >= robot_mod.READY_HELLO_EVERY_S - 1e-9
