@@ -1,4 +1,5 @@
-"""A reliable put to a receiver that stops reading for longer than Zenoh's 5 s waits for the lease, and loses nothing.
+"""Zenoh settings that keep a reliable key's messages from being lost: a reliable put to a receiver that stops
+reading for longer than Zenoh's 5 s waits for the lease, and loses nothing; no shared memory.
 
 Real loopback sessions (the project's session file: multicast scouting off), each case in a process of its own
 (Zenoh's receiving runtime is one per process). The receiver's callback holds its receiving thread for
@@ -68,3 +69,19 @@ def test_a_put_blocked_longer_than_zenohs_5_s_waits_for_the_lease_and_loses_noth
     # which is what a run of 256 robots on 2 cores met (a broadcast that never came: a "gap")
     assert json.loads(out_ours)["got"] == SENT
     assert json.loads(out_zenoh)["got"] < SENT
+
+
+def test_shared_memory_is_off_whatever_the_session_file_says(tmp_path):
+    """Zenoh puts messages of 3 kB or more into shared buffers that vanish when a process's watchdog thread
+    overruns on a loaded machine (a 256-robot launch on 2 cores lost broadcasts so): every session is without."""
+    from etswarm.wire import transport
+
+    asks = tmp_path / "shm.json5"
+    asks.write_text('{ mode: "peer", scouting: { multicast: { enabled: false } }, '
+                    'transport: { shared_memory: { enabled: true } } }')
+    import zenoh
+
+    key = "transport/shared_memory/enabled"
+    assert json.loads(zenoh.Config().get_json(key)) is True  # Zenoh's default: the setting is needed
+    for path in (str(e2e.SESSION), str(asks), None):
+        assert json.loads(transport.session_config(path, lease_s=10).get_json(key)) is False

@@ -17,7 +17,8 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     a secure run its TLS links (:func:`etswarm.wire.credentials.tls`) and access control (:mod:`etswarm.wire.acl`);
     ``lease_s``/``keep_alive``: how long a silent link lives and how many keep-alives a lease holds
     (``[deployment]``: a real outage shorter than the lease leaves the links, and the run, standing); a
-    reliable put that finds the link's queue full waits as long (:data:`BLOCK_WAIT_KEY`);
+    reliable put that finds the link's queue full waits as long (:data:`BLOCK_WAIT_KEY`); Zenoh's shared
+    memory is off, whatever the session file says (its buffers can vanish under load, and messages with them);
     ``max_message_bytes``: the largest message the process takes (:mod:`etswarm.wire.sizes`), Zenoh's
     defragmentation limit (a longer message is dropped while it is reassembled, before it costs its memory);
     ``gossip_links`` False: no link to a peer gossip tells of, only to ``connect`` (retried quickly: a neighbour
@@ -27,6 +28,11 @@ def session_config(config_path: str | None, *, listen=(), connect=(), tls: dict 
     import zenoh
 
     conf = zenoh.Config.from_file(str(config_path)) if config_path else zenoh.Config()
+    # no shared memory: Zenoh puts a message of 3 kB or more (an estimate of 128 robots in 3-D) into a shared
+    # segment whose buffers live only while a watchdog thread of each process confirms them every 50 ms; on a
+    # loaded machine that thread overruns and the buffers go, and with them messages of a reliable key (a
+    # launch of 256 robots on 2 cores: "timer overrun", then a broadcast that never came)
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if lease_s is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(int(round(lease_s * 1000))))
         # a reliable put that finds no room waits as long as a silent link lives, not Zenoh's 5 s: past that
