@@ -259,6 +259,11 @@ def test_an_insider_with_agent_2s_identity_is_held_to_agent_2s_rights(tmp_path, 
         # it says it is robot 2 (a second session of that identity); another of its sessions says nothing
         token = insider.liveliness().declare_token(keys.session(run_id, 2, str(insider.info.zid())))
         quiet = _peer(launch.plant_endpoint, credentials.tls(own, "agent-2"))
+        deadline = time.monotonic() + 20
+        while not (list(quiet.info.peers_zid()) and list(insider.info.peers_zid())):
+            # (linked before the plant's grace starts counting: a loaded machine can take seconds to link)
+            assert time.monotonic() < deadline and launch.proc.poll() is None, "".join(launch.err)
+            time.sleep(0.02)
         hears_1 = Seen(insider, keys.estimate(run_id, 1))  # 1 -> 2 is a link: agent 2 may read robot 1
         hears_4 = Seen(insider, keys.estimate(run_id, 4))  # 4 -> 1 only: not agent 2's to read
         states = Seen(insider, keys.state(run_id, 1))  # robot 1's true position: the plant's to robot 1 only
@@ -312,9 +317,10 @@ def test_the_observer_credential_reads_the_mirror_and_cannot_write(tmp_path, run
 
 def test_an_insiders_flood_of_huge_messages_on_its_own_keys_changes_nothing(tmp_path, run_id):
     """100 MB payloads on agent 2's own estimate and input keys, from a peer holding agent 2's identity: Zenoh
-    drops them while it reassembles them (every process takes at most its run's largest message); 60 kB ones,
-    which arrive whole, are refused before decoding, counted as robot 2's and make it a suspect. The run
-    completes equal to simulate."""
+    drops them while it reassembles them (every process takes at most its run's largest message); 20 kB ones,
+    which arrive whole (one batch, no reassembly), are refused before decoding, counted as robot 2's and make it
+    a suspect. The run completes equal to simulate. (60 kB ones came whole only through Zenoh's shared memory,
+    which is off now: they are split, and dropped like the huge ones.)"""
     import zenoh
 
     launch = e2e.SecureLaunch(tmp_path, run_id, 5.0)
@@ -331,7 +337,7 @@ def test_an_insiders_flood_of_huge_messages_on_its_own_keys_changes_nothing(tmp_
         pubs = [insider.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
                                           reliability=zenoh.Reliability.RELIABLE)
                 for k in (keys.estimate(run_id, 2), keys.input_(run_id, 2))]
-        huge, big = bytes(100_000_000), bytes(60_000)
+        huge, big = bytes(100_000_000), bytes(20_000)
         for _ in range(2):
             for p in pubs:
                 p.put(huge)
@@ -339,7 +345,7 @@ def test_an_insiders_flood_of_huge_messages_on_its_own_keys_changes_nothing(tmp_
             for p in pubs:
                 p.put(big)
         assert launch.wait() == 0, "".join(launch.err)
-        # robot 3 (robot 2's only out-neighbour) and the plant each refused every 60 kB one, nothing else
+        # robot 3 (robot 2's only out-neighbour) and the plant each refused every 20 kB one, nothing else
         summary = _equal_to_simulate(launch.out, 5.0, rejected={"2": {"oversize": 2 * n_big}})
         assert summary["rejected_by_receiver"] == {"plant": {"2": {"oversize": n_big}},
                                                    "3": {"2": {"oversize": n_big}}}
