@@ -108,3 +108,15 @@ def test_a_launch_draws_its_figures_in_the_background_and_with_wait_before_retur
     assert proc.returncode == 0, proc.stderr
     assert "background" not in proc.stderr and not background.pending(now)
     assert {p.name for p in (now / "plots").glob("*.png")} >= FIGURES
+
+
+def test_when_no_process_can_start_the_outputs_are_written_here_and_said(tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    assert _simulate(out, "--no-plots", "--no-rerun").returncode == 0
+    monkeypatch.setattr(background, "start", lambda *a, **k: None)  # (no process can be started)
+    said = []
+    background.later(out, say=said.append, plots=True, formats=["png"])
+    assert said == ["etswarm: could not start a background process: writing the figures (plots/) now"]
+    assert {p.name for p in (out / "plots").glob("*.png")} >= FIGURES and not background.pending(out)
+    assert background.arguments(out, plots=False, record="x.rrd", every=5, view_agent="2") == [
+        str(out), "--record", "x.rrd", "--rerun-every", "5", "--view-agent", "2"]  # (the view agent too)

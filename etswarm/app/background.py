@@ -38,12 +38,9 @@ def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, 
     from etswarm.runtime import stopping
 
     out = Path(run_dir)
-    cmd = [sys.executable, "-m", "etswarm.app.background", str(out)]
-    if plots:
-        cmd += ["--plots", "--format", *formats]
-    if record:
-        cmd += ["--record", str(record)] + (["--rerun-every", str(every)] if every else [])
-        cmd += ["--view-agent", str(view_agent)] if view_agent is not None else []
+    cmd = [sys.executable, "-m", "etswarm.app.background"] + arguments(out, plots=plots, formats=formats,
+                                                                        record=record, every=every,
+                                                                        view_agent=view_agent)
     env = procargs.child_env()
     stopping.single_threaded_maths(env)
     marker = out / PENDING
@@ -57,6 +54,39 @@ def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, 
         (out / LOG).unlink(missing_ok=True)
         return None
     return proc.pid
+
+
+def arguments(run_dir, *, plots: bool, formats=("png",), record: str | None = None, every: int | None = None,
+              view_agent=None) -> list[str]:
+    """The command line of :func:`main` for what :func:`start` is asked to write."""
+    args = [str(run_dir)]
+    if plots:
+        args += ["--plots", "--format", *formats]
+    if record:
+        args += ["--record", str(record)] + (["--rerun-every", str(every)] if every else [])
+        args += ["--view-agent", str(view_agent)] if view_agent is not None else []
+    return args
+
+
+def later(run_dir, *, say, plots: bool, formats=("png",), record: str | None = None, every: int | None = None,
+          view_agent=None) -> None:
+    """A run's figures (with ``plots``) and recording (to ``record``) written by the detached process of
+    :func:`start`, saying so with ``say(text)``; written here and now if that process cannot start (Ctrl-C may
+    then stop them: the data is out)."""
+    import signal
+
+    pid = start(run_dir, plots=plots, formats=formats, record=record, every=every, view_agent=view_agent)
+    what = " and ".join((["the figures (plots/)"] if plots else [])
+                        + ([f"the recording ({Path(record).name})"] if record else []))
+    if pid is not None:
+        say(f"etswarm: {what} are being written in the background (process {pid}, a few seconds; the run folder "
+            f"holds {PENDING} until they are; --wait waits for them)")
+        return
+    say(f"etswarm: could not start a background process: writing {what} now")
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if main(arguments(run_dir, plots=plots, formats=formats, record=record, every=every,
+                      view_agent=view_agent)) != 0:
+        say(f"etswarm: see {Path(run_dir) / LOG}")
 
 
 def pending(run_dir) -> bool:

@@ -115,21 +115,10 @@ def _channel_warnings(scn) -> None:
 
 def _outputs_later(out: Path, args, every: int) -> None:
     """The figures and the recording of a batch run whose data is written, by a detached process
-    (:mod:`etswarm.app.background`); here, if that process cannot start."""
+    (:func:`etswarm.app.background.later`)."""
     record = None if args.no_rerun else (args.save or str(out / "recording.rrd"))
-    pid = background.start(out, plots=not args.no_plots, formats=args.format, record=record, every=every,
-                           view_agent=args.view_agent)
-    what = " and ".join((["the figures (plots/)"] if not args.no_plots else [])
-                        + ([f"the recording ({Path(record).name})"] if record else []))
-    if pid is not None:
-        _say(f"etswarm: {what} are being written in the background (process {pid}, a few seconds; the run folder "
-             f"holds {background.PENDING} until they are; --wait waits for them)")
-        return
-    _say(f"etswarm: could not start a background process: writing {what} now")
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    if background.main([str(out)] + (["--plots", "--format", *args.format] if not args.no_plots else [])
-                       + (["--record", record, "--rerun-every", str(every)] if record else [])) != 0:
-        _say(f"etswarm: see {out / background.LOG}")
+    background.later(out, say=_say, plots=not args.no_plots, formats=args.format, record=record, every=every,
+                     view_agent=args.view_agent)
 
 
 def _seeds(args) -> list[int]:

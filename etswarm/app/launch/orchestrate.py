@@ -288,21 +288,14 @@ def _attempts(o, scn, plan_kw, cred, hosts_spec, real, say, later=False) -> int:
 
 def _figures_later(out, formats, say) -> None:
     """A launched run's figures, drawn from its written folder by a detached process
-    (:mod:`etswarm.app.background`); here, if that process cannot start. Nothing for a run that never stepped."""
+    (:func:`etswarm.app.background.later`). Nothing for a run that never stepped."""
     try:
         steps = json.loads((Path(out) / "summary.json").read_text()).get("steps_done", 0)
     except (OSError, ValueError):
         return  # (no folder to draw from: the run's own lines said why)
     if steps < 2:
         return
-    pid = background.start(out, plots=True, formats=formats)
-    if pid is not None:
-        say(f"etswarm: the figures (plots/) are being drawn in the background (process {pid}, a few seconds; the "
-            f"run folder holds {background.PENDING} until they are; --wait waits for them)")
-        return
-    say("etswarm: could not start a background process: drawing the figures now")
-    if background.main([str(out), "--plots", "--format", *formats]) != 0:
-        say(f"etswarm: see {Path(out) / background.LOG}")
+    background.later(out, say=say, plots=True, formats=formats)
 
 
 def _realtime_verdict(plan, say) -> None:
