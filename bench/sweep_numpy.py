@@ -82,12 +82,19 @@ def numpy_sweep(points: np.ndarray) -> dict:
     return {"broadcasts": count.sum(axis=1), "final_estimation_error": est.max(axis=1), "final_centroid_error": cen}
 
 
-def etswarm_sweep(side: int, jobs: int, out: Path) -> float:
+def etswarm_sweep(side: int, jobs: int, out: Path, wait: bool = False) -> float:
+    """The whole command's wall time; by default ``pareto.png`` is drawn in the background after it returns,
+    and that process is waited for, untimed, before the next command (it would take their cores)."""
     cmd = [sys.executable, "-m", "etswarm.app.cli", "sweep", str(THESIS), "--param", f"trigger.sigma=0.1:0.9:{side}",
            "--param", f"trigger.delta_bar=log:0.1:10:{side}", "--jobs", str(jobs), "--out", str(out), "--quiet"]
+    env = {k: v for k, v in os.environ.items() if k != "ETSWARM_WAIT"}
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
-    return time.perf_counter() - t0
+    subprocess.run(cmd + (["--wait"] if wait else []), check=True, capture_output=True, cwd=ROOT, env=env)
+    took = time.perf_counter() - t0
+    end = time.monotonic() + 60
+    while (out / ".pending").exists() and time.monotonic() < end:
+        time.sleep(0.02)
+    return took
 
 
 def numpy_command(side: int) -> float:
@@ -110,10 +117,11 @@ def main():
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         etswarm_sweep(2, args.jobs, Path(tmp) / "warm")  # fills numba's cache
-        ours, theirs = [], []
+        ours, waited, theirs = [], [], []
         for r in range(args.repeat):  # interleaved
             ours.append(etswarm_sweep(args.side, args.jobs, Path(tmp) / f"s{r}"))
             theirs.append(numpy_command(args.side))
+            waited.append(etswarm_sweep(args.side, args.jobs, Path(tmp) / f"w{r}", wait=True))
         with open(Path(tmp) / "s0" / "sweep.csv") as fh:
             rows = list(csv.DictReader(fh))
     ref = numpy_sweep(points)
@@ -127,9 +135,12 @@ def main():
     P = len(points)
     print(f"{P} points of the thesis scenario (12 001 steps each), whole commands, median of {args.repeat}:")
     print(f"  etswarm sweep --jobs {args.jobs}   {statistics.median(ours):6.2f} s  ({min(ours):.2f}-{max(ours):.2f})")
+    print(f"  ... --wait (pareto.png drawn before it returns) {statistics.median(waited):6.2f} s  "
+          f"({min(waited):.2f}-{max(waited):.2f})")
     print(f"  batched NumPy loop        {statistics.median(theirs):6.2f} s  ({min(theirs):.2f}-{max(theirs):.2f})")
     ratios = [a / b for a, b in zip(ours, theirs)]
-    print(f"  etswarm / NumPy: {statistics.median(ratios):.3f} (pair by pair, median; goal <= 0.15)")
+    print(f"  etswarm / NumPy: {statistics.median(ratios):.3f} (pair by pair, median; goal <= 0.15); with --wait "
+          f"{statistics.median([a / b for a, b in zip(waited, theirs)]):.3f}")
     print(f"  the two agree on {P - bad} of {P} points (broadcasts exactly, final errors to 1e-9)")
     return 0
 

@@ -120,3 +120,40 @@ def test_when_no_process_can_start_the_outputs_are_written_here_and_said(tmp_pat
     assert {p.name for p in (out / "plots").glob("*.png")} >= FIGURES and not background.pending(out)
     assert background.arguments(out, plots=False, record="x.rrd", every=5, view_agent="2") == [
         str(out), "--record", "x.rrd", "--rerun-every", "5", "--view-agent", "2"]  # (the view agent too)
+
+
+def _sweep(out, *extra, env=None):
+    env = {k: v for k, v in os.environ.items() if k != "ETSWARM_WAIT"} if env is None else env
+    return subprocess.run(e2e.ETSWARM.split() + ["sweep", str(e2e.THESIS), "--param", "trigger.sigma=0.3:0.9:3",
+                                                 "--set", "duration=1.0", "--jobs", "1", "--quiet", "--out", str(out),
+                                                 *extra], capture_output=True, text=True, timeout=180, env=env)
+
+
+def test_a_sweep_draws_its_pareto_figure_in_the_background_and_with_wait_before_returning(tmp_path):
+    out = tmp_path / "later"
+    proc = _sweep(out)
+    assert proc.returncode == 0, proc.stderr
+    assert "pareto.png is being drawn in the background" in proc.stderr and "--wait" in proc.stderr
+    assert (out / "sweep.csv").read_text().count("\n") == 4  # the table is there at once: a header and 3 rows
+    assert background.pending(out) or (out / "pareto.png").exists()  # (a fast helper may be done already)
+    assert background.wait(out, timeout_s=120), "pareto.png was never finished"
+    assert _not_blank(out / "pareto.png") and not (out / background.LOG).exists()
+    now = tmp_path / "now"
+    proc = _sweep(now, "--wait")
+    assert proc.returncode == 0, proc.stderr
+    assert "background" not in proc.stderr and not background.pending(now) and _not_blank(now / "pareto.png")
+
+
+def test_a_detached_pareto_figure_that_fails_is_said_in_the_log_and_the_marker_goes(tmp_path):
+    """The plot helper given a job nobody waits for, whose figure cannot be written (its folder is gone)."""
+    marker, log = tmp_path / background.PENDING, tmp_path / background.LOG
+    marker.write_text("{}")
+    row = {"x": 1.0, "broadcast_ratio": 0.5, "integral_estimation_error": 2.0, "converged": True}
+    job = {"pareto": {"path": str(tmp_path / "gone" / "pareto.png"), "rows": [row], "keys": ["x"],
+                      "error_key": "integral_estimation_error", "title": "t", "front": [True]},
+           "pending": str(marker), "log": str(log)}
+    proc = subprocess.run([sys.executable, "-m", "etswarm.outputs.plothelper", str(tmp_path)],
+                          input=json.dumps(job) + "\n", capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and not marker.exists()
+    text = log.read_text()
+    assert text.startswith("etswarm: pareto.png was not drawn: FileNotFoundError") and "Traceback" not in text

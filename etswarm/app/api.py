@@ -134,7 +134,7 @@ def _params(params) -> list[tuple[str, list]]:
 
 def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: str | None = None, seeds=None,
           jobs: int = 1, backend: str = "local", objective: str = "integral_estimation_error",
-          budget: dict | None = None, progress=False, out=None, formats=("png",)) -> Table:
+          budget: dict | None = None, progress=False, out=None, formats=("png",), wait: bool = True) -> Table:
     """Sweep parameters in the batch engine: the messages-against-error trade-off (``etswarm sweep``).
 
     Parameters
@@ -148,6 +148,8 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
     budget : ``{figure: max}`` the best point must keep (default: integral error within 1.5 x the smallest).
     out : a folder to write the sweep's files into (``sweep.csv``, ``best.toml``, ``pareto.png``); True: a fresh
         one under ``sweeps/``.
+    wait : False: ``pareto.png`` is drawn by a process of its own after this returns (the folder holds
+        ``.pending`` until it is; ``summary["pareto_pending"]`` says so), as ``etswarm sweep`` does.
 
     Returns
     -------
@@ -169,12 +171,13 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
     keys_ = [k for k, _ in params]
     first = next(p for p in points if p.scn is not None).scn
     folder = helper = None
+    drawn = True
     if out is True:
         folder = runfolder.new_run_dir("sweeps", f"{first.name}-sweep")
     elif out is not None:
         folder = runfolder.fresh_out(out)
         folder.mkdir(parents=True, exist_ok=True)
-    if folder is not None:
+    if folder is not None and wait:
         helper = runfolder.PlotHelper.start(folder)  # its matplotlib import overlaps the runs
     call, bar = _bar(progress, unit="points")
     try:
@@ -204,11 +207,13 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
             files.write_csv(folder / "sweep.csv", rows, keys_, front=front)
             if best_point is not None:
                 files.write_best(folder / "best.toml", best_point, words)
-            files.plot_pareto(folder / "pareto.png", rows, keys_, error_key=objective, helper=helper, best=best,
-                              budget=limits, formats=formats,
-                              title=f"{first.name}: {len(rows)} points"
-                                    f"{f' x {len(seed_list)} seeds' if seed_list else ''}, "
-                                    f"{describe(first.trigger.kind, first.tasks_name)}")
+            if not wait:  # started now: drawing later, it would only have taken cores from the points
+                helper = runfolder.PlotHelper.detachable(folder)
+            drawn = files.plot_pareto(folder / "pareto.png", rows, keys_, error_key=objective, helper=helper,
+                                      best=best, budget=limits, formats=formats, wait=wait,
+                                      title=f"{first.name}: {len(rows)} points"
+                                            f"{f' x {len(seed_list)} seeds' if seed_list else ''}, "
+                                            f"{describe(first.trigger.kind, first.tasks_name)}")
     finally:
         if helper is not None:
             helper.close()
@@ -216,7 +221,7 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
         r["pareto"] = bool(on)
     return Table(rows, summary={"best": best, "budget": limits, "budget_words": words, "front": front.tolist(),
                                 "params": params, "best_point": best_point, "folder": folder, "seeds": seed_list,
-                                "objective": objective})
+                                "objective": objective, "pareto_pending": not drawn})
 
 
 def ensemble(scenario, seeds=10, *, jobs: int = 1, progress=False, out=None, plots: bool = True,

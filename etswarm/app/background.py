@@ -19,8 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-PENDING = ".pending"  # in the run folder while the background process writes its outputs
-LOG = "outputs.log"  # what failed in the background process (only when something did)
+from etswarm.outputs.runfolder import LOG, PENDING  # (the marker and log of a detached writer)
 
 
 def wanted_wait(flag: bool) -> bool:

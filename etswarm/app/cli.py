@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     procargs.add_format(sw)
     sw.add_argument("--out", help="sweep folder (default: a fresh one under sweeps/)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--wait", action="store_true",
+                    help="draw pareto.png before returning (default: in the background once sweep.csv and best.toml "
+                         "are written; ETSWARM_WAIT=1 does the same)")
     sw.set_defaults(func=commands.sweep)
 
     cr = sub.add_parser("credentials", help="issue a run's identities ahead of time (a deployment across machines)")

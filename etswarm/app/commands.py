@@ -222,7 +222,8 @@ def sweep(args) -> int:
     bar = Progress(enabled=not args.quiet, unit="points", delay_s=0.5)
     table = api.sweep(args.config, dict(params), overrides=args.overrides, trigger=args.trigger, tasks=args.tasks,
                       seeds=seeds, jobs=args.jobs, backend=args.backend, objective=args.objective, budget=budget,
-                      progress=bar, out=args.out or True, formats=args.format)
+                      progress=bar, out=args.out or True, formats=args.format,
+                      wait=background.wanted_wait(args.wait))
     rows, s = table.rows, table.summary
     keys_ = [k for k, _ in params]
     best, words = s["best"], s["budget_words"]
@@ -237,6 +238,9 @@ def sweep(args) -> int:
     print(f"sweep folder: {s['folder']} | {len(rows)} points, {n_conv} converged"
           + (f", {bad} invalid (their reason is in sweep.csv)" if bad else "")
           + f" | {best_txt} | {time.perf_counter() - t0:.2f} s")
+    if s["pareto_pending"]:
+        _say(f"etswarm: pareto.png is being drawn in the background (a second or two; the folder holds "
+             f"{background.PENDING} until it is; --wait waits for it)")
     edges = sweeps.on_boundary(rows, best, params) if best is not None else []
     if edges:
         sys.stdout.flush()

@@ -24,6 +24,9 @@ import numpy as np
 import tomli_w
 
 from etswarm.engine.summary import TIMESERIES_KEYS, summarize, timeseries
+
+PENDING = ".pending"  # in a folder while a detached process still writes some of its files
+LOG = "outputs.log"  # what failed in that process (only when something did)
 from etswarm.outputs import provenance
 from etswarm.errors import RunFolderError
 
@@ -168,6 +171,7 @@ class PlotHelper:
         stopping.single_threaded_maths(env)
         self.proc = subprocess.Popen([sys.executable, "-m", "etswarm.outputs.plothelper", str(run_dir)],
                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        self.detached = False
 
     @staticmethod
     def start(run_dir) -> PlotHelper | None:
@@ -182,6 +186,15 @@ class PlotHelper:
         try:
             return PlotHelper(run_dir)
         except OSError:  # pragma: no cover - cannot start a process: draw everything here
+            return None
+
+    @staticmethod
+    def detachable(run_dir) -> PlotHelper | None:
+        """A helper for a job nobody waits for (:meth:`detach`), whatever the cores; None if no process can
+        start."""
+        try:
+            return PlotHelper(run_dir)
+        except OSError:
             return None
 
     def draw(self, out_dir, figures, formats=("png",)) -> bool:
@@ -207,9 +220,13 @@ class PlotHelper:
         except subprocess.TimeoutExpired:
             self.close()
 
+    def detach(self) -> None:
+        """Let the helper finish its job after this process is gone: :meth:`close` leaves it running."""
+        self.detached = True
+
     def close(self) -> None:
-        """Stop the helper if it is still there (never leave it behind)."""
-        if self.proc.poll() is None:
+        """Stop the helper if it is still there (never leave it behind), unless it was :meth:`detach`-ed."""
+        if self.proc.poll() is None and not self.detached:
             try:
                 self.proc.stdin.close()
             except OSError:

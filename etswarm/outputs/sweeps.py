@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,12 +43,15 @@ def write_best(path: Path, point: Point, budget_words: str) -> None:
 
 
 def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: str, title: str, helper=None,
-                best=None, budget: dict | None = None, formats=("png",)) -> None:
+                best=None, budget: dict | None = None, formats=("png",), wait: bool = True) -> bool:
     """``pareto.png``: broadcast ratio against error, the front of the converged points marked
     (:func:`etswarm.outputs.plots.pareto`), the ``best`` row starred, the ``budget`` that chose it drawn.
 
     ``helper``: a :class:`etswarm.outputs.runfolder.PlotHelper` started with the sweep (its matplotlib import
-    overlaps the runs) draws it; if it does not deliver, it is drawn here.
+    overlaps the runs) draws it; if it does not deliver, it is drawn here. Not ``wait``: the helper draws it
+    after this process is gone, the folder holding :data:`etswarm.outputs.runfolder.PENDING` until it has (and
+    :data:`~etswarm.outputs.runfolder.LOG` if it failed). True when it is drawn by then, False when it is
+    being drawn in the background.
     """
     front = front_mask(rows, error_key).tolist()
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
@@ -55,11 +60,23 @@ def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: st
     path = Path(path)
     for fmt in formats:
         path.with_suffix("." + fmt).unlink(missing_ok=True)
-    if helper is not None and helper.send({"pareto": args, "formats": list(formats)}):
+    job = {"pareto": args, "formats": list(formats)}
+    if helper is not None and not wait:
+        from etswarm.outputs.runfolder import LOG, PENDING
+
+        marker = path.parent / PENDING
+        marker.write_text(json.dumps({"started": time.time(), "figure": path.name}) + "\n")
+        if helper.send({**job, "pending": str(marker), "log": str(path.parent / LOG)}):
+            helper.detach()
+            return False
+        marker.unlink(missing_ok=True)
+        helper = None  # (it could not take the job: drawn here)
+    if helper is not None and helper.send(job):
         helper.wait()
         if all(path.with_suffix("." + f).exists() for f in formats):
-            return
+            return True
     from etswarm.outputs import plots
 
     plots.set_formats(formats)
     plots.pareto(path, clean, list(keys_), error_key=error_key, title=title, front=front, best=best, budget=budget)
+    return True
