@@ -16,8 +16,6 @@ import numpy as np
 from etswarm.maths import actuator, noise
 from etswarm.network import links as netlinks
 
-PROGRESS_EVERY = 256  # ticks between progress-bar updates
-
 
 class LockstepClock:
     """Steps a distributed run in lockstep; the plant's parts it drives are handed in."""
@@ -91,7 +89,7 @@ class LockstepClock:
                 run.wake.set()
                 return
         self.advance_to(k)
-        if self.bar is not None and k % PROGRESS_EVERY == 0:
+        if self.bar is not None:  # (it takes a call at most 10 times a second)
             self.bar(k + 1, self.scn.steps + 1)
 
     def advance_to(self, k: int) -> None:

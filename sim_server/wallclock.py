@@ -20,7 +20,6 @@ from etswarm.runtime import stopping
 from etswarm.network import links as netlinks
 
 HOUSEKEEPING_S = 0.02  # supervision at most this often [s]
-PROGRESS_EVERY = 256  # steps between progress-bar updates
 
 
 class RealtimeClock:
@@ -131,7 +130,7 @@ class RealtimeClock:
                 rep.fired[:] = False
             if clk.done(k) and self.steps.viz is not None:
                 self.steps.viz.deadline_miss(k, clk.last_late_s * 1e3)
-            if self.bar is not None and k % PROGRESS_EVERY == 0:
+            if self.bar is not None:  # (it takes a call at most 10 times a second)
                 self.bar(k + 1, scn.steps + 1)
             now = time.monotonic()
             if now >= next_house:  # supervision, off the step's critical path
