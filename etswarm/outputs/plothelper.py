@@ -22,17 +22,21 @@ def main(folder) -> int:
     got = []
     reader = threading.Thread(target=lambda: got.append(sys.stdin.readline()), daemon=True)
     reader.start()
-    from etswarm.outputs import plots
-
+    try:
+        from etswarm.outputs import plots
+    except Exception:
+        plots = None  # (said below, for a job nobody waits for; else the caller draws it)
     reader.join()
     line = got[0] if got else ""
     if not line.strip():
         return 0
     job = json.loads(line)
-    plots.set_formats(job.get("formats", ["png"]))
     if "pareto" in job:
         a = job["pareto"]
         try:
+            if plots is None:
+                from etswarm.outputs import plots  # (raises again: what failed goes to the log)
+            plots.set_formats(job.get("formats", ["png"]))
             plots.pareto(a["path"], a["rows"], a["keys"], error_key=a["error_key"], title=a["title"],
                          front=a["front"], best=a.get("best"), budget=a.get("budget"))
         except Exception as exc:  # noqa: BLE001 - detached, nobody else would see it fail
@@ -45,6 +49,9 @@ def main(folder) -> int:
             if "pending" in job:
                 Path(job["pending"]).unlink(missing_ok=True)
         return 0
+    if plots is None:
+        return 1
+    plots.set_formats(job.get("formats", ["png"]))
     from etswarm.outputs import runfolder
 
     summary, ts = runfolder.load(folder)

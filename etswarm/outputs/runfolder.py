@@ -24,11 +24,11 @@ import numpy as np
 import tomli_w
 
 from etswarm.engine.summary import TIMESERIES_KEYS, summarize, timeseries
+from etswarm.outputs import provenance
+from etswarm.errors import RunFolderError
 
 PENDING = ".pending"  # in a folder while a detached process still writes some of its files
 LOG = "outputs.log"  # what failed in that process (only when something did)
-from etswarm.outputs import provenance
-from etswarm.errors import RunFolderError
 
 logger = logging.getLogger(__name__)
 
