@@ -1,6 +1,6 @@
 """A bare Zenoh lockstep loop of a big team: the launch's processes, sessions, links and messages, no computation.
 
-    python bench/bare_scale.py [--config swarm-256] [--ticks 100] [--agents-per-process K] [--insecure]
+    python bench/bare_scale.py [--config swarm-256] [--ticks 100] [--agents-per-process K] [--insecure [--router]]
 
 What a launched lockstep run of the team would do per tick if the agents' and plant's work cost nothing: the
 plant (this process) sends each robot a state; a robot, once every in-neighbour's broadcast of the step
@@ -12,6 +12,11 @@ with its own certificate and access rules (TLS unless ``--insecure``: the run's 
 :mod:`etswarm.wire.acl`), linked to the plant and to its graph neighbours only (each pair once, from the
 higher number), gossip off: ``[deployment] peer_links = "graph"``. Start-up: a robot says hello on its
 estimate key until the first state; it tells the plant it is ready once it heard every in-neighbour's hello.
+
+``--router``: the same loop with every session (the plant's and each robot's) a client of one Zenoh router,
+a process of its own on the port below the plant's: one link a session, every message relayed by the router.
+TLS as above (the router has an identity of its own) but no access rules at all: a run would need the
+router to enforce them, since its clients hear everything from the router's one link.
 
 Prints ticks/s and the CPU seconds of the plant and the agent processes per tick; asserts nothing. The
 ceiling a launched run of the same team can reach on this machine with this transport.
@@ -37,6 +42,7 @@ from etswarm.maths import graph as graphs  # noqa: E402
 from etswarm.wire import acl, credentials, keys, layout, transport  # noqa: E402
 
 HELLO, READY, STOP = b"h", b"r", b"s"
+ROUTER = "router"  # the router's identity (--router without --insecure)
 MAX_MESSAGE = 1 << 20  # [bytes] Zenoh's defragmentation limit here (the team's messages are a few kB)
 
 
@@ -56,6 +62,19 @@ def padded(size: int, k: int) -> bytes:
 
 
 def session(args, scn, role, listen, connect):
+    if args.router:  # a client of the router only: every message goes through it (TLS, no access rules)
+        import zenoh
+
+        dep = scn.model.deployment
+        scheme = "tcp" if args.insecure else "tls"
+        tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, role), role)
+        conf = transport.session_config(procargs.DEFAULT_SESSION, connect=[f"{scheme}/127.0.0.1:{args.port - 1}"],
+                                        lease_s=dep.lease_s, keep_alive=dep.keep_alive, tls=tls,
+                                        max_message_bytes=MAX_MESSAGE)
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("listen/endpoints", "[]")
+        os.environ.setdefault("ZENOH_RUNTIME", transport.RUNTIME)
+        return zenoh.open(conf)
     scheme = "tcp" if args.insecure else "tls"
     tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, role), role)
     rules = None if args.insecure else acl.for_process(scn, args.run, role)
@@ -135,6 +154,22 @@ def group(args):
         x.s.close()
 
 
+def router(args):
+    """A Zenoh router on the port below the plant's (``--router``), until its stdin closes."""
+    import zenoh
+
+    scheme = "tcp" if args.insecure else "tls"
+    tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, ROUTER), ROUTER)
+    conf = transport.session_config(procargs.DEFAULT_SESSION, listen=[f"{scheme}/127.0.0.1:{args.port - 1}"],
+                                    max_message_bytes=MAX_MESSAGE, tls=tls)
+    conf.insert_json5("mode", '"router"')
+    s = zenoh.open(conf)
+    print("up", flush=True)
+    sys.stdin.read()
+    s.close()
+    return 0
+
+
 def plant(args):
     scn, ins, peers, (state_bytes, _, _) = load(args)
     n = scn.n_robots
@@ -142,7 +177,15 @@ def plant(args):
     tmp = tempfile.TemporaryDirectory()
     args.run = keys.new_run_id()
     if not args.insecure:
-        args.creds = credentials.issue(Path(tmp.name) / "creds", acl.roles(n))
+        args.creds = credentials.issue(Path(tmp.name) / "creds", acl.roles(n) + ([ROUTER] if args.router else []))
+    hub = None
+    if args.router:
+        env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}  # (Zenoh's own threads for it)
+        sec = ["--insecure"] if args.insecure else ["--creds", str(args.creds)]
+        hub = subprocess.Popen([sys.executable, __file__, "--role", "router", "--port", str(args.port), *sec,
+                                "--router", "--config", args.config], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                               text=True, env=env)
+        assert hub.stdout.readline().strip() == "up"
     s = session(args, scn, acl.PLANT, [args.port], [])
     pubs = {i: transport.reliable_publisher(s, keys.state(args.run, i)) for i in range(1, n + 1)}
     ready, reports = set(), [0]
@@ -179,6 +222,7 @@ def plant(args):
     cmd_base = [sys.executable, __file__, "--role", "group", "--config", args.config, "--port", str(args.port),
                 "--run", args.run, *[a for x in args.set for a in ("--set", x)]]
     cmd_base += ["--insecure"] if args.insecure else ["--creds", str(args.creds)]
+    cmd_base += ["--router"] if args.router else []
     t0 = time.perf_counter()
     procs = [subprocess.Popen([*cmd_base, "--ids", f"{lo}-{min(n, lo + k_per - 1)}"], stdout=subprocess.PIPE,
                               text=True) for lo in range(1, n + 1, k_per)]
@@ -202,11 +246,14 @@ def plant(args):
         out, _ = p.communicate(timeout=60)
         agents_cpu += json.loads(out.strip().splitlines()[-1])["cpu_s"]
     s.close()
+    if hub is not None:
+        hub.stdin.close()
+        hub.wait(30)
     if not ok:
         print("the loop did not finish", file=sys.stderr)
         return 1
     print(json.dumps({"config": args.config, "robots": n, "agent_processes": len(procs),
-                      "secure": not args.insecure, "ready_s": round(t_ready, 2), "ticks": args.ticks,
+                      "secure": not args.insecure, "router": args.router, "ready_s": round(t_ready, 2), "ticks": args.ticks,
                       "ticks_per_s": round(args.ticks / wall, 2), "plant_cpu_ms_per_tick":
                       round(plant_cpu / args.ticks * 1e3, 2),
                       "agents_cpu_s_whole_process": round(agents_cpu, 1)}))
@@ -223,18 +270,23 @@ def main():
     ap.add_argument("--insecure", action="store_true")
     ap.add_argument("--port", type=int)
     ap.add_argument("--timeout", type=float, default=300.0)
-    ap.add_argument("--role", default="plant", choices=["plant", "group"])
+    ap.add_argument("--router", action="store_true",
+                    help="every session a client of one Zenoh router (its own process), no links between robots; "
+                         "TLS (unless --insecure) but no access rules, which would have to be the router's")
+    ap.add_argument("--role", default="plant", choices=["plant", "group", "router"])
     ap.add_argument("--ids")
     ap.add_argument("--run")
     ap.add_argument("--creds")
     args = ap.parse_args()
     if args.role == "group":
         return group(args)
+    if args.role == "router":
+        return router(args)
     if args.port is None:
         from common import free_base
 
         scn = scenario.load(args.config, overrides=args.set)
-        args.port = free_base(23000, scn.n_robots + 1)
+        args.port = free_base(23000, scn.n_robots + 2) + 1  # (the router, if any, on the port below)
     return plant(args)
 
 
