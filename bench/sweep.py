@@ -3,7 +3,8 @@
     python bench/sweep.py [--jobs 2]
 
 Each figure is the wall time of a whole `etswarm sweep` command (a fresh
-process: imports, validation, the runs, sweep.csv, pareto.png), measured
+process: imports, validation, the runs, sweep.csv, pareto.png: ``--wait``, so the
+figure the command draws in the background by default is in), measured
 after one warm-up so numba's compile cache is filled. Prints; asserts nothing.
 """
 
@@ -21,7 +22,7 @@ from common import ROOT, THESIS  # noqa: E402
 
 def sweep(n_side, jobs, out):
     cmd = [sys.executable, "-m", "etswarm.app.cli", "sweep", str(THESIS), "--param", f"trigger.sigma=0.1:0.9:{n_side}",
-           "--param", f"trigger.delta_bar=log:0.1:10:{n_side}", "--jobs", str(jobs), "--out", str(out), "--quiet"]
+           "--param", f"trigger.delta_bar=log:0.1:10:{n_side}", "--jobs", str(jobs), "--out", str(out), "--quiet", "--wait"]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
     return time.perf_counter() - t0
