@@ -237,23 +237,30 @@ def plant(args):
         for p in pubs.values():
             p.put(msg)
     ok = finished.wait(args.timeout)
+    if not ok:
+        print(f"the loop did not finish in {args.timeout} s (tick {tick[0]})", file=sys.stderr)
+        for p in procs:
+            p.kill()
+        return 1
     wall = time.perf_counter() - t_first[0]
     plant_cpu = time.process_time() - t_first[1]
-    for p in pubs.values():
-        p.put(STOP)
     agents_cpu = 0.0
-    for p in procs:
-        out, _ = p.communicate(timeout=60)
-        agents_cpu += json.loads(out.strip().splitlines()[-1])["cpu_s"]
-    s.close()
-    if hub is not None:
-        hub.stdin.close()
-        hub.wait(30)
-    if not ok:
-        print("the loop did not finish", file=sys.stderr)
-        return 1
-    print(json.dumps({"config": args.config, "robots": n, "agent_processes": len(procs),
-                      "secure": not args.insecure, "router": args.router, "ready_s": round(t_ready, 2), "ticks": args.ticks,
+    try:
+        for p in pubs.values():
+            p.put(STOP)
+        for p in procs:
+            out, _ = p.communicate(timeout=60)
+            agents_cpu += json.loads(out.strip().splitlines()[-1])["cpu_s"]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        s.close()
+        if hub is not None:
+            hub.stdin.close()
+            hub.wait(30)
+    print(json.dumps({"config": args.config, "robots": n, "agent_processes": len(procs), "secure": not args.insecure,
+                      "router": args.router, "ready_s": round(t_ready, 2), "ticks": args.ticks,
                       "ticks_per_s": round(args.ticks / wall, 2), "plant_cpu_ms_per_tick":
                       round(plant_cpu / args.ticks * 1e3, 2),
                       "agents_cpu_s_whole_process": round(agents_cpu, 1)}))
