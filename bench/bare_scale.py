@@ -92,6 +92,7 @@ def group(args):
     lock = threading.Lock()
     done = threading.Event()
     robots = {}
+    cpu_first = []  # the process's CPU time at its first state (the loop's start)
 
     class Robot:
         def __init__(self, r):
@@ -115,6 +116,8 @@ def group(args):
                     if all(x.stopped for x in robots.values()):
                         done.set()
                     return
+                if not cpu_first:
+                    cpu_first.append(time.process_time())
                 self.started = True
                 self.pending = struct.unpack_from("<i", data)[0]
                 self.advance()
@@ -149,7 +152,7 @@ def group(args):
                         x.pub_in.put(READY)
         gap = min(0.25, gap * 1.5)
     cpu = time.process_time()
-    print(json.dumps({"cpu_s": cpu}), flush=True)
+    print(json.dumps({"cpu_s": cpu, "cpu_loop_s": cpu - (cpu_first[0] if cpu_first else cpu)}), flush=True)
     for x in robots.values():
         x.s.close()
 
@@ -244,13 +247,14 @@ def plant(args):
         return 1
     wall = time.perf_counter() - t_first[0]
     plant_cpu = time.process_time() - t_first[1]
-    agents_cpu = 0.0
+    agents_cpu = agents_loop = 0.0
     try:
         for p in pubs.values():
             p.put(STOP)
         for p in procs:
             out, _ = p.communicate(timeout=60)
-            agents_cpu += json.loads(out.strip().splitlines()[-1])["cpu_s"]
+            got = json.loads(out.strip().splitlines()[-1])
+            agents_cpu, agents_loop = agents_cpu + got["cpu_s"], agents_loop + got["cpu_loop_s"]
     finally:
         for p in procs:
             if p.poll() is None:
@@ -263,6 +267,7 @@ def plant(args):
                       "router": args.router, "ready_s": round(t_ready, 2), "ticks": args.ticks,
                       "ticks_per_s": round(args.ticks / wall, 2), "plant_cpu_ms_per_tick":
                       round(plant_cpu / args.ticks * 1e3, 2),
+                      "agents_cpu_ms_per_tick": round(agents_loop / (args.ticks + args.warmup) * 1e3, 2),
                       "agents_cpu_s_whole_process": round(agents_cpu, 1)}))
     return 0
 

@@ -11,16 +11,22 @@ strongly connected, a sphere formation. Each part is the difference of two engin
 - trigger: ``estimation_error`` against ``periodic`` with a period longer than the run (no broadcast);
 - link model: loss 0.1 and a 2-step delay against the perfect network;
 - recording: with the per-step history and the kept estimates against without (a sweep's lean mode);
-- design (λ_M, robot blocks): :func:`etswarm.maths.analysis.design`.
+- design (λ_M, robot blocks): :func:`etswarm.maths.analysis.design`;
+- transport (``--transport-sizes``, up to 256): a launched lockstep tick of the same team with nothing
+  computed, ``bench/bare_scale.py`` (the launch's processes, 8 of N/8 robots, secure sessions, links along
+  the graph, every robot broadcasting every tick): wall time per tick on the machine's cores, not a share of
+  a batch step, with the CPU it takes.
 
-Prints figures, writes ``--png`` (default bench/scale.png); asserts nothing. Launched (Zenoh) figures are in
-bench/lockstep.py and bench/realtime.py.
+Prints figures, writes ``--png`` (default bench/scale.png); asserts nothing. The launched runtime's own
+figures are in bench/lockstep.py, bench/launch_scale.py and bench/realtime.py.
 
-    python bench/scale.py [--sizes 4,16,64,256,1024] [--repeat 3]
+    python bench/scale.py [--sizes 4,16,64,256,1024] [--transport-sizes 4,16,64,256] [--repeat 3]
 """
 
 import argparse
+import json
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -36,8 +42,7 @@ HERE = Path(__file__).resolve().parent
 
 def team(n: int, *, steps: int, trigger="estimation_error", network=None) -> scenario.Scenario:
     data = scenario.read_toml("swarm-256")
-    half = 5.0 * (n / 256) ** (1 / 3)
-    data["robots"]["initial_positions"] = {"random": "uniform", "count": n, "low": -half, "high": half}
+    data["robots"]["initial_positions"] = positions(n)
     data["duration"] = steps * data["dt"]
     data["trigger"]["kind"] = trigger
     if trigger == "periodic":
@@ -56,6 +61,27 @@ def engine_s(scn, dsg, repeat: int, *, history: bool = True) -> float:
     return statistics.median(times)
 
 
+def positions(n: int) -> dict:
+    """``swarm-256``'s initial positions for N robots: the same density (the cube's side as N^(1/3))."""
+    half = 5.0 * (n / 256) ** (1 / 3)
+    return {"random": "uniform", "count": n, "low": -half, "high": half}
+
+
+def transport(n: int) -> dict:
+    """A bare launched lockstep tick of N robots (``bench/bare_scale.py``): its wall and CPU time [ms]."""
+    pos = positions(n)
+    ticks = int(max(40, min(3000, 1.2e5 / n ** 1.5)))  # (a few seconds at every N)
+    where = f"{{random = 'uniform', count = {n}, low = {pos['low']!r}, high = {pos['high']!r}}}"
+    cmd = [sys.executable, str(HERE / "bare_scale.py"), "--config", "swarm-256", "--ticks", str(ticks),
+           "--agents-per-process", str(max(1, n // 8)), "--set", f"robots.initial_positions={where}"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    if out.returncode != 0:
+        raise SystemExit(f"bench/bare_scale.py failed at N = {n}: {out.stderr.strip().splitlines()[-1:]}")
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    cpu = got["plant_cpu_ms_per_tick"] + got["agents_cpu_ms_per_tick"]
+    return {"n": n, "wall": 1e3 / got["ticks_per_s"], "cpu": cpu, "processes": got["agent_processes"]}
+
+
 def steps_for(n: int) -> int:
     return int(max(20, min(2000, 2e8 / (n * n * 60))))  # about a second of engine time at every N
 
@@ -71,9 +97,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="4,16,64,256,1024")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--transport-sizes", default="4,16,64,256",
+                    help="team sizes of the bare Zenoh loop (bench/bare_scale.py); '' skips it")
     ap.add_argument("--png", default=str(HERE / "scale.png"))
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    t_sizes = [int(s) for s in args.transport_sizes.split(",") if s.strip()]
 
     t0 = time.perf_counter()
     warm = team(4, steps=10)
@@ -115,6 +144,19 @@ def main():
     for part in ("observer", "trigger", "links", "recording", "run", "design_s"):
         print(f"  {part:10s} a = {fit(ns, [r[part] for r in rows]):.2f}")
 
+    trows = []
+    if t_sizes:
+        print(f"\n{'N':>5} {'agent processes':>16} {'transport ms/tick':>18} {'its CPU ms/tick':>16}   (bare Zenoh "
+              "lockstep loop, secure, nothing computed)")
+        for n in t_sizes:
+            r = transport(n)
+            trows.append(r)
+            print(f"{n:5d} {r['processes']:16d} {r['wall']:18.2f} {r['cpu']:16.2f}")
+            sys.stdout.flush()
+        tn = [r["n"] for r in trows]
+        print(f"  fitted exponent (N >= 16): wall a = {fit(tn, [r['wall'] for r in trows]):.2f}, "
+              f"CPU a = {fit(tn, [r['cpu'] for r in trows]):.2f}")
+
     print("\ngoals (2 cores):")
     by_n = {r["n"]: r for r in rows}
     if 256 in by_n:
@@ -145,8 +187,12 @@ def main():
         kept = [(n, y) for n, y in zip(ns, ys) if y > 0]  # (a part measured as a difference may vanish in noise)
         if kept:
             ax.loglog(*zip(*kept), "o-", label=f"{label}, N^{a:.2f}" if np.isfinite(a) else f"{label} (in the noise)")
+    if trows:
+        tn, ys = [r["n"] for r in trows], [r["wall"] for r in trows]
+        a = fit(tn, ys)
+        ax.loglog(tn, ys, "s--", color="0.3", label=f"transport: a launched tick, nothing computed, N^{a:.2f}")
     ax.set_xlabel("robots N")
-    ax.set_ylabel("batch engine time per step [ms]")
+    ax.set_ylabel("time per batch step, or per launched tick [ms]")
     ax.set_title("Cost of a step as the team grows (3-D random geometric graph, 2 cores)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
