@@ -22,7 +22,8 @@ from common import ROOT, THESIS  # noqa: E402
 
 def sweep(n_side, jobs, out):
     cmd = [sys.executable, "-m", "etswarm.app.cli", "sweep", str(THESIS), "--param", f"trigger.sigma=0.1:0.9:{n_side}",
-           "--param", f"trigger.delta_bar=log:0.1:10:{n_side}", "--jobs", str(jobs), "--out", str(out), "--quiet", "--wait"]
+           "--param", f"trigger.delta_bar=log:0.1:10:{n_side}", "--jobs", str(jobs), "--out", str(out), "--quiet",
+           "--wait"]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
     return time.perf_counter() - t0
