@@ -398,7 +398,7 @@ class ChannelModel(_Strict):
                                                                 "estimate message [bytes]")
     p: float = F(0.1, gt=0, le=1, description="slotted_aloha: the probability a backlogged station sends in a slot")
     cw: int = F(32, ge=1, le=1_000_000, description="csma: the contention window, a backoff drawn in [0, cw - 1] "
-                                                     "[slots]")
+                                                     "slots")
     slot_s: float = F(20e-6, gt=0, le=10, description="csma: an idle slot [s]")
     difs_s: float = F(50e-6, ge=0, le=10, description="csma: the gap after a busy medium [s]")
     tdma_slot_s: float | None = F(None, gt=0, le=100, description="tdma: a station's slot [s] (default: one "
