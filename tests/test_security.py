@@ -149,6 +149,7 @@ def _peer(connect, tls=None):
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    conf.insert_json5("transport/shared_memory/enabled", "false")  # (the run offers none; no /dev/shm segment)
     if tls:
         conf.insert_json5("transport/link/tls", json.dumps(tls))
     return zenoh.open(conf)

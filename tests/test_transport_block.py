@@ -85,3 +85,18 @@ def test_shared_memory_is_off_whatever_the_session_file_says(tmp_path):
     assert json.loads(zenoh.Config().get_json(key)) is True  # Zenoh's default: the setting is needed
     for path in (str(e2e.SESSION), str(asks), None):
         assert json.loads(transport.session_config(path, lease_s=10).get_json(key)) is False
+
+
+def test_an_observers_session_file_asks_for_no_shared_memory(tmp_path):
+    """The file a user opens with ``zenoh.Config.from_file`` to watch a run: Zenoh's default would make a segment
+    in /dev/shm for the observer's process, though the run's sessions never offer shared memory."""
+    import zenoh
+
+    from etswarm.wire import credentials
+
+    cred = credentials.issue(tmp_path / "cred", ["observer"])
+    path = credentials.observer_session(credentials.role_dir(cred, "observer"), "tls/127.0.0.1:7999",
+                                        tmp_path / "observer.json5")
+    conf = zenoh.Config.from_file(str(path))
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tls/127.0.0.1:7999"]  # (and still the observer's)

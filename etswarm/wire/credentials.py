@@ -203,13 +203,15 @@ def tls(cred_dir, role: str) -> dict:
 
 def observer_session(cred_dir, endpoint: str, path) -> Path:
     """Write the JSON5 session file of an observer: peer mode, it connects to ``endpoint`` (the plant's
-    observer endpoint) with the observer's identity, and listens nowhere."""
+    observer endpoint) with the observer's identity, listens nowhere and uses no shared memory (no segment
+    of its own left in ``/dev/shm``; the run's sessions never offer it)."""
     body = {"mode": "peer", "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "listen": {"endpoints": []},
             # an observer started before the run retries quickly, so it does not miss the run's start
             "connect": {"endpoints": [endpoint],
                         "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}},
-            "transport": {"link": {"tls": tls(cred_dir, "observer")}}}
+            # no shared memory, as in every session of the run (etswarm.wire.transport.session_config)
+            "transport": {"link": {"tls": tls(cred_dir, "observer")}, "shared_memory": {"enabled": False}}}
     path = Path(path)
     path.write_text("// An observer of one etswarm run: zenoh.Config.from_file(this file), then subscribe to the\n"
                     "// run's mirror, etswarm/<run>/mirror/**.\n" + json.dumps(body, indent=2) + "\n")
