@@ -33,6 +33,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -48,10 +50,11 @@ MAX_MESSAGE = 1 << 20  # [bytes] Zenoh's defragmentation limit here (the team's 
 
 def load(args):
     scn = scenario.load(args.config, overrides=args.set)
-    adj = scn.adjacency != 0
+    a = scn.adjacency != 0
     n = scn.n_robots
     ins = {i + 1: [int(j) + 1 for j in graphs.in_neighbours(scn.adjacency, i)] for i in range(n)}
-    peers = {i + 1: [int(j) + 1 for j in range(n) if adj[i, j] or adj[j, i]] for i in range(n)}
+    # each robot's neighbours either way, as etswarm.app.launch.plan.make_plan links them
+    peers = {i + 1: [int(j) + 1 for j in np.flatnonzero(a[i] | a[:, i])] for i in range(n)}
     sizes = (layout.state_layout(scn.dims, len(ins[1])).size, layout.input_layout("input", n, scn.dims).size,
              layout.estimate_layout(n, scn.dims).size)
     return scn, ins, peers, sizes
@@ -61,13 +64,19 @@ def padded(size: int, k: int) -> bytes:
     return struct.pack("<i", k) + b"x" * max(0, size - 4)
 
 
+def secure(args, role):
+    """The link scheme and Zenoh TLS settings of ``role``'s session (plain TCP with ``--insecure``)."""
+    if args.insecure:
+        return "tcp", None
+    return "tls", credentials.tls(credentials.role_dir(args.creds, role), role)
+
+
 def session(args, scn, role, listen, connect):
+    scheme, tls = secure(args, role)
+    dep = scn.model.deployment
     if args.router:  # a client of the router only: every message goes through it (TLS, no access rules)
         import zenoh
 
-        dep = scn.model.deployment
-        scheme = "tcp" if args.insecure else "tls"
-        tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, role), role)
         conf = transport.session_config(procargs.DEFAULT_SESSION, connect=[f"{scheme}/127.0.0.1:{args.port - 1}"],
                                         lease_s=dep.lease_s, keep_alive=dep.keep_alive, tls=tls,
                                         max_message_bytes=MAX_MESSAGE)
@@ -75,10 +84,7 @@ def session(args, scn, role, listen, connect):
         conf.insert_json5("listen/endpoints", "[]")
         os.environ.setdefault("ZENOH_RUNTIME", transport.RUNTIME)
         return zenoh.open(conf)
-    scheme = "tcp" if args.insecure else "tls"
-    tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, role), role)
     rules = None if args.insecure else acl.for_process(scn, args.run, role)
-    dep = scn.model.deployment
     return transport.open_session(procargs.DEFAULT_SESSION, listen=[f"{scheme}/127.0.0.1:{p}" for p in listen],
                                   connect=[f"{scheme}/127.0.0.1:{p}" for p in connect], tls=tls,
                                   access_control=rules, lease_s=dep.lease_s, keep_alive=dep.keep_alive,
@@ -161,8 +167,7 @@ def router(args):
     """A Zenoh router on the port below the plant's (``--router``), until its stdin closes."""
     import zenoh
 
-    scheme = "tcp" if args.insecure else "tls"
-    tls = None if args.insecure else credentials.tls(credentials.role_dir(args.creds, ROUTER), ROUTER)
+    scheme, tls = secure(args, ROUTER)
     conf = transport.session_config(procargs.DEFAULT_SESSION, listen=[f"{scheme}/127.0.0.1:{args.port - 1}"],
                                     max_message_bytes=MAX_MESSAGE, tls=tls)
     conf.insert_json5("mode", '"router"')

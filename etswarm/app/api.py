@@ -208,7 +208,7 @@ def sweep(scenario, params, *, overrides=(), trigger: str | None = None, tasks: 
             if best_point is not None:
                 files.write_best(folder / "best.toml", best_point, words)
             if not wait:  # started now: drawing later, it would only have taken cores from the points
-                helper = runfolder.PlotHelper.detachable(folder)
+                helper = runfolder.PlotHelper.start(folder, spare_core=False)
             drawn = files.plot_pareto(folder / "pareto.png", rows, keys_, error_key=objective, helper=helper,
                                       best=best, budget=limits, formats=formats, wait=wait,
                                       title=f"{first.name}: {len(rows)} points"

@@ -12,13 +12,13 @@ writes them before the command returns instead.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from etswarm.outputs import runfolder
 from etswarm.outputs.runfolder import LOG, PENDING  # (the marker and log of a detached writer)
 
 
@@ -42,14 +42,13 @@ def start(run_dir, *, plots: bool, formats=("png",), record: str | None = None, 
                                                                         view_agent=view_agent)
     env = procargs.child_env()
     stopping.single_threaded_maths(env)
-    marker = out / PENDING
     try:
-        marker.write_text(json.dumps({"started": time.time(), "plots": plots, "recording": record}) + "\n")
+        runfolder.mark_pending(out, plots=plots, recording=record)
         with open(out / LOG, "ab") as log:
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env,
                                     start_new_session=True)  # (a Ctrl-C at the shell afterwards is not for it)
     except OSError:
-        marker.unlink(missing_ok=True)
+        (out / PENDING).unlink(missing_ok=True)
         (out / LOG).unlink(missing_ok=True)
         return None
     return proc.pid

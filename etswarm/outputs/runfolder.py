@@ -18,6 +18,7 @@ import datetime as _dt
 import json
 import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,13 @@ from etswarm.errors import RunFolderError
 
 PENDING = ".pending"  # in a folder while a detached process still writes some of its files
 LOG = "outputs.log"  # what failed in that process (only when something did)
+
+
+def mark_pending(folder, **what) -> Path:
+    """Write ``folder``'s :data:`PENDING` marker (when, and ``what`` the detached process writes); its path."""
+    marker = Path(folder) / PENDING
+    marker.write_text(json.dumps({"started": time.time(), **what}) + "\n")
+    return marker
 
 logger = logging.getLogger(__name__)
 
@@ -174,27 +182,19 @@ class PlotHelper:
         self.detached = False
 
     @staticmethod
-    def start(run_dir) -> PlotHelper | None:
+    def start(run_dir, *, spare_core: bool = True) -> PlotHelper | None:
         """A helper for the run folder ``run_dir`` if this machine has a core to spare for it (else None: it
-        would only slow the drawing)."""
+        would only slow the drawing); with ``spare_core`` False whatever the cores (a job nobody waits for,
+        :meth:`detach`). None too if no process can start."""
         try:
             cores = len(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not Linux
             cores = os.cpu_count() or 1
-        if cores < 2:
+        if spare_core and cores < 2:
             return None
         try:
             return PlotHelper(run_dir)
         except OSError:  # pragma: no cover - cannot start a process: draw everything here
-            return None
-
-    @staticmethod
-    def detachable(run_dir) -> PlotHelper | None:
-        """A helper for a job nobody waits for (:meth:`detach`), whatever the cores; None if no process can
-        start."""
-        try:
-            return PlotHelper(run_dir)
-        except OSError:
             return None
 
     def draw(self, out_dir, figures, formats=("png",)) -> bool:

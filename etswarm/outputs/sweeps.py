@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -62,10 +60,9 @@ def plot_pareto(path: Path, rows: list[dict], keys_: list[str], *, error_key: st
         path.with_suffix("." + fmt).unlink(missing_ok=True)
     job = {"pareto": args, "formats": list(formats)}
     if helper is not None and not wait:
-        from etswarm.outputs.runfolder import LOG, PENDING
+        from etswarm.outputs.runfolder import LOG, mark_pending
 
-        marker = path.parent / PENDING
-        marker.write_text(json.dumps({"started": time.time(), "figure": path.name}) + "\n")
+        marker = mark_pending(path.parent, figure=path.name)
         if helper.send({**job, "pending": str(marker), "log": str(path.parent / LOG)}):
             helper.detach()
             return False
